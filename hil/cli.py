@@ -194,7 +194,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from tools.study import main as study_main
+    from hil.study import main as study_main
 
     return study_main(args.rest)
 

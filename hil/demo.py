@@ -27,8 +27,8 @@ from controller.motion import CartesianLimits
 from controller.profiles import SCurve, TCurve
 from hil.bench import Bench, BenchConfig, Enable, Home, Mark, MoveJoint, MoveLinear, Wait
 from hil.plain_data import plain
-from tools.report import REPORT_KEYS, format_table, reduction_pct, write_report
-from tools.vibration import gravity_in_tool, vibration_metrics
+from hil.analysis.report import REPORT_KEYS, format_table, reduction_pct, write_report
+from hil.analysis.vibration import gravity_in_tool, vibration_metrics
 
 
 class DemoError(RuntimeError):

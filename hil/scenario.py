@@ -58,7 +58,7 @@ from controller.motion import CartesianLimits
 from controller.task import State
 from hil.bench import (Bench, BenchConfig, BenchFileError, Home, MoveJoint, MoveLinear, Step, bench_from_dict,
                        load_bench)
-from tools.report import REPORT_KEYS
+from hil.analysis.report import REPORT_KEYS
 
 
 class ScenarioError(ValueError):

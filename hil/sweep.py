@@ -30,7 +30,7 @@ Progress: ``progress(done, total, outcome)`` is called in this process after eac
 
 Parameter grids (:func:`grid_points`, :func:`load_grid`): a TOML file with a ``[grid]``
 table of lists (the Cartesian product is run) and an optional ``[fixed]`` table of single
-values; what the keys mean is up to the caller (see ``tools.study.run_grid``).
+values; what the keys mean is up to the caller (see ``hil.study.run_grid``).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from hil.cli import main
-from tools.report import REPORT_KEYS
+from hil.analysis.report import REPORT_KEYS
 
 
 @pytest.fixture(scope="module")

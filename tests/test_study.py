@@ -1,4 +1,4 @@
-"""tools.study: a short study through its CLI (one length, f·Tj 0.3 / 0.5 / 1.0, shortened
+"""hil.study: a short study through its CLI (one length, f·Tj 0.3 / 0.5 / 1.0, shortened
 settle) checked against the physics of EXPERIMENT.md; the time-matched control; grids with a
 failing point."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from controller.profiles import SCurve, TCurve
-from tools.study import StudyConfig, main, measure_mode, run_grid, sinc_law_pct, time_matched_a_max
+from hil.study import StudyConfig, main, measure_mode, run_grid, sinc_law_pct, time_matched_a_max
 
 
 @pytest.fixture(scope="module")

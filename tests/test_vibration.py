@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from tools.vibration import (
+from hil.analysis.vibration import (
     TABLE2_KEYS,
     amplitude_spectrum,
     band_amplitude,

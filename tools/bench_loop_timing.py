@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m tools.bench_loop_timing [--seconds 10] [--period-ms 1] [--work-us 50]
+    python tools/bench_loop_timing.py [--seconds 10] [--period-ms 1] [--work-us 50]
                                       [--no-fifo] [--no-mlock] [--cpu N] [--spin-us 200] [--json]
 
 Prints, per case, the loop report: period, ticks, overruns, skipped slots, lateness and work

@@ -7,7 +7,7 @@ the same cycle through fmpy's high-level list API (``setReal``/``doStep``/``getR
 
 Usage::
 
-    python -m tools.bench_plant [--steps 5000] [--step-ms 1] [--repeats 3]
+    python tools/bench_plant.py [--steps 5000] [--step-ms 1] [--repeats 3]
 
 Targets (DESIGN): < 30 µs per step in total, Python-side overhead < 5 µs.  Only the median and
 p99 are meaningful on shared VMs (hypervisor stalls); p99.9 / max are printed for information.

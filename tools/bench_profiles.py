@@ -1,6 +1,6 @@
 """Benchmark controller.profiles (T-/S-curve planning and sampling), side by side with Ruckig.
 
-Usage: ``python -m tools.bench_profiles [--n 2000] [--repeat 20] [--seed 1]``
+Usage: ``python tools/bench_profiles.py [--n 2000] [--repeat 20] [--seed 1]``
 
 Prints median microseconds per call over seeded random feasible inputs (each input timed
 over ``--repeat`` calls), the duration agreement with Ruckig (max relative difference over

@@ -9,7 +9,7 @@ bit for bit with the serial ones.
 
 Usage::
 
-    python -m tools.bench_sweep [--runs 8] [--workers N] [--local-cluster | --dask tcp://host:8786]
+    python tools/bench_sweep.py [--runs 8] [--workers N] [--local-cluster | --dask tcp://host:8786]
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def _numbers(outs: Sequence[dict[str, Any]]) -> list[Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.bench_sweep", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python tools/bench_sweep.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=8, help="runs per mode (default 8)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local worker processes")
     grp = ap.add_mutually_exclusive_group()

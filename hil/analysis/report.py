@@ -10,7 +10,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from hil.plain_data import plain
-from tools.vibration import TABLE2_KEYS, amplitude_spectrum
+from hil.analysis.vibration import TABLE2_KEYS, amplitude_spectrum
 
 REPORT_KEYS = TABLE2_KEYS + ("band_10_30_max",)
 

@@ -33,8 +33,8 @@ Outputs in ``out_dir``: ``study.json``, ``study.md`` with the PNG plots, ``runs/
 run's analysed signal) and, unless disabled, full bench recordings of the representative runs
 (T, paper-like S, S + ZVD at the nominal length) in ``recordings/``.
 
-The physics it is checked against lives in :mod:`tools.study_model`, the summary, report and
-plots in :mod:`tools.study_report`; this module plans, runs and analyses.
+The physics it is checked against lives in :mod:`hil.analysis.study_model`, the summary, report and
+plots in :mod:`hil.analysis.study_report`; this module plans, runs and analyses.
 """
 
 from __future__ import annotations
@@ -55,10 +55,10 @@ from hil.bench import BenchConfig
 from hil.demo import DemoConfig, LineMove, private_bus, run_line_move
 from hil.plain_data import plain
 from hil.sweep import SweepError, grid_points, load_grid, print_progress, run_many
-from tools.report import REPORT_KEYS, reduction_pct
-from tools.study_model import (StudyError, linear_mode_signal, measure_mode, model_metrics, shaper_gain,
+from hil.analysis.report import REPORT_KEYS, reduction_pct
+from hil.analysis.study_model import (StudyError, linear_mode_signal, measure_mode, model_metrics, shaper_gain,
                                sinc_law_pct, time_matched_a_max)
-from tools.study_report import format_summary, write_signal, write_study_report
+from hil.analysis.study_report import format_summary, write_signal, write_study_report
 
 __all__ = ["StudyConfig", "StudyError", "run_study", "run_grid", "measure_mode", "sinc_law_pct",
            "time_matched_a_max", "shaper_gain", "linear_mode_signal", "main"]

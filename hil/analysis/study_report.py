@@ -8,9 +8,9 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from tools.report import REPORT_KEYS
-from tools.study_model import shaper_gain, sinc_law_pct
-from tools.vibration import amplitude_spectrum
+from hil.analysis.report import REPORT_KEYS
+from hil.analysis.study_model import shaper_gain, sinc_law_pct
+from hil.analysis.vibration import amplitude_spectrum
 
 __all__ = ["format_summary", "write_signal", "write_study_report"]
 
@@ -327,7 +327,7 @@ def write_study_report(study: Mapping[str, Any], res: Mapping[str, Any], ref: Ma
                        out: Path) -> list[Path]:
     """``study.md`` and its PNG plots (band vs Tj with the sinc law; time-matched vs equal
     limits; shaper robustness; the mode's ring; time and spectrum of representative runs)."""
-    from tools.report import plot as plot_signals
+    from hil.analysis.report import plot as plot_signals
 
     md, c, cfg = study["mode"], study["checks"], study["config"]
     pngs = [_plot_ring(ref, md, out), _plot_sinc(study, out), _plot_time_matched(study, out),

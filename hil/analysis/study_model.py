@@ -12,14 +12,16 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
 from controller.profiles import SCurve, TCurve
 from controller.shaping import make_shaper, shape_samples
-from hil.demo import LineMove
-from tools.vibration import amplitude_spectrum, band_amplitude, table2_stats
+from hil.analysis.vibration import amplitude_spectrum, band_amplitude, table2_stats
+
+if TYPE_CHECKING:  # a move description only (distance, limits, profile, shaper); no bench
+    from hil.demo import LineMove
 
 __all__ = ["StudyError", "sinc_law_pct", "shaper_gain", "time_matched_a_max", "linear_mode_signal", "model_metrics",
            "measure_mode"]
