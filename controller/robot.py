@@ -298,5 +298,5 @@ def default_robot_path() -> Path:
 
 
 def default_robot() -> Robot:
-    """The default robot: the Efort ER3A-C60 of ROBOT.md."""
+    """The default robot: the Efort ER3A-C60 of docs/ROBOT.md."""
     return Robot.load(default_robot_path())

@@ -3,7 +3,7 @@
 Power on, enable, home, then the same Cartesian line move once with a T-curve and once with an
 S-curve with equal ``v_max`` and ``a_max``; the end acceleration is analysed over the same
 window (move start + the longer move's duration + settling) for both. The default move (along
-world y, tool pointing down, 0.30 m at 0.8 m/s, 5 m/s²) is the one EXPERIMENT.md's baseline
+world y, tool pointing down, 0.30 m at 0.8 m/s, 5 m/s²) is the one docs/EXPERIMENT.md's baseline
 uses; ``j_max`` is set so that the jerk time ``Tj = a_max/j_max`` is 34 ms: the paper-like
 ``f·Tj ≈ 0.5`` for the default plant's first mode (≈ 14.7 Hz along this move, measured from the
 T-curve's residual ring in the demo's spectrum).
@@ -89,7 +89,7 @@ def measure_window(bench: Bench, first: int, n: int, direction: Sequence[float] 
     own principal axis). Returns ``(vibration_metrics(...) dict, projected signal)``; the
     dict's ``direction`` is the one used (pass it on to compare runs on one axis).
 
-    ``vibration_only``: also the secondary metric of EXPERIMENT.md, under the dict's key
+    ``vibration_only``: also the secondary metric of docs/EXPERIMENT.md, under the dict's key
     ``"vibration_only"``: the same signal with the commanded acceleration
     (:func:`commanded_acceleration`) removed too, on the same direction — the arm's own
     vibration, not the paper's signal.
@@ -358,7 +358,7 @@ def run_demo(out_dir: Path, bench_config: BenchConfig = BenchConfig(), demo: Dem
     (out_dir / "vibration_only.json").write_text(json.dumps(plain(secondary), indent=2) + "\n")
     red2 = secondary["reduction_pct"]
     note2 = (f"Secondary (vibration only: the commanded rigid-body acceleration at the tool removed as well, "
-             f"EXPERIMENT.md; not the paper's signal), reduction 100·(T − S)/T: peak-to-peak "
+             f"docs/EXPERIMENT.md; not the paper's signal), reduction 100·(T − S)/T: peak-to-peak "
              f"{_pct(red2['peak_to_peak'])}, "
              f"RMS {_pct(red2['rms'])}, 10–30 Hz band {_pct(red2['band_10_30_max'])} "
              f"(T p-p {secondary['t_curve']['peak_to_peak']:.4g} m/s², S {secondary['s_curve']['peak_to_peak']:.4g}); "

@@ -43,7 +43,7 @@ Ticks run back to back; the loop adds nothing nondeterministic to what the tick 
 lateness is not defined (``None``). No scheduler/memory/GC changes are made in virtual time
 (GC pauses do not matter there, and disabling GC in a long simulation could grow memory).
 
-Caveat (DESIGN.md): a CPU-bound second Python thread ruins real-time timing unless
+Caveat (docs/ARCHITECTURE.md): a CPU-bound second Python thread ruins real-time timing unless
 ``sys.setswitchinterval(1e-4)``; the loop only says so in the notes, it does not change it.
 """
 

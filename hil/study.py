@@ -1,4 +1,4 @@
-"""``robot-hil study``: the T- vs S-curve result checked against the physics (EXPERIMENT.md).
+"""``robot-hil study``: the T- vs S-curve result checked against the physics (docs/EXPERIMENT.md).
 
 What it does, on the default robot and plant or on any bench file (always in virtual time):
 

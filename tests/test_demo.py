@@ -49,7 +49,7 @@ def test_report_files_and_recording(demo_out):
 
 
 def test_secondary_vibration_only_metric(demo_out):
-    """EXPERIMENT.md: with the commanded acceleration removed as well, the p-p reduction is
+    """docs/EXPERIMENT.md: with the commanded acceleration removed as well, the p-p reduction is
     larger than on the paper's signal (the rigid-body part is common to both curves)."""
     rep = json.loads((demo_out / "report.json").read_text())
     sec = json.loads((demo_out / "vibration_only.json").read_text())

@@ -46,7 +46,7 @@ def _wrapdiff(a, b):
 
 
 def test_zero_pose_flange_position(robot):
-    # ROBOT.md: flange at q = 0 is (427.5, 0, 661.5) mm
+    # docs/ROBOT.md: flange at q = 0 is (427.5, 0, 661.5) mm
     np.testing.assert_allclose(fk(robot, np.zeros(6))[:3, 3], [0.4275, 0.0, 0.6615], atol=1e-12)
 
 

@@ -15,7 +15,7 @@ def _data():
 
 def test_default_robot_matches_robot_md(robot):
     assert robot.mdh.shape == (6, 4)
-    # ROBOT.md, mm -> m, and the paper's alpha pair
+    # docs/ROBOT.md, mm -> m, and the paper's alpha pair
     np.testing.assert_allclose(robot.mdh[:, 0], [0, 0.05, 0.27, 0.07, 0, 0])
     np.testing.assert_allclose(robot.mdh[:, 2], [0.3215, 0, 0, 0.299, 0, 0.0785])
     np.testing.assert_allclose(np.degrees(robot.mdh[:, 1]), [0, 90, 0, 90, 90, -90])

@@ -37,7 +37,7 @@ from controller.shaping import (
 )
 
 DT = 1e-3  # 1 kHz, the bench's tick
-F_MODE = 18.0  # Hz, the mode of EXPERIMENT.md
+F_MODE = 18.0  # Hz, the mode of docs/EXPERIMENT.md
 
 
 # --------------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """hil.study: a short study through its CLI (one length, f·Tj 0.3 / 0.5 / 1.0, shortened
-settle) checked against the physics of EXPERIMENT.md; the time-matched control; grids with a
+settle) checked against the physics of docs/EXPERIMENT.md; the time-matched control; grids with a
 failing point."""
 
 from __future__ import annotations

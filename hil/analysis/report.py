@@ -14,7 +14,7 @@ from hil.analysis.vibration import TABLE2_KEYS, amplitude_spectrum
 
 REPORT_KEYS = TABLE2_KEYS + ("band_10_30_max",)
 
-#: PAPER.md, Table 2 and the 10–30 Hz band values
+#: The paper's Table 2 and 10–30 Hz band values (docs/EXPERIMENT.md)
 PAPER = {
     "t_curve": {"abs_mean": 0.4702, "peak_to_peak": 13.2619, "rms": 0.7463, "sqrt_amplitude": 0.5682,
                 "kurtosis": 4.3191, "skewness": 0.011, "band_10_30_max": 0.0095},

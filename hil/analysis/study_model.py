@@ -1,4 +1,4 @@
-"""The physics the vibration study is checked against (EXPERIMENT.md), and the mode measurement.
+"""The physics the vibration study is checked against (docs/EXPERIMENT.md), and the mode measurement.
 
 * :func:`sinc_law_pct` — band reduction (%) of an S-curve against the T-curve of the same limits,
   ``100·(1 − |sinc(f·Tj)|)``;

@@ -1,6 +1,7 @@
 """End-vibration statistics of the paper (Table 2) and the 10–30 Hz band amplitude.
 
-Definitions (PAPER.md, population moments, all over the samples of one scalar signal ``x``):
+Definitions (the paper's, see docs/EXPERIMENT.md; population moments, all over the samples of one
+scalar signal ``x``):
 
 * absolute mean ``mean(|x|)``; peak-to-peak ``max(x) − min(x)``; RMS ``sqrt(mean(x²))``;
 * square-root amplitude ``(mean(sqrt(|x|)))²``;
@@ -20,7 +21,7 @@ and ``window="rect"`` (no window, for transients that decay inside the record) a
 The value of a transient's spectrum depends on the record length and window: compare runs only
 with the same ``fs``, length and window.
 
-Detrending (:func:`detrend_end_acceleration`, EXPERIMENT.md): the accelerometer measures
+Detrending (:func:`detrend_end_acceleration`, docs/EXPERIMENT.md): the accelerometer measures
 gravity + motion. Subtract the gravity reading at the current pose if given (from the encoder
 angles, see :func:`gravity_in_tool`), then each axis's mean (sensor bias, residual gravity).
 
