@@ -198,9 +198,7 @@ def private_bus(cfg: BenchConfig, tag: str | None = None) -> BenchConfig | None:
     bench itself for a backend without a bus; None when its bus is a real one the runs share."""
     from hil.backends import backend_class
 
-    isolate = getattr(backend_class(cfg.backend), "isolated_options", None)
-    if isolate is None:
-        return cfg
+    isolate = backend_class(cfg.backend).isolated_options
     options = isolate(cfg.backend_options, tag or f"run{os.getpid()}-{next(_RUNS)}")
     return None if options is None else replace(cfg, backend_options=options)
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from controller.frames import DriveStatus, Sensors
+from hil.io import BackendABC
 
 
 class FaultError(ValueError):
@@ -191,19 +192,19 @@ class OverrunBurst(Fault):
 
 
 class BackendFault(Fault):
-    """A fault the backend produces itself (it must offer ``inject_fault(name, **params)``)."""
+    """A fault the backend produces itself (one of its ``supported_faults``, made by its
+    ``inject_fault(name, **params)``)."""
 
-    def __init__(self, name: str, params: dict[str, Any], backend: Any) -> None:
+    def __init__(self, name: str, params: dict[str, Any], backend: BackendABC) -> None:
         super().__init__(name, params)
-        hook: Callable[..., None] | None = getattr(backend, "inject_fault", None)
-        supported = getattr(backend, "supported_faults", ())
-        if hook is None or name not in supported:
+        supported = backend.supported_faults
+        if name not in supported:
             raise FaultError(f"fault '{name}' needs a backend that can produce it; backend "
-                             f"'{getattr(backend, 'name', '?')}' offers {sorted(supported) or 'none'}")
-        self._hook = hook
+                             f"'{backend.name}' offers {sorted(supported) or 'none'}")
+        self.backend = backend
 
     def arm(self) -> None:
-        self._hook(self.name, **self.params)
+        self.backend.inject_fault(self.name, **self.params)
         self.done = True
 
 
@@ -216,7 +217,7 @@ BACKEND_FAULTS = ("can_drop", "can_delay", "cabinet_kill", "serial_checksum", "p
 ALL_FAULTS = tuple(SENSOR_FAULTS) + ("drive_fault",) + BACKEND_FAULTS
 
 
-def make_fault(name: str, params: dict[str, Any], backend: Any) -> Fault:
+def make_fault(name: str, params: dict[str, Any], backend: BackendABC) -> Fault:
     """Validate and build a fault for this backend (not armed yet); the fault (and a backend's
     ``inject_fault``) gets every parameter, defaults filled in (:data:`PARAMETERS`)."""
     if name not in ALL_FAULTS:
@@ -224,6 +225,6 @@ def make_fault(name: str, params: dict[str, Any], backend: Any) -> Fault:
     values = check_params(name, params)
     if name in SENSOR_FAULTS:
         return SENSOR_FAULTS[name](values)
-    if name == "drive_fault" and "drive_fault" not in getattr(backend, "supported_faults", ()):
+    if name == "drive_fault" and "drive_fault" not in backend.supported_faults:
         return DriveFaultAtSensors(values)
     return BackendFault(name, values, backend)

@@ -39,7 +39,7 @@ from controller.frames import AbsolutePosition, Actuators, Sensors
 from controller.robot import Robot
 from hil.backends.fmu import FmuBackendOptions
 from hil.cabinet import protocol as P
-from hil.io import BackendError
+from hil.io import BackendABC, BackendError
 
 log = logging.getLogger("robot_hil.backend.cabinet")
 
@@ -116,12 +116,11 @@ class DrivesBackendOptions(CabinetBackendOptions):
     cabinet: str = "external"
 
 
-class CabinetBackend:
+class CabinetBackend(BackendABC):
     """Backend ``cabinet`` (and ``drives``): see the module docstring."""
 
     name = "cabinet"
     options_class = CabinetBackendOptions
-    monitor_signals: tuple = ()
     supported_faults = ("can_drop", "can_delay", "serial_checksum", "drive_fault", "cabinet_kill", "plant_error")
 
     def __init__(self, robot: Robot, period_s: float, options: CabinetBackendOptions | None = None) -> None:
@@ -471,7 +470,7 @@ class CabinetBackend:
         elif name == "plant_error":
             self.inject(self.nodes[0], "plant_error", 1)
         else:
-            raise BackendError(f"cabinet backend cannot inject {name!r}")
+            super().inject_fault(name, **params)
 
     def kill_cabinet(self) -> None:
         """End the cabinet abruptly: SIGKILL its process, or silence the in-process one."""

@@ -19,7 +19,7 @@ import numpy as np
 from controller.feedback import encode_absolute
 from controller.frames import AbsolutePosition, Actuators, Sensors
 from controller.robot import Robot
-from hil.io import BackendError
+from hil.io import BackendABC, BackendError
 
 N = 6
 INPUTS = tuple(f"drive{i}.command_V" for i in range(1, N + 1)) + tuple(
@@ -52,8 +52,13 @@ class FmuBackendOptions:
     parameters: Mapping[str, Any] = field(default_factory=dict)
 
 
-class FmuBackend:
-    """Backend ``fmu``: :class:`plant_fmu.plant.FmuPlant` stepped once per tick."""
+class FmuBackend(BackendABC):
+    """Backend ``fmu``: :class:`plant_fmu.plant.FmuPlant` stepped once per tick.
+
+    In real time (``lockstep`` False) the plant is also stepped over the slots the loop skipped,
+    with the actuators of the last tick held (as a real plant sees a held DA output), so that
+    its time stays the loop's (:meth:`advance_to`); in lockstep it is stepped by ``write`` only.
+    """
 
     name = "fmu"
     options_class = FmuBackendOptions
@@ -147,11 +152,25 @@ class FmuBackend:
             raise BackendError(f"plant FMU error at t = {self.plant.time_s:.3f} s: {exc}") from None
         self._y = self.plant.outputs()
 
+    def advance_to(self, t_s: float) -> None:
+        """Real time: step the plant, inputs held, up to the loop's time ``t_s`` (s)."""
+        if self.lockstep or self.plant is None:
+            return
+        behind = round(t_s / self.period_s) - round(self.plant.time_s / self.period_s)
+        if behind <= 0:
+            return
+        try:
+            for _ in range(behind):
+                self.plant.step()
+        except self._plant_error as exc:
+            raise BackendError(f"plant FMU error at t = {self.plant.time_s:.3f} s: {exc}") from None
+        self._y = self.plant.outputs()
+
     def inject_fault(self, name: str, **params: object) -> None:
         """``plant_error``: the next step is called at a communication point the FMU did not
         reach, which the plant FMU itself rejects (fmi2Error with its own log message)."""
         if name != "plant_error":
-            raise BackendError(f"fmu backend cannot inject {name!r}")
+            super().inject_fault(name, **params)
         self.plant._k += 7
 
     def monitor(self, out: np.ndarray) -> None:
