@@ -59,19 +59,25 @@ class Feedback:
         self._update()
         return self.q
 
-    def step(self, counts: Sequence[int]) -> np.ndarray:
-        """Add this tick's counter differences (32-bit wrap-safe); returns joint angles (rad)."""
+    def step(self, counts: Sequence[int], periods: int = 1) -> np.ndarray:
+        """Add this tick's counter differences (32-bit wrap-safe); returns joint angles (rad).
+        ``periods``: periods since the last read (more than 1 after skipped slots: the
+        plausibility bound scales with them)."""
         if not self.ready:
             raise FeedbackError("no absolute position read yet: power on first")
         mod, half = self._mod, self._half
+        bound = self.max_counts_per_tick
+        if bound is not None and periods > 1:
+            bound *= periods
         for i, c in enumerate(counts):
             c = int(c) % mod
             d = (c - self._last[i]) % mod
             if d >= half:
                 d -= mod
-            if self.max_counts_per_tick is not None and abs(d) > self.max_counts_per_tick and self.fault is None:
-                self.fault = (f"encoder of axis {i + 1}: counter jumped {d:+d} counts in one tick "
-                              f"(plausible at most ±{self.max_counts_per_tick})")
+            if bound is not None and abs(d) > bound and self.fault is None:
+                span = "one tick" if periods <= 1 else f"{periods} periods"
+                self.fault = (f"encoder of axis {i + 1}: counter jumped {d:+d} counts in {span} "
+                              f"(plausible at most ±{bound})")
             self._delta[i] += d
             self._last[i] = c
         self._update()

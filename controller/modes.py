@@ -12,6 +12,12 @@ A command is planned (and validated) as soon as it can start: at once when the s
 holding — so :class:`~controller.motion.MotionError` reaches the caller before any motion — or,
 for a queued command, at the tick it starts; a queued command that fails validation then is
 dropped, the switch keeps holding, and the error is reported in :attr:`ModeSwitch.errors`.
+
+Time: :meth:`ModeSwitch.step` is given the task's time ``t`` (s). The active source writes the
+setpoint it plans for ``t``: when ``t`` is more than one period after the previous tick (slots
+skipped in real time), the setpoints of the skipped slots are passed over, not sent — the same
+setpoint a run without skips sends at ``t``. A source starts at the tick after the one it was
+switched in (a command accepted at once: at the next :meth:`~ModeSwitch.step`).
 """
 
 from __future__ import annotations
@@ -77,7 +83,12 @@ class _VelocityFollower:
         self.qd_cmd[:] = 0.0
         self.stopping = True
 
-    def step(self, q_out: np.ndarray, qd_out: np.ndarray) -> bool:
+    def step(self, q_out: np.ndarray, qd_out: np.ndarray, ticks: int = 1) -> bool:
+        """Write the setpoint ``ticks`` periods on (the skipped ones passed over); False when done."""
+        while ticks > 1:
+            if not self.step(q_out, qd_out):
+                return False
+            ticks -= 1
         # plain floats per joint: for six values, several times cheaper than numpy calls
         dt = self.dt
         sqrt = math.sqrt
@@ -154,7 +165,8 @@ class ModeSwitch:
         self._vmax = vmax
         self.errors: list[str] = []
         self.history: list[tuple[int, Source, str]] = []  # (tick, source, label) at each switch
-        self.tick = 0
+        self.tick = 0  # executed ticks
+        self._t_last: float | None = None  # time of the last step (s); None: count one period
 
     @property
     def idle(self) -> bool:
@@ -178,6 +190,7 @@ class ModeSwitch:
         if self.active is None and not self._queue:
             gen = plan(self.q_set.copy())  # raises MotionError to the caller: nothing moves
             self._start(source, gen, label)
+            self._t_last = None  # its first setpoint is the next step's, whenever that is
             return gen
         if policy == "preempt":
             self._queue.clear()
@@ -223,10 +236,15 @@ class ModeSwitch:
         self.source = source
         self.history.append((self.tick, source, label))
 
-    def step(self) -> None:
-        """Advance one tick: run the active source, switch to the next when it has finished."""
+    def step(self, t: float | None = None) -> None:
+        """Advance to time ``t`` (s; None: one period on): run the active source, switch to the
+        next when it has finished (see the module doc for skipped slots)."""
+        ticks = 1
+        if t is not None and self._t_last is not None:
+            ticks = max(1, int(round((t - self._t_last) / self.dt)))
+        self._t_last = t
         if self.active is not None:
-            running = self.active.step(self.q_set, self.qd_set)
+            running = self.active.step(self.q_set, self.qd_set, ticks)
             if not running:
                 self.active = None
                 self.source = Source.HOLD

@@ -8,6 +8,11 @@ move — planned by :func:`joint_move`, :func:`linear_move`, :func:`homing`) mov
 parameter ``s`` from 0 to 1 with a T- or S-curve; their setpoints are precomputed at plan time
 (the per-tick cost is an array lookup). A jerk-limited stop along the path is available at any
 tick (:meth:`PathMove.request_stop`).
+
+Every generator's ``step(q_out, qd_out, ticks=1)`` writes the setpoint ``ticks`` periods after
+the previous one: more than 1 after slots skipped in real time, whose setpoints are passed over
+(a path move indexes its precomputed arrays; the others advance through them), so the setpoint
+is the one planned for that time.
 """
 
 from __future__ import annotations
@@ -154,8 +159,16 @@ class PathMove:
     def stopping(self) -> bool:
         return self._stop is not None
 
-    def step(self, q_out: np.ndarray, qd_out: np.ndarray) -> bool:
-        """Write this tick's setpoint; returns False once the move has finished (holding the end)."""
+    def step(self, q_out: np.ndarray, qd_out: np.ndarray, ticks: int = 1) -> bool:
+        """Write the setpoint planned ``ticks`` periods after the previous one (1: this tick's);
+        returns False once the move has finished (holding the end)."""
+        if ticks > 1:
+            if self._stop is None:
+                self.k += ticks - 1  # the plan is indexed by time: skipped slots are passed over
+            else:
+                for _ in range(ticks - 1):
+                    if not self.step(q_out, qd_out):
+                        return False
         if self._stop is None:
             k = min(self.k, len(self.q) - 1)
             q_out[:] = self.q[k]
@@ -419,7 +432,12 @@ class CartesianJog:
         self.x += self.v * dt
         self.a = a
 
-    def step(self, q_out: np.ndarray, qd_out: np.ndarray) -> bool:
+    def step(self, q_out: np.ndarray, qd_out: np.ndarray, ticks: int = 1) -> bool:
+        """Write the setpoint ``ticks`` periods on (the skipped ones passed over); False when done."""
+        while ticks > 1:
+            if not self.step(q_out, qd_out):
+                return False
+            ticks -= 1
         if self.done:
             q_out[:] = self.q
             qd_out[:] = 0.0

@@ -2,12 +2,23 @@
 
 Pure: time and period arrive as arguments; the same inputs give bit-identical outputs. The
 command API (:meth:`Controller.enable`, :meth:`~Controller.move_linear`, …) queues work for the
-coming ticks. Order inside :meth:`Controller.step`:
+coming ticks.
+
+Time contract: ``step(t, dt, sensors)`` is given the task's time ``t`` (s; the loop's, which
+follows the wall clock in real time) and its period ``dt`` (s, the controller's own). The motion
+setpoint is the one planned for ``t``: when ``t`` jumps by more than ``dt`` (slots the loop
+skipped in real time), the setpoints of the skipped slots are never sent — the motion goes on
+where its plan is at ``t``, as on a real controller whose task time is its timer's — and the
+encoder plausibility bound allows for the elapsed periods. Counted timeouts (the servo-enable
+``*_ticks``, :attr:`Controller.tick`, the event ticks) count executed ticks, not time. A ``t``
+that does not advance by a whole period counts as one period.
+
+Order inside :meth:`Controller.step`:
 
 1. joint feedback from the incremental counters (after the power-on absolute read);
 2. the servo-enable state table (drive status in, enables out);
 3. fault handling: a drive fault or a following error quick-stops every axis;
-4. the active motion source gives the setpoint (only while all six axes are enabled; otherwise
+4. the active motion source gives the setpoint planned for ``t`` (only while all six axes are enabled; otherwise
    the setpoint tracks the measured joints so that enabling is bumpless);
 5. the P position loop gives the motor speed command, the DA converter its code.
 """
@@ -88,7 +99,8 @@ class Controller:
         self.fault: str | None = None
         self.fault_tick: int | None = None
         self.events: list[tuple[int, str]] = []
-        self.tick = 0
+        self.tick = 0  # executed ticks
+        self._t_last: float | None = None  # time of the last step (s)
         self._reset_pulse = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -96,6 +108,7 @@ class Controller:
         """Latch the RS232 absolute read; the setpoint starts at the measured joints."""
         q = self.feedback.power_on(absolute, counts)
         self.modes.q_set[:] = q
+        self._t_last = None  # the counters were latched now: the next step is one period on
         self.events.append((self.tick, "power on: absolute position read"))
         return q.copy()
 
@@ -223,14 +236,19 @@ class Controller:
         self.servo.quick_stop()
 
     def step(self, t: float, dt: float, sensors: Sensors) -> Actuators:
-        """One control period: sensors in, actuators out (the same object every tick)."""
+        """One control period at time ``t`` (s), period ``dt`` (s, the controller's): sensors
+        in, actuators out (the same object every tick). See the module doc for the time."""
+        if dt != self.dt:
+            raise ValueError(f"dt = {dt!r} s is not the controller's period {self.dt!r} s")
         act = self.actuators
+        t_last, self._t_last = self._t_last, t
+        periods = 1 if t_last is None else max(1, int(round((t - t_last) / dt)))
         if not self.feedback.ready:
             act.enable[:] = False
             act.da_code[:] = 0
             self.tick += 1
             return act
-        q = self.feedback.step(sensors.counts)
+        q = self.feedback.step(sensors.counts, periods)
         self.servo.step(sensors.status, act.enable)
         act.fault_reset[:] = self._reset_pulse
         self._reset_pulse = False
@@ -242,7 +260,7 @@ class Controller:
             reason = next(r for r in self.servo.fault_reason if r)
             self._raise_fault(reason)
         if self.servo.all_enabled and self.fault is None:
-            self.modes.step()
+            self.modes.step(t)
             speed = self.loop.step(self.modes.q_set, self.modes.qd_set, q)
             if not np.isfinite(speed).all():  # never drive on bad numbers
                 self._raise_fault("non-finite speed command (setpoint or feedback is NaN/inf)")

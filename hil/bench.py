@@ -2,8 +2,16 @@
 
 A bench runs a *sequence of steps* inside one continuous loop run (as a real-time target runs
 its sequence): each step starts at a tick and is polled once per tick until it is done, times
-out or a fault stops the run. Each tick: ``backend.read → Controller.step → backend.write →
-record``. The recording is written at the end *and* on any fault, exception or Ctrl-C.
+out or a fault stops the run. Each tick: ``backend.advance_to(t) → backend.read →
+Controller.step(t) → backend.write → record``. The recording is written at the end *and* on any
+fault, exception or Ctrl-C.
+
+Time: the bench's time is the loop's, ``t = slot * period_s`` where ``slot`` is the loop's slot
+index plus the slots of the bench's earlier runs. In virtual time every slot is executed, so
+``slot`` equals the executed-tick count :attr:`Bench.tick`; in real time a skipped slot advances
+the time (the controller samples its motion there, the recorded ``t`` jumps) but not ``tick``,
+which indexes the recording's rows. Step timeouts and :class:`Wait` count time (slots);
+:class:`Mark` and the step ticks index rows.
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ from controller.robot import Robot, RobotFileError, default_robot
 from controller.servo_enable import ServoEnableConfig
 from controller.task import Controller, ControllerConfig, ControllerError
 from hil.backends import UnknownBackend, backend_class
-from hil.io import BackendError
+from hil.io import BackendABC, BackendError
 from hil.loop import FixedStepLoop, LoopConfig, LoopReport
 from hil.recorder import Recorder
 
@@ -139,13 +147,13 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
                        source=source)
 
 
-def make_backend(config: BenchConfig, robot: Robot):
+def make_backend(config: BenchConfig, robot: Robot) -> BackendABC:
     """Instantiate the configured backend with its options dataclass (named errors)."""
     try:
         cls = backend_class(config.backend)
     except UnknownBackend as exc:
         raise BenchFileError(f"{config.source}: key 'backend.name': {exc}") from None
-    opts_cls = getattr(cls, "options_class", None)  # a frozen dataclass, or None: a plain dict
+    opts_cls = cls.options_class  # a frozen dataclass, or None: a plain dict
     options = (_dataclass_from(opts_cls, config.backend_options, "backend", config.source)
                if opts_cls is not None else dict(config.backend_options))
     return cls(robot, config.period_s, options)
@@ -274,11 +282,11 @@ class Wait(Step):
     keeps_setpoint = True
 
     def start(self, bench: "Bench") -> None:
-        self._end = bench.tick + int(round(self.seconds / bench.period_s))
+        self._end = bench.slot + int(round(self.seconds / bench.period_s))
         self.timeout_s = self.seconds + 1.0
 
     def poll(self, bench: "Bench") -> bool:
-        return bench.tick >= self._end
+        return bench.slot >= self._end
 
 
 @dataclass
@@ -313,14 +321,14 @@ class Bench:
         except RobotFileError as exc:
             raise BenchFileError(str(exc)) from None
         self.period_s = config.period_s
-        self.backend = make_backend(config, self.robot)
-        if hasattr(self.backend, "lockstep"):  # lockstep backends wait for the plant in virtual time
-            self.backend.lockstep = not config.realtime
+        self.backend: BackendABC = make_backend(config, self.robot)
+        self.backend.lockstep = not config.realtime  # virtual time waits for the plant each tick
         self.controller = Controller(self.robot, self.period_s, config.controller)
         self.loop = FixedStepLoop(LoopConfig(period_s=self.period_s, realtime=config.realtime,
                                              **dict(config.loop)))
         self.sensors = Sensors()
-        self.tick = 0
+        self.tick = 0  # executed ticks (= recorded rows)
+        self.slot = 0  # loop slots of this and the earlier runs: the time is slot * period_s
         self.progress = progress
         self.reports: list[LoopReport] = []
         self._run_ticks: list[tuple[int, int]] = []  # (first bench tick, bench ticks) of each run
@@ -364,17 +372,25 @@ class Bench:
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
+    @property
+    def time_s(self) -> float:
+        """The bench's time (s): the loop's time of the current slot (see the module doc)."""
+        return self.slot * self.period_s
+
     # ------------------------------------------------------------------ the tick
-    def _tick(self, k: int, t: float) -> None:
+    def _tick(self) -> None:
+        """One tick at slot :attr:`slot` (then the next slot)."""
         be, ctl, s = self.backend, self.controller, self.sensors
+        t = self.slot * self.period_s
+        be.advance_to(t)
         be.read(s)
         if self.faults:
             for f in self.faults:
                 f.on_read(self, s)
             self.faults = [f for f in self.faults if not f.done]
-        act = ctl.step(self.tick * self.period_s, self.period_s, s)
+        act = ctl.step(t, self.period_s, s)
         row = self._row
-        row[0] = self.tick * self.period_s
+        row[0] = t
         row[1] = self._source_code[ctl.modes.source]
         row[2:8] = ctl.q_set
         row[8:14] = ctl.qd_set
@@ -390,6 +406,7 @@ class Bench:
         be.write(act)
         self.recorder.record(row)
         self.tick += 1
+        self.slot += 1
 
     def run(self, steps: Sequence[Step], *, on_step: Callable[[Step, str], None] | None = None,
             expected_s: float | None = None) -> RunResult:
@@ -403,17 +420,19 @@ class Bench:
                                  "backend_dead": False}
         bar = _Progress(expected_s) if self.progress and expected_s else None
         tick_at_start = self.tick
+        slot_at_start = self.slot  # the loop's slot k is the bench's slot_at_start + k
         fault_tick_at_start = self.controller.fault_tick  # a run stops at a *new* fault
         errors_at_start = len(self.controller.modes.errors)  # ... or a *new* refused command
 
         def tick(k: int, t: float) -> bool:
+            self.slot = slot_at_start + k
             step = state["step"]
             if step is None:
                 if not pending:
                     return False
                 step = pending.pop(0)
                 state["step"], state["first"] = step, self.tick
-                state["deadline"] = self.tick + int(math.ceil(step.timeout_s / self.period_s))
+                state["deadline"] = self.slot + int(math.ceil(step.timeout_s / self.period_s))
                 if on_step:
                     on_step(step, "start")
                 try:
@@ -422,7 +441,7 @@ class Bench:
                     state["error"] = f"step '{step.label}' refused: {exc}"
                     return False
             try:
-                self._tick(k, t)
+                self._tick()
             except BackendError as exc:
                 state["error"] = f"backend failed during '{step.label}': {exc}"
                 state["backend_dead"] = True
@@ -440,18 +459,18 @@ class Bench:
                 if on_step:
                     on_step(step, "done")
                 state["step"] = None
-            elif self.tick >= state["deadline"]:
+            elif self.slot >= state["deadline"]:
                 state["error"] = f"step '{step.label}' timed out after {step.timeout_s:g} s"
                 return False
             return True
 
-        progress = (lambda n: bar.update(self.tick * self.period_s)) if bar else None
+        progress = (lambda n: bar.update(self.time_s)) if bar else None
         try:
             report = self.loop.run(tick, progress=progress, progress_every=200)
         finally:
             if bar:
                 bar.close(done=state["error"] is None and not pending and state["step"] is None,
-                          sim_s=self.tick * self.period_s)
+                          sim_s=self.time_s)
         self.reports.append(report)
         self._run_ticks.append((tick_at_start, self.tick - tick_at_start))
         if state["error"] is None:
@@ -481,7 +500,7 @@ class Bench:
         ctl.modes.stop()
         n = ctl.config.servo_enable.quick_stop_ticks + 5
         for _ in range(n):
-            self._tick(self.tick, self.tick * self.period_s)
+            self._tick()
 
     def inject(self, name: str, **params: Any) -> None:
         """Arm a named fault now (see :mod:`hil.faults`); marked in the recording."""

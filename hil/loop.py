@@ -22,9 +22,13 @@ Real-time mode
 * Overrun policy (skip, never catch up in a burst): after tick ``k`` returns, if the deadline
   of slot ``k+1`` has already passed, every passed slot is skipped and the next tick runs at the
   next *future* deadline, with ``k`` advanced by the number of skipped slots. So ``t_s = k*T``
-  stays aligned to the wall clock (the controller sees a time jump, and can tell from the
-  ``k`` gap how many slots were lost) and every tick that starts on time starts on its own
-  deadline. Counted:
+  stays aligned to the wall clock and every tick that starts on time starts on its own
+  deadline. What a skipped slot does on the bench (:mod:`hil.bench`, which passes this ``t_s``
+  on): nothing is read, computed or written in it; the next tick's time is ``t_s`` of its own
+  slot, so the controller's setpoint there is the one its motion plans for that time (the
+  skipped setpoints are never sent; :mod:`controller.task`), the recording's ``t`` jumps by the
+  skipped slots (its rows are executed ticks), and a plant stepped only by the bench (the FMU
+  backend) is first stepped over them with the last actuators held. Counted:
 
   - ``overruns``: ticks whose work ended after their own next deadline ``t0 + (k+1)*T``;
   - ``skipped``: slots never executed.
