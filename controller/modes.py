@@ -17,7 +17,9 @@ Time: :meth:`ModeSwitch.step` is given the task's time ``t`` (s). The active sou
 setpoint it plans for ``t``: when ``t`` is more than one period after the previous tick (slots
 skipped in real time), the setpoints of the skipped slots are passed over, not sent — the same
 setpoint a run without skips sends at ``t``. A source starts at the tick after the one it was
-switched in (a command accepted at once: at the next :meth:`~ModeSwitch.step`).
+switched in (a command accepted at once: at the next :meth:`~ModeSwitch.step`). A stop or a new
+velocity given to a running source just before a tick that follows skipped slots applies over
+those slots too (the switch learns of the skip only at that tick).
 """
 
 from __future__ import annotations
