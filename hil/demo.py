@@ -195,7 +195,8 @@ _RUNS = itertools.count()
 def private_bus(cfg: BenchConfig, tag: str | None = None) -> BenchConfig | None:
     """The bench with a bus of this run's own, for runs side by side (sweep workers, Dask
     threads), where its backend can make one (``isolated_options``, e.g. the cabinet's); the
-    bench itself for a backend without a bus; None when its bus is a real one the runs share."""
+    same bench (its options as they are) for a backend without a bus; None when its bus is a
+    real one the runs share."""
     from hil.backends import backend_class
 
     isolate = backend_class(cfg.backend).isolated_options
