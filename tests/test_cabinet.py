@@ -9,81 +9,87 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.frames import AbsolutePosition, DriveStatus
+from controller.frames import DriveStatus
 from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from controller.task import State
 from hil.bench import Bench, BenchConfig, BenchError, Enable, MoveLinear, Wait, load_bench
-from hil.cabinet import protocol as P
+from hil.backends.cabinet import drive_status
+from hil.backends.rs232_client import SerialLinkError, read_absolute
 from hil.cabinet.drive import DriveEmulator
-from hil.cabinet.serial_link import PtyResponder, SerialLinkError, read_absolute
+from hil.cabinet.serial_link import PtyResponder
+from hil.wire import canopen_frames as P
+from hil.wire import rs232
+from hil.wire.cia402 import Command as Cw
+from hil.wire.cia402 import State as Ds
+from hil.wire.cia402 import state_from_statusword
 
 
 # ---------------------------------------------------------------------------- protocol
 def test_rs232_frames_round_trip_and_checksum():
     for axis, mt, st in [(1, 0, 0), (6, -32768, 2**17 - 1), (3, 12345, 99999), (2, -1, 1)]:
-        f = P.encode_response(axis, mt, st)
-        assert len(f) == P.RESPONSE_LEN
-        assert P.decode_response(f) == (axis, mt, st, 0)
+        f = rs232.encode_response(axis, mt, st)
+        assert len(f) == rs232.RESPONSE_LEN
+        assert rs232.decode_response(f) == (axis, mt, st, 0)
         bad = bytearray(f)
         bad[5] ^= 0x01
-        with pytest.raises(P.FrameError, match="checksum"):
-            P.decode_response(bytes(bad))
-    assert P.decode_request(P.encode_request(4)) == 4
+        with pytest.raises(rs232.FrameError, match="checksum"):
+            rs232.decode_response(bytes(bad))
+    assert rs232.decode_request(rs232.encode_request(4)) == 4
 
 
-def test_statusword_decoding_matches_cia402_table():
-    assert P.state_from_statusword(0x0250) is P.Ds.SWITCH_ON_DISABLED
-    assert P.state_from_statusword(0x0231) is P.Ds.READY_TO_SWITCH_ON
-    assert P.state_from_statusword(0x0233) is P.Ds.SWITCHED_ON
-    assert P.state_from_statusword(0x0237) is P.Ds.OPERATION_ENABLED
-    assert P.state_from_statusword(0x0217) is P.Ds.QUICK_STOP_ACTIVE
-    assert P.state_from_statusword(0x0218) is P.Ds.FAULT
-    for st in P.Ds:
-        assert P.state_from_statusword(st.value) is st
-    assert P.drive_status(P.Ds.FAULT.value, 0x8400) is DriveStatus.FAULT_OVERSPEED
-    assert P.drive_status(P.Ds.FAULT.value, 0x1234) is DriveStatus.FAULT
-    assert P.drive_status(P.Ds.OPERATION_ENABLED.value, 0) is DriveStatus.ENABLED
+def test_client_decodes_statusword_and_error_code_to_drive_status():
+    for st in Ds:
+        assert state_from_statusword(st.value) is st
+    assert drive_status(0x0218, 0x8400) is DriveStatus.FAULT_OVERSPEED
+    assert drive_status(0x0218, 0x2310) is DriveStatus.FAULT_TORQUE
+    assert drive_status(0x0218, 0x8611) is DriveStatus.FAULT_FOLLOWING
+    assert drive_status(0x021F, 0x8611) is DriveStatus.FAULT_FOLLOWING  # fault reaction active
+    assert drive_status(0x0218, 0x1234) is DriveStatus.FAULT
+    assert drive_status(0x0237, 0) is DriveStatus.ENABLED
+    assert drive_status(0x0000, 0) is DriveStatus.NOT_READY
+    for sw in (0x0250, 0x0231, 0x0233, 0x0217):
+        assert drive_status(sw, 0) is DriveStatus.READY
 
 
 def test_drive_emulator_cia402_sequence_and_fault():
     d = DriveEmulator(1, quick_stop_cycles=3)
-    d.command(P.Cw.SHUTDOWN)
-    d.update(DriveStatus.NOT_READY)
-    assert d.state is P.Ds.NOT_READY_TO_SWITCH_ON and not d.enable
-    d.update(DriveStatus.READY)
-    assert d.state is P.Ds.SWITCH_ON_DISABLED
-    d.command(P.Cw.ENABLE_OPERATION)  # not allowed from SWITCH ON DISABLED
-    assert d.state is P.Ds.SWITCH_ON_DISABLED
-    d.command(P.Cw.SHUTDOWN)
-    assert d.state is P.Ds.READY_TO_SWITCH_ON
-    d.command(P.Cw.SWITCH_ON)
-    assert d.state is P.Ds.SWITCHED_ON
-    d.command(P.Cw.ENABLE_OPERATION)
-    assert d.state is P.Ds.OPERATION_ENABLED and d.enable
-    d.command(P.Cw.QUICK_STOP)
-    assert d.state is P.Ds.QUICK_STOP_ACTIVE and d.enable and d.zero_command
+    d.command(Cw.SHUTDOWN)
+    d.update(0)  # the plant FMU's drive status: not ready
+    assert d.state is Ds.NOT_READY_TO_SWITCH_ON and not d.enable
+    d.update(1)  # ready
+    assert d.state is Ds.SWITCH_ON_DISABLED
+    d.command(Cw.ENABLE_OPERATION)  # not allowed from SWITCH ON DISABLED
+    assert d.state is Ds.SWITCH_ON_DISABLED
+    d.command(Cw.SHUTDOWN)
+    assert d.state is Ds.READY_TO_SWITCH_ON
+    d.command(Cw.SWITCH_ON)
+    assert d.state is Ds.SWITCHED_ON
+    d.command(Cw.ENABLE_OPERATION)
+    assert d.state is Ds.OPERATION_ENABLED and d.enable
+    d.command(Cw.QUICK_STOP)
+    assert d.state is Ds.QUICK_STOP_ACTIVE and d.enable and d.zero_command
     for _ in range(3):
-        d.update(DriveStatus.ENABLED)
-    assert d.state is P.Ds.SWITCH_ON_DISABLED and not d.enable
-    d.command(P.Cw.SHUTDOWN)
-    d.command(P.Cw.ENABLE_OPERATION)
-    d.update(DriveStatus.FAULT_FOLLOWING)
-    assert d.state is P.Ds.FAULT and d.error_code == 0x8611 and d.new_fault and not d.enable
-    d.command(P.Cw.FAULT_RESET)
-    assert d.state is P.Ds.SWITCH_ON_DISABLED and d.error_code == 0
+        d.update(2)  # enabled
+    assert d.state is Ds.SWITCH_ON_DISABLED and not d.enable
+    d.command(Cw.SHUTDOWN)
+    d.command(Cw.ENABLE_OPERATION)
+    d.update(13)  # following error
+    assert d.state is Ds.FAULT and d.error_code == 0x8611 and d.new_fault and not d.enable
+    d.command(Cw.FAULT_RESET)
+    assert d.state is Ds.SWITCH_ON_DISABLED and d.error_code == 0
     # quick stop before operation: straight to SWITCH ON DISABLED (CiA 402 transitions 7 and 10)
-    for path in ([P.Cw.SHUTDOWN], [P.Cw.SHUTDOWN, P.Cw.SWITCH_ON]):
+    for path in ([Cw.SHUTDOWN], [Cw.SHUTDOWN, Cw.SWITCH_ON]):
         for cw in path:
             d.command(cw)
-        assert d.state is (P.Ds.READY_TO_SWITCH_ON if len(path) == 1 else P.Ds.SWITCHED_ON)
-        d.command(P.Cw.QUICK_STOP)
-        assert d.state is P.Ds.SWITCH_ON_DISABLED and not d.enable
+        assert d.state is (Ds.READY_TO_SWITCH_ON if len(path) == 1 else Ds.SWITCHED_ON)
+        d.command(Cw.QUICK_STOP)
+        assert d.state is Ds.SWITCH_ON_DISABLED and not d.enable
 
 
 # ---------------------------------------------------------------------------- RS232 on a pty
 def test_serial_absolute_read_over_pty_with_garbage_and_corruption():
-    table = {i: AbsolutePosition(multi_turn=i * 10 - 30, single_turn=i * 1000 + 7) for i in range(1, 7)}
+    table = {i: (i * 10 - 30, i * 1000 + 7) for i in range(1, 7)}
     resp = PtyResponder(lambda a: table.get(a), baud=115200, pace=True).start()
     try:
         # garbage first: the responder resynchronises and counts it
@@ -93,7 +99,7 @@ def test_serial_absolute_read_over_pty_with_garbage_and_corruption():
         time.sleep(0.1)
         resp.corrupt_next = 2
         out, retries = read_absolute(resp.port, [1, 2, 3, 4, 5, 6], retries=3, timeout_s=0.3)
-        assert [(a.multi_turn, a.single_turn) for a in out] == [(t.multi_turn, t.single_turn) for t in table.values()]
+        assert [(a.multi_turn, a.single_turn) for a in out] == list(table.values())
         assert retries == 2
         assert resp.malformed > 0
         resp.corrupt_next = 10

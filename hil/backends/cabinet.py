@@ -1,7 +1,8 @@
 """The cabinet backend: the controller-side client of a CiA 402 servo cabinet over CAN + RS232.
 
 The same class drives the virtual cabinet (``hil.cabinet``) and real drives (backend name
-``drives``): nothing here assumes the emulator is on the other end. The CAN side is a python-can
+``drives``): nothing here assumes the emulator is on the other end (what both ends share is
+:mod:`hil.wire`; the emulator is only started from here, configured by its own table). The CAN side is a python-can
 configuration passed through to ``can.Bus`` (``socketcan`` on ``vcan0``/``can0``, ``virtual``
 in-process, ``socketcand`` through ``robot-hil canhub`` where the kernel has no SocketCAN).
 
@@ -29,19 +30,42 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from controller.frames import AbsolutePosition, Actuators, Sensors
+from controller.frames import AbsolutePosition, Actuators, DriveStatus, Sensors
 from controller.robot import Robot
 from hil.backends.fmu import FmuBackendOptions
-from hil.cabinet import protocol as P
 from hil.io import BackendError
+from hil.wire import canopen_frames as P
+from hil.wire.cia402 import Command, ErrorCode, State, controlword_for, state_from_statusword
 
 log = logging.getLogger("robot_hil.backend.cabinet")
+
+#: the drive error code (0x603F, EMCY) of each :class:`DriveStatus` fault, both ways
+ERROR_CODES: dict[DriveStatus, int] = {
+    DriveStatus.FAULT: ErrorCode.GENERIC,
+    DriveStatus.FAULT_OVERSPEED: ErrorCode.VELOCITY_SPEED_CONTROLLER,
+    DriveStatus.FAULT_TORQUE: ErrorCode.CONTINUOUS_OVER_CURRENT,
+    DriveStatus.FAULT_FOLLOWING: ErrorCode.FOLLOWING_ERROR,
+}
+_STATUS_OF_CODE = {v: k for k, v in ERROR_CODES.items()}
+
+
+def drive_status(statusword: int, error_code: int) -> DriveStatus:
+    """The bench's :class:`DriveStatus` of a drive reporting this statusword and error code
+    (CiA 402 state table; a fault with an error code not in :data:`ERROR_CODES` is FAULT)."""
+    st = state_from_statusword(statusword)
+    if st in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+        return _STATUS_OF_CODE.get(error_code, DriveStatus.FAULT)
+    if st is State.OPERATION_ENABLED:
+        return DriveStatus.ENABLED
+    if st is State.NOT_READY_TO_SWITCH_ON:
+        return DriveStatus.NOT_READY
+    return DriveStatus.READY
 
 
 @dataclass(frozen=True)
@@ -94,17 +118,17 @@ class CabinetBackendOptions:
         if self.bus_cycle_ticks < 1:
             raise ValueError("bus_cycle_ticks must be >= 1")
 
-    def plant_options(self) -> FmuBackendOptions:
-        return FmuBackendOptions(fmu=self.fmu, port_map=self.port_map, q0_deg=self.q0_deg,
-                                 counter_offset=self.counter_offset, parameters=self.parameters)
-
-    def cabinet_config(self, period_s: float):
-        from hil.cabinet.cabinet import CabinetConfig
-
-        return CabinetConfig(can=dict(self.can), node_ids=tuple(self.node_ids),
-                             bus_cycle_s=period_s * self.bus_cycle_ticks,
-                             serial_link=self.serial_port if self.cabinet != "external" else None,
-                             baud=self.baud, pace_serial=self.pace_serial)
+    def cabinet_table(self, period_s: float) -> dict[str, Any]:
+        """The configuration table of a virtual cabinet this backend starts (the cabinet's own
+        keys, plain values; see :mod:`hil.cabinet.config`); ``period_s``: the control period."""
+        table = {"can": dict(self.can), "node_ids": list(self.node_ids),
+                 "bus_cycle_s": period_s * self.bus_cycle_ticks,
+                 "serial_link": self.serial_port if self.cabinet != "external" else None,
+                 "baud": self.baud, "pace_serial": self.pace_serial, "fmu": self.fmu,
+                 "port_map": self.port_map if not isinstance(self.port_map, Mapping) else dict(self.port_map),
+                 "q0_deg": None if self.q0_deg is None else list(self.q0_deg),
+                 "counter_offset": self.counter_offset, "parameters": dict(self.parameters)}
+        return {k: v for k, v in table.items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -167,7 +191,7 @@ class CabinetBackend:
             from hil.cabinet.cabinet import Cabinet, CabinetError
 
             try:
-                self.cabinet = Cabinet(self.robot, o.plant_options(), o.cabinet_config(self.period_s)).start()
+                self.cabinet = Cabinet.from_table(self.robot, o.cabinet_table(self.period_s)).start()
             except CabinetError as exc:
                 raise BackendError(str(exc)) from None
             self.serial_port = self.cabinet.serial.port
@@ -257,10 +281,7 @@ class CabinetBackend:
         o = self.options
         self._tmp = tempfile.TemporaryDirectory(prefix="robot-hil-cabinet-")
         cfg = Path(self._tmp.name) / "cabinet.json"
-        opts = {k: v for k, v in asdict(o).items() if v is not None}
-        opts["cabinet"] = "external"
-        cfg.write_text(json.dumps({"robot": self.robot.source, "period_s": self.period_s,
-                                   "backend": opts}))
+        cfg.write_text(json.dumps({"robot": self.robot.source, "cabinet": o.cabinet_table(self.period_s)}))
         ready = Path(self._tmp.name) / "ready"
         cmd = [sys.executable, "-m", "hil.cabinet.cabinet", "--config-json", str(cfg),
                "--ready-file", str(ready)]
@@ -312,16 +333,16 @@ class CabinetBackend:
             time.sleep(0.01)
         for node in self.remote:
             try:
-                dev = node.sdo[0x1000].raw
+                dev = node.sdo[P.OD_DEVICE_TYPE].raw
             except Exception as exc:
                 raise BackendError(f"node {node.id}: SDO read of the device type failed: {exc}") from None
-            if dev & 0xFFFF != 402:
+            if dev & 0xFFFF != P.CIA402_PROFILE:
                 raise BackendError(f"node {node.id}: device type 0x{dev:08X} is not a CiA 402 drive")
         self.network.nmt.state = "OPERATIONAL"  # NMT start, all nodes
         time.sleep(0.05)
 
     def power_on(self) -> tuple[list[AbsolutePosition], np.ndarray]:
-        from hil.cabinet.serial_link import SerialLinkError, read_absolute
+        from hil.backends.rs232_client import SerialLinkError, read_absolute
 
         o = self.options
         try:
@@ -387,7 +408,7 @@ class CabinetBackend:
     def read(self, sensors: Sensors) -> None:
         for i in range(6):
             sensors.counts[i] = self._counts[i]
-            sensors.status[i] = P.drive_status(int(self._status[i]), int(self._error[i]))
+            sensors.status[i] = drive_status(int(self._status[i]), int(self._error[i]))
         sensors.accel_mps2[:] = self._accel
         if self._link_ok:
             now, limit = time.monotonic(), self.options.heartbeat_timeout_s
@@ -413,8 +434,8 @@ class CabinetBackend:
             return
         counter = self.tick & 0xFFFF
         for i, nid in enumerate(self.nodes):
-            cw = P.controlword_for(P.state_from_statusword(int(self._status[i])),
-                                   bool(actuators.enable[i]), bool(actuators.fault_reset[i]))
+            cw = controlword_for(state_from_statusword(int(self._status[i])),
+                                 bool(actuators.enable[i]), bool(actuators.fault_reset[i]))
             code = max(-32768, min(32767, int(actuators.da_code[i])))
             self._send(P.RPDO1_BASE + nid, P.RPDO.pack(cw, code, counter, 0))
         if not self.lockstep and self.cycles:
@@ -464,7 +485,7 @@ class CabinetBackend:
             self.inject(self.nodes[0], "corrupt_serial", params["count"])
         elif name == "drive_fault":
             node = self.nodes[params["axis"] - 1]
-            self.inject(node, "drive_fault", P.ERROR_CODES[params["code"]])
+            self.inject(node, "drive_fault", ERROR_CODES[params["code"]])
             self._clear_fault_at = (self.tick + params["ticks"], node)
         elif name == "cabinet_kill":
             self.kill_cabinet()
@@ -505,7 +526,7 @@ class CabinetBackend:
         if self.network is not None:
             try:
                 for i, nid in enumerate(self.nodes):  # leave the drives disabled
-                    self.network.send_message(P.RPDO1_BASE + nid, P.RPDO.pack(P.Cw.SHUTDOWN, 0, 0, 0))
+                    self.network.send_message(P.RPDO1_BASE + nid, P.RPDO.pack(Command.SHUTDOWN, 0, 0, 0))
                 self.network.send_message(P.SYNC, b"")
             except Exception:
                 pass

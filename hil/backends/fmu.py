@@ -3,22 +3,22 @@
 Each tick: DA codes → volts → ``drive{i}.command_V``; enables → ``drive{i}.enable``; one FMU
 communication step of the loop period; the motor angles come back as quantised incremental
 encoder counts (the 32-bit counter starts at an arbitrary offset and wraps) and, once at power-on,
-as the absolute encoder reading (multi-turn + single-turn counts) that the RS232 link would give.
+as the absolute encoder reading (multi-turn + single-turn counts) that the RS232 link would give
+(both encoders emulated by :mod:`hil.emulation.encoders`).
 Deterministic: the same inputs give bit-identical outputs.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from controller.feedback import encode_absolute
 from controller.frames import AbsolutePosition, Actuators, Sensors
 from controller.robot import Robot
+from hil.emulation.encoders import AbsoluteEncoder, IncrementalEncoder
 from hil.io import BackendError
 
 N = 6
@@ -70,8 +70,9 @@ class FmuBackend:
             raise BackendError(f"backend q0_deg: expected 6 joint angles, got {list(q0 or [])}")
         if not robot.within_limits(self.q0):
             raise BackendError("backend q0_deg: start pose is outside the joint limits")
-        self._cpr_per_rad = robot.incremental_counts_per_rev / (2 * math.pi)
-        self._mod = 1 << robot.incremental_counter_bits
+        self.absolute_encoder = AbsoluteEncoder(robot.abs_single_turn_bits, robot.abs_multi_turn_bits)
+        self.incremental_encoder = IncrementalEncoder(robot.incremental_counts_per_rev,
+                                                      robot.incremental_counter_bits, self.options.counter_offset)
         self._u = np.zeros(len(INPUTS))
         self._volts_per_code = robot.da_full_scale_V / ((1 << (robot.da_bits - 1)) - 1)
         self._y: np.ndarray | None = None
@@ -112,8 +113,7 @@ class FmuBackend:
     def power_on(self) -> tuple[list[AbsolutePosition], np.ndarray]:
         """The absolute encoder read (what RS232 would deliver) and the counters latched with it."""
         y = self._outputs()
-        bits = self.robot.abs_single_turn_bits
-        absolute = [encode_absolute(float(y[i]), bits) for i in range(N)]
+        absolute = [AbsolutePosition(*self.absolute_encoder.words(float(y[i]))) for i in range(N)]
         counts = np.zeros(N, dtype=np.int64)
         self._counts(y, counts)
         return absolute, counts
@@ -124,9 +124,9 @@ class FmuBackend:
         return self._y
 
     def _counts(self, y: np.ndarray, out: np.ndarray) -> None:
-        off, mod, k = self.options.counter_offset, self._mod, self._cpr_per_rad
+        count = self.incremental_encoder.count
         for i in range(N):
-            out[i] = (off + math.floor(y[i] * k)) % mod
+            out[i] = count(y[i])
 
     def read(self, sensors: Sensors) -> None:
         y = self._outputs()

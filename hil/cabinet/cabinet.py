@@ -4,12 +4,15 @@ absolute-position responder on a pty — in its own process (``robot-hil cabinet
 
 CANopen through the ``canopen`` library where it fits: one :class:`canopen.LocalNode` per drive
 with the object dictionary of ``drive.eds`` (SDO server, NMT slave with boot-up and heartbeat,
-EMCY producer). The cyclic path is packed with :mod:`struct` (see :mod:`hil.cabinet.protocol`):
+EMCY producer). The cyclic path is packed with :mod:`struct` (see :mod:`hil.wire.canopen_frames`):
 on each SYNC the cabinet applies the latest RPDOs, steps the plant one bus cycle and sends the
 six TPDOs — so the plant advances exactly once per SYNC, whatever the wall clock does.
 
-The plant and its encoders are the ``fmu`` backend itself (:class:`hil.backends.fmu.FmuBackend`):
-the same DA codes in give the same counts out as the in-process bench, bit for bit.
+The plant is stepped by the ``fmu`` backend (:class:`hil.backends.fmu.FmuBackend`), whose
+encoders are the device emulations of :mod:`hil.emulation.encoders`: the same DA codes in give
+the same counts out as the in-process bench, bit for bit. Each drive's CiA 402 state machine
+(:mod:`hil.cabinet.drive`) makes its statusword; the configuration is the cabinet's own
+(:mod:`hil.cabinet.config`).
 """
 
 from __future__ import annotations
@@ -20,18 +23,17 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-
 from controller.frames import Actuators, Sensors
 from controller.robot import Robot
-from hil.backends.fmu import FmuBackend, FmuBackendOptions
-from hil.cabinet import protocol as P
+from hil.backends.fmu import FmuBackend
+from hil.cabinet.config import CabinetConfig, CabinetConfigError, read_bench_file
 from hil.cabinet.drive import DriveEmulator
-from hil.io import BackendError
 from hil.cabinet.serial_link import PtyResponder
+from hil.io import BackendError
+from hil.wire import canopen_frames as P
 
 log = logging.getLogger("robot_hil.cabinet")
 
@@ -40,32 +42,13 @@ class CabinetError(RuntimeError):
     """The cabinet cannot start (its CAN bus, serial port or plant)."""
 
 
-@dataclass(frozen=True)
-class CabinetConfig:
-    """``can``: kwargs for ``can.Bus`` (e.g. ``{"interface": "socketcan", "channel": "vcan0"}``);
-    ``bus_cycle_s``: plant time advanced per SYNC; ``serial_link``: a stable path to symlink
-    the pty to (None: print the pty path only)."""
-
-    can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
-    node_ids: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
-    bus_cycle_s: float = 1e-3
-    serial_link: str | None = None
-    baud: int = 115200
-    pace_serial: bool = True
-    heartbeat_ms: int = 100
-    quick_stop_cycles: int = 200
-
-
 class Cabinet:
     """Drive emulators + plant + RS232 responder; :meth:`start` / :meth:`stop`."""
 
-    def __init__(self, robot: Robot, plant: FmuBackendOptions | None = None,
-                 config: CabinetConfig = CabinetConfig()) -> None:
-        if len(config.node_ids) != 6:
-            raise ValueError("the cabinet hosts exactly six drives (node_ids)")
+    def __init__(self, robot: Robot, config: CabinetConfig = CabinetConfig()) -> None:
         self.robot = robot
         self.config = config
-        self.plant = FmuBackend(robot, config.bus_cycle_s, plant)
+        self.plant = FmuBackend(robot, config.bus_cycle_s, config.plant_options())
         self.drives = [DriveEmulator(n, config.quick_stop_cycles) for n in config.node_ids]
         self._index = {n: i for i, n in enumerate(config.node_ids)}
         self._cw = [0] * 6
@@ -118,8 +101,8 @@ class Cabinet:
         for node in self.nodes:
             # canopen's LocalNode is walked by hand: reset (boot-up message), then
             # PRE-OPERATIONAL (heartbeats start); the master's NMT start makes it OPERATIONAL
-            node.nmt.send_command(0x81)
-            node.nmt.send_command(0x80)
+            node.nmt.send_command(P.NMT_RESET_NODE)
+            node.nmt.send_command(P.NMT_ENTER_PRE_OPERATIONAL)
         log.info("cabinet up: nodes %s on %s, RS232 on %s", self.config.node_ids, dict(self.config.can),
                  self.serial.port)
         return self
@@ -177,13 +160,22 @@ class Cabinet:
             log.warning("fault injection on node %d: 0x2100:%d = %d", self.config.node_ids[i], subindex, value)
         return cb
 
-    def _absolute(self, axis: int):
+    @classmethod
+    def from_table(cls, robot: Robot, table: Mapping[str, Any], source: str = "<dict>") -> "Cabinet":
+        """A cabinet from its own configuration table (:meth:`CabinetConfig.from_table`);
+        :class:`CabinetError` for a bad table."""
+        try:
+            return cls(robot, CabinetConfig.from_table(table, source))
+        except CabinetConfigError as exc:
+            raise CabinetError(str(exc)) from None
+
+    def _absolute(self, axis: int) -> tuple[int, int] | None:
         i = self._index.get(axis)
         if i is None:
             return None
         with self._lock:
             absolute, _ = self.plant.power_on()
-        return absolute[i]
+        return absolute[i].multi_turn, absolute[i].single_turn
 
     # ------------------------------------------------------------------ the cyclic path
     def _make_rpdo_cb(self, i: int):
@@ -240,28 +232,30 @@ class Cabinet:
 # ---------------------------------------------------------------------------- the process
 def cabinet_from_bench(bench_path: str | None, overrides: Mapping[str, Any] | None = None,
                        config_json: str | None = None) -> Cabinet:
-    """Build a cabinet from a bench file whose backend is ``cabinet`` (its plant and CAN options),
-    or from the JSON a spawning backend writes (robot, period_s, backend options)."""
+    """Build a cabinet from a bench file whose backend is ``cabinet`` (its plant and CAN keys,
+    :func:`hil.cabinet.config.read_bench_file`), or from the JSON a spawning backend writes
+    (``robot``: robot file or None, ``cabinet``: the cabinet's own table). ``overrides``: keys of
+    the cabinet's own table (``can`` overrides single keys of the file's ``can`` table)."""
     import json
 
-    from hil.backends.cabinet import CabinetBackendOptions
-    from hil.bench import BenchConfig, _dataclass_from, bench_from_dict, load_bench
+    from controller.robot import default_robot
 
     if config_json:
         data = json.loads(Path(config_json).read_text())
-        robot = data["robot"] if Path(str(data["robot"])).is_file() else None
-        cfg = bench_from_dict({"period_s": data["period_s"], "backend": {"name": "cabinet", **data["backend"]},
-                               **({"robot": robot} if robot else {})}, config_json)
+        robot = data.get("robot")
+        robot = robot if robot and Path(str(robot)).is_file() else None
+        table, source = dict(data["cabinet"]), config_json
+    elif bench_path:
+        robot, table = read_bench_file(bench_path)
+        source = bench_path
     else:
-        cfg = load_bench(bench_path) if bench_path else BenchConfig(backend="cabinet")
-    opts = dict(cfg.backend_options)
+        robot, table, source = None, {}, "<defaults>"
     overrides = dict(overrides or {})
-    if "can" in overrides:  # flags override single keys of the bench file's can table
-        overrides["can"] = {**dict(opts.get("can") or {}), **overrides["can"]}
-    opts.update(overrides)
-    opts["cabinet"] = "external"  # this process is the cabinet the controller joins
-    bo = _dataclass_from(CabinetBackendOptions, opts, "backend", cfg.source)
-    return Cabinet(cfg.load_robot(), bo.plant_options(), bo.cabinet_config(cfg.period_s))
+    if "can" in overrides:  # flags override single keys of the file's can table
+        overrides["can"] = {**dict(table.get("can") or {}), **overrides["can"]}
+    table.update(overrides)
+    config = CabinetConfig.from_table(table, source, where="backend" if bench_path and not config_json else "cabinet")
+    return Cabinet(default_robot() if robot is None else Robot.load(robot), config)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -285,16 +279,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if can_cfg:
         overrides["can"] = can_cfg
     if args.serial_link:
-        overrides["serial_port"] = args.serial_link
+        overrides["serial_link"] = args.serial_link
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     from controller.robot import RobotFileError
-    from hil.bench import BenchError, BenchFileError
 
     try:
         cab = cabinet_from_bench(args.bench, overrides, args.config_json)
         cab.start(trace=args.trace)
-    except (CabinetError, BenchFileError, BenchError, RobotFileError, OSError) as exc:
+    except (CabinetError, CabinetConfigError, BackendError, RobotFileError, OSError) as exc:
         print(f"robot-hil cabinet: error: {exc}", file=sys.stderr, flush=True)
         return 2
     stop = threading.Event()

@@ -1,9 +1,8 @@
-"""The RS232 absolute-position link: the cabinet's responder on a pty, the controller's client.
+"""The cabinet's end of the RS232 absolute-position link: a responder on a pty.
 
-Frames are defined in :mod:`hil.cabinet.protocol`. The responder survives garbage (it
-resynchronises on the next STX and counts what it dropped) and can pace its bytes at the
-configured baud rate (a pty does not: 8N1 is 10 bits a byte). The client retries a request on
-a checksum error or timeout.
+Frames are defined in :mod:`hil.wire.rs232`. The responder survives garbage (it resynchronises
+on the next STX and counts what it dropped) and can pace its bytes at the configured baud rate
+(a pty does not: 8N1 is 10 bits a byte). The controller's end is :mod:`hil.backends.rs232_client`.
 """
 
 from __future__ import annotations
@@ -15,22 +14,20 @@ import threading
 import time
 import tty
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
-from controller.frames import AbsolutePosition
-from hil.cabinet import protocol as P
+from hil.wire import rs232 as P
 
 log = logging.getLogger("robot_hil.cabinet.serial")
 
 
-class SerialLinkError(RuntimeError):
-    pass
-
-
 class PtyResponder:
-    """Answers absolute-position requests on a pty; ``path`` is the slave device to open."""
+    """Answers absolute-position requests on a pty; ``path`` is the slave device to open.
 
-    def __init__(self, answer: Callable[[int], AbsolutePosition | None], *, link: str | Path | None = None,
+    ``answer(axis)``: the encoder's (multi_turn, single_turn) words, or None for an axis the
+    cabinet does not have (answered with status 1)."""
+
+    def __init__(self, answer: Callable[[int], tuple[int, int] | None], *, link: str | Path | None = None,
                  baud: int = 115200, pace: bool = True) -> None:
         self._answer = answer
         self.baud = baud
@@ -115,69 +112,8 @@ class PtyResponder:
             if pos is None:
                 resp = P.encode_response(axis, 0, 0, status=1)
             else:
-                resp = P.encode_response(axis, pos.multi_turn, pos.single_turn)
+                resp = P.encode_response(axis, *pos)
             if self.corrupt_next > 0:
                 self.corrupt_next -= 1
                 resp = resp[:4] + bytes((resp[4] ^ 0x5A,)) + resp[5:]
             self._write(resp)
-
-
-def read_absolute(port: str, axes: Sequence[int], *, baud: int = 115200, retries: int = 3,
-                  timeout_s: float = 0.5) -> tuple[list[AbsolutePosition], int]:
-    """Read each axis's absolute position over RS232; returns (positions, retries used).
-
-    Raises :class:`SerialLinkError` naming the axis when a valid answer does not come within
-    ``retries`` repeats.
-    """
-    import serial
-
-    try:
-        ser = serial.Serial(port, baudrate=baud, timeout=timeout_s)
-    except (serial.SerialException, OSError) as exc:
-        raise SerialLinkError(f"cannot open the RS232 port {port}: {exc}") from None
-    out: list[AbsolutePosition] = []
-    used = 0
-    try:
-        ser.reset_input_buffer()
-        for axis in axes:
-            last = "no answer"
-            for attempt in range(retries + 1):
-                if attempt:
-                    used += 1
-                    ser.reset_input_buffer()
-                ser.write(P.encode_request(axis))
-                frame = _read_frame(ser, timeout_s)
-                if frame is None:
-                    last = f"no answer within {timeout_s} s"
-                    continue
-                try:
-                    ax, mt, st, status = P.decode_response(frame)
-                except P.FrameError as exc:
-                    last = str(exc)
-                    continue
-                if ax != axis or status != 0:
-                    last = f"answer for axis {ax} with status {status}"
-                    continue
-                out.append(AbsolutePosition(multi_turn=mt, single_turn=st))
-                break
-            else:
-                raise SerialLinkError(f"RS232 absolute read of axis {axis} failed after "
-                                      f"{retries + 1} attempts: {last}")
-    finally:
-        ser.close()
-    return out, used
-
-
-def _read_frame(ser, timeout_s: float) -> bytes | None:
-    deadline = time.monotonic() + timeout_s
-    buf = bytearray()
-    while time.monotonic() < deadline:
-        b = ser.read(1)
-        if not b:
-            continue
-        if not buf and b[0] != P.STX:
-            continue
-        buf += b
-        if len(buf) == P.RESPONSE_LEN:
-            return bytes(buf)
-    return None
