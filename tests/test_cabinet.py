@@ -289,6 +289,31 @@ def test_cabinet_cli_flags_override_single_can_keys():
     assert cab.config.can["interface"] == "socketcand"
 
 
+def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
+    from hil.cabinet.cabinet import cabinet_from_bench
+    from hil.cabinet.config import CabinetConfigError
+
+    bench = tmp_path / "b.toml"
+    bench.write_text("period_s = 0.002\n[backend]\nname = 'cabinet'\ncabinet = 'process'\nbus_cycle_ticks = 3\n"
+                     "tpdo_timeout_cycles = 9\nserial_port = '/dev/ttyUSB7'\nnode_ids = [11, 12, 13, 14, 15, 16]\n"
+                     "counter_offset = 5\ncan = { interface = 'socketcan', channel = 'vcan9' }\n")
+    cab = cabinet_from_bench(str(bench), {"serial_link": str(tmp_path / "tty")})
+    c = cab.config
+    assert c.bus_cycle_s == pytest.approx(0.006) and c.node_ids == (11, 12, 13, 14, 15, 16)
+    assert c.counter_offset == 5 and c.plant_options().counter_offset == 5
+    assert c.serial_link == str(tmp_path / "tty")  # the --serial-link flag; the client's serial_port is not the cabinet's
+    assert dict(c.can) == {"interface": "socketcan", "channel": "vcan9"}
+    bench.write_text("[backend]\nname = 'cabinet'\nnode_id = [1, 2, 3, 4, 5, 6]\n")
+    with pytest.raises(CabinetConfigError, match=r"key 'backend.node_id': unknown key \(did you mean 'node_ids'\?\)"):
+        cabinet_from_bench(str(bench))
+    bench.write_text("[backend]\nname = 'cabinet'\nnode_ids = [1, 2, 3]\n")
+    with pytest.raises(CabinetConfigError, match="exactly six drives"):
+        cabinet_from_bench(str(bench))
+    bench.write_text("[backend]\nname = 'cabinet'\nbaud = 'fast'\n")
+    with pytest.raises(CabinetConfigError, match="key 'backend.baud': must be an integer"):
+        cabinet_from_bench(str(bench))
+
+
 def test_cabinet_without_its_bus_is_one_clear_error(capsys):
     from hil.cabinet.cabinet import main as cabinet_main
 
