@@ -1,0 +1,77 @@
+"""Export an MF4 recording to CSV or NPZ (read through asammdf, an independent reader).
+
+CSV: one file per channel group (``<stem>.csv``; ``<stem>.g<N>.csv`` when the recording has
+several decimation groups), header ``name [unit]`` with the master ``time [s]`` first, values
+with ``%.17g`` (every finite float64 round-trips bit-exactly). NPZ: one array per channel
+(float64 for float channels, the stored integer type otherwise) and ``<name>@time`` with its
+timestamps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["read_groups", "to_csv", "to_npz", "convert"]
+
+
+def read_groups(path: Path | str) -> list[tuple[list[str], list[str], np.ndarray, list[np.ndarray]]]:
+    """Per channel group: names, units, timestamps, sample arrays (master excluded)."""
+    from asammdf import MDF
+
+    out = []
+    with MDF(str(path)) as mdf:
+        for gi, grp in enumerate(mdf.groups):
+            names, units, cols = [], [], []
+            t = None
+            for ci, ch in enumerate(grp.channels):
+                if ch.channel_type == 2:   # master
+                    continue
+                s = mdf.get(ch.name, group=gi, index=ci, raw=True)
+                t = s.timestamps if t is None else t
+                names.append(ch.name)
+                units.append(s.unit)
+                cols.append(np.asarray(s.samples, dtype=np.dtype(s.samples.dtype.str)))
+            if t is not None:
+                out.append((names, units, np.asarray(t, dtype=np.float64), cols))
+    return out
+
+
+def to_csv(path: Path | str, out: Path | str | None = None) -> list[Path]:
+    """Write the CSV file(s); returns their paths."""
+    p = Path(path)
+    groups = read_groups(p)
+    stem = Path(out) if out else p.with_suffix("")
+    files = []
+    for gi, (names, units, t, cols) in enumerate(groups):
+        f = stem.with_name(f"{stem.name}.csv" if len(groups) == 1 else f"{stem.name}.g{gi}.csv")
+        header = ",".join(["time [s]"] + [f"{n} [{u}]" for n, u in zip(names, units)])
+        data = np.column_stack([t] + [c.astype(np.float64) for c in cols])
+        with open(f, "w", newline="\n") as fh:
+            fh.write(header + "\n")
+            np.savetxt(fh, data, fmt="%.17g", delimiter=",")
+        files.append(f)
+    return files
+
+
+def to_npz(path: Path | str, out: Path | str | None = None) -> list[Path]:
+    """Write ``<stem>.npz``; returns its path in a list."""
+    p = Path(path)
+    arrays: dict[str, np.ndarray] = {}
+    for names, _units, t, cols in read_groups(p):
+        for n, c in zip(names, cols):
+            arrays[n] = c
+            arrays[f"{n}@time"] = t
+    f = Path(out).with_suffix(".npz") if out else p.with_suffix(".npz")
+    np.savez(f, **arrays)
+    return [f]
+
+
+def convert(path: Path | str, to: str, out: Path | str | None = None) -> list[Path]:
+    """``robot-hil convert REC.mf4 --to csv|npz``."""
+    if to == "csv":
+        return to_csv(path, out)
+    if to == "npz":
+        return to_npz(path, out)
+    raise ValueError(f"convert: unknown format {to!r} (csv or npz)")

@@ -1,0 +1,162 @@
+"""Streaming recorder: the loop pushes rows into a ring, a writer thread drains it to MF4.
+
+Loop side (:meth:`StreamRecorder.record`, :meth:`StreamRecorder.mark`): one row copy into the
+preallocated :class:`~hil.recording.ring.RowRing` (the selected columns of the bench's row),
+never a lock held across I/O, never a block; a full ring drops the row and counts it.
+Writer side (a daemon thread): every ``chunk_s`` it drains the ring into preallocated buffers,
+writes each decimation group's rows into its channel group of the :class:`Mf4Stream` (one per
+decimation rate), flushes to the OS and hands the chunk to the triggered captures. Memory is
+the ring and the chunk buffers, whatever the run length. Drops are written into the file as an
+event (``"ring full: N rows dropped"``) and reported by :meth:`StreamRecorder.close`.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from hil.recording.captures import Capture, CaptureSpec
+from hil.recording.mf4 import EV_MARKER, ChannelGroup, Mf4Stream
+from hil.recording.ring import RowRing
+from hil.signals import Selection
+
+__all__ = ["StreamRecorder", "StreamReport"]
+
+
+@dataclass(frozen=True)
+class StreamReport:
+    """What a recording did. ``dropped``: rows lost to a full ring (first at
+    ``first_drop_tick``); ``inexact``: integer-channel values that were not integers."""
+
+    path: Path
+    rows: int
+    dropped: int
+    first_drop_tick: int | None
+    inexact: int
+    captures: tuple[Path, ...]
+
+
+class StreamRecorder:
+    """Record a selection of the bench's row to an MF4 file while the loop runs.
+
+    Args:
+        path: the MF4 file.
+        selection: what to record (:meth:`hil.signals.Registry.select`); :meth:`record` takes the
+            registry's full row and keeps ``selection.columns``.
+        period_s: tick period (s); the file's time is ``tick * period_s``.
+        ring_s: ring capacity in seconds of ticks (how long the writer may fall behind).
+        chunk_s: writer period (s): at most this much data (plus one chunk) is lost on SIGKILL.
+        metadata, comment: written into the file header.
+        captures: triggered captures fed from the same stream (files beside ``path``).
+    """
+
+    def __init__(self, path: Path | str, selection: Selection, *, period_s: float,
+                 ring_s: float = 2.0, chunk_s: float = 0.25,
+                 metadata: Mapping[str, object] | None = None, comment: str = "",
+                 captures: Sequence[CaptureSpec] = ()) -> None:
+        if not selection.signals:
+            raise ValueError("nothing selected to record")
+        self.path = Path(path)
+        self.selection = selection
+        self.period_s = float(period_s)
+        self.chunk_s = float(chunk_s)
+        cap = max(2, int(round(ring_s / period_s)))
+        self.ring = RowRing(len(selection.signals), cap, columns=selection.columns)
+        self._ticks = np.zeros(cap, dtype=np.int64)
+        self._rows = np.zeros((cap, len(selection.signals)), dtype=np.float64)
+        self._rates = selection.by_rate()
+        groups = [ChannelGroup("every tick" if d == 1 else f"every {d} ticks",
+                               tuple(selection.signals[i] for i in pos))
+                  for d, pos in self._rates.items()]
+        self._pos = [np.asarray(pos, dtype=np.intp) for pos in self._rates.values()]
+        self._file = Mf4Stream(self.path, groups, comment=comment, metadata=metadata)
+        self._marks: collections.deque[tuple[int, str]] = collections.deque()
+        self.captures = [Capture(spec, selection, self.period_s, self.path.parent,
+                                 f"{self.path.stem}.{spec.name}") for spec in captures]
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._reported_drops = 0
+        self.error: BaseException | None = None
+
+    # ------------------------------------------------------------------ loop thread
+    def record(self, tick: int, row: np.ndarray) -> bool:
+        """Copy the tick's selected values into the ring (False: ring full, row dropped)."""
+        return self.ring.push(tick, row)
+
+    def mark(self, tick: int, label: str) -> None:
+        """An event at ``tick`` (an EV marker in the file; captures can trigger on it)."""
+        self._marks.append((int(tick), str(label)))
+
+    # ------------------------------------------------------------------ writer thread
+    def start(self) -> "StreamRecorder":
+        self._thread = threading.Thread(target=self._run, name="mf4-writer", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.wait(self.chunk_s):
+                self.drain()
+            self.drain()
+        except BaseException as exc:  # reported by close(); the loop is never disturbed
+            self.error = exc
+
+    def drain(self) -> int:
+        """Write what the ring holds (called by the writer thread; by hand without one)."""
+        total = 0
+        while True:
+            n = self.ring.drain(self._ticks, self._rows)
+            marks = []
+            while self._marks:
+                marks.append(self._marks.popleft())
+            dropped = self.ring.dropped
+            if dropped != self._reported_drops:
+                tick = int(self._ticks[0]) if n else (self.ring.first_drop_tick or 0)
+                marks.append((tick, f"ring full: {dropped - self._reported_drops} rows dropped"))
+                self._reported_drops = dropped
+            for tick, label in marks:
+                self._file.event(tick * self.period_s, label, kind=EV_MARKER, base=tick,
+                                 factor=self.period_s)
+            if n == 0 and not marks:
+                return total
+            ticks, rows = self._ticks[:n], self._rows[:n]
+            for g, (d, pos) in enumerate(zip(self._rates, self._pos)):
+                if d == 1:
+                    t, v = ticks, rows[:, pos]
+                else:
+                    keep = ticks % d == 0
+                    t, v = ticks[keep], rows[keep][:, pos]
+                self._file.append(g, t * self.period_s, v, flush=False)
+            self._file.flush()
+            for c in self.captures:
+                c.feed(ticks, rows, marks)
+            total += n
+            if n < self._ticks.shape[0]:
+                return total
+
+    def close(self) -> StreamReport:
+        """Stop the writer, write the rest, finalise the file(s)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        else:
+            self.drain()
+        for c in self.captures:
+            c.close()
+        self._file.close()
+        if self.error is not None:
+            raise RuntimeError(f"MF4 writer of {self.path} failed: {self.error}") from self.error
+        return StreamReport(self.path, self.ring.pushed, self.ring.dropped,
+                            self.ring.first_drop_tick, self._file.inexact,
+                            tuple(p for c in self.captures for p in c.files))
+
+    def __enter__(self) -> "StreamRecorder":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

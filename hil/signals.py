@@ -1,0 +1,264 @@
+"""Signals by name: one registry of every signal the bench can see.
+
+Naming scheme (one for every signal; recordings, captures, scenarios and the CLI use it)::
+
+    <owner>[<index>].<quantity>[_<unit suffix>]
+
+``owner`` says where the value lives: ``joint1`` .. ``joint6`` (controller view of a joint),
+``drive1`` .. (a servo drive as seen by the backend), ``tool`` (the tool accelerometer),
+``ctl`` (controller state), ``plant`` (the plant model's own ports, e.g.
+``plant.joint1.link_rad``, ``plant.tcp.x_m``), ``loop`` (loop timing). The quantity carries its
+SI unit as a suffix (``_rad``, ``_rad_s`` for rad/s, ``_m_s2`` for m/s^2, ``_s``); integer and
+state signals have none (``joint1.da_code``, ``drive1.status``, ``ctl.source``).
+Examples: ``joint1.q_rad``, ``joint1.q_set_rad``, ``joint1.qd_set_rad_s``, ``joint1.enable``,
+``joint1.counts``, ``tool.accel_x_m_s2``, ``loop.lateness_s``.
+
+Each signal has a unit, a description, a storage data type (NumPy dtype string: ``f8`` for
+floats, ``u1``/``u2``/``i4``/``i8`` for integer and state values; recorders store the value
+with that type, so integer signals must hold integer values) and a group (the owner without its
+index: ``joint``, ``drive``, ``tool``, ``ctl``, ``plant``, ``loop``). Decimation is per group.
+
+Selection (:meth:`Registry.select`) takes exact names and :mod:`fnmatch` globs
+(``joint*.q_rad``, ``plant.*``); an unknown name is an error with a did-you-mean hint.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import re
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from controller.config_file import did_you_mean
+
+__all__ = ["Signal", "Registry", "Selection", "SignalError", "bench_registry", "LEGACY_NAMES",
+           "N_JOINTS"]
+
+N_JOINTS = 6
+_NAME = re.compile(r"^[a-z][a-z0-9_]*(\.[a-z0-9_]+)+$")
+_DTYPES = ("f8", "f4", "u1", "u2", "u4", "u8", "i1", "i2", "i4", "i8")
+
+
+class SignalError(ValueError):
+    """A bad signal name, pattern, dtype or decimation."""
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One named signal.
+
+    Attributes:
+        name: name in the scheme of the module doc (``joint1.q_rad``).
+        unit: SI unit text (``rad``, ``rad/s``, ``m/s^2``, ``s``; empty for counts/states).
+        description: one line.
+        dtype: storage type as a NumPy dtype string (``f8``, ``u1``, ``u2``, ``i4``, ``i8`` ...).
+        group: decimation group; default the owner without its index (``joint1.q_rad`` → ``joint``).
+    """
+
+    name: str
+    unit: str
+    description: str
+    dtype: str = "f8"
+    group: str = ""
+
+    def __post_init__(self) -> None:
+        if not _NAME.match(self.name):
+            raise SignalError(f"signal name {self.name!r} does not follow 'owner.quantity' "
+                              "(lower case, digits, '_' and '.')")
+        if self.dtype not in _DTYPES:
+            raise SignalError(f"signal {self.name}: dtype {self.dtype!r} is not one of {_DTYPES}")
+        if not self.group:
+            object.__setattr__(self, "group", re.sub(r"\d+$", "", self.name.split(".", 1)[0]))
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Signals chosen from a registry, with their column in the registry's row.
+
+    Attributes:
+        signals: the chosen signals, in registry order.
+        columns: their column indices in the registry's row (int64 array).
+        decimation: per signal, record every ``decimation``-th tick (>= 1).
+    """
+
+    signals: tuple[Signal, ...]
+    columns: np.ndarray
+    decimation: tuple[int, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.signals)
+
+    def by_rate(self) -> dict[int, list[int]]:
+        """Positions (into :attr:`signals`) grouped by decimation, rates in increasing order."""
+        out: dict[int, list[int]] = {}
+        for i, d in enumerate(self.decimation):
+            out.setdefault(d, []).append(i)
+        return dict(sorted(out.items()))
+
+
+@dataclass(frozen=True)
+class Registry:
+    """An ordered set of signals; the order is the column order of the row the bench fills."""
+
+    signals: tuple[Signal, ...]
+    _index: Mapping[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        index: dict[str, int] = {}
+        for i, s in enumerate(self.signals):
+            if s.name in index:
+                raise SignalError(f"signal {s.name!r} registered twice")
+            index[s.name] = i
+        object.__setattr__(self, "_index", index)
+
+    def __len__(self) -> int:
+        return len(self.signals)
+
+    def __iter__(self) -> Iterator[Signal]:
+        return iter(self.signals)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._index
+
+    def __getitem__(self, name: str) -> Signal:
+        return self.signals[self.index(name)]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.signals)
+
+    @property
+    def groups(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(s.group for s in self.signals))
+
+    def index(self, name: str) -> int:
+        """Column of ``name``; unknown name → :class:`SignalError` with a did-you-mean hint."""
+        try:
+            return self._index[name]
+        except KeyError:
+            raise SignalError(f"unknown signal {name!r}{did_you_mean(name, self._index)}") from None
+
+    def match(self, pattern: str) -> list[int]:
+        """Columns of the signals an exact name or a glob (``*``, ``?``, ``[...]``) names.
+        A glob that matches nothing and an unknown exact name are errors."""
+        if not any(c in pattern for c in "*?["):
+            return [self.index(pattern)]
+        hits = [i for i, s in enumerate(self.signals) if fnmatch.fnmatchcase(s.name, pattern)]
+        if not hits:
+            raise SignalError(f"pattern {pattern!r} matches no signal"
+                              f"{did_you_mean(pattern, self._index)}")
+        return hits
+
+    def select(self, patterns: Iterable[str] | str = ("*",), *,
+               decimation: Mapping[str, int] | None = None) -> Selection:
+        """The signals the patterns name (union, registry order).
+
+        Args:
+            patterns: exact names and globs; one string is one pattern.
+            decimation: per group, record every N-th tick (unknown group → error).
+        """
+        if isinstance(patterns, str):
+            patterns = (patterns,)
+        chosen: set[int] = set()
+        for p in patterns:
+            chosen.update(self.match(str(p)))
+        dec = dict(decimation or {})
+        known = self.groups
+        for g, n in dec.items():
+            if g not in known:
+                raise SignalError(f"decimation: unknown group {g!r}{did_you_mean(g, known)}")
+            if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+                raise SignalError(f"decimation of group {g!r} must be an integer >= 1, got {n!r}")
+        cols = sorted(chosen)
+        sigs = tuple(self.signals[i] for i in cols)
+        return Selection(sigs, np.asarray(cols, dtype=np.int64),
+                         tuple(int(dec.get(s.group, 1)) for s in sigs))
+
+    def describe(self) -> str:
+        """A table for ``robot-hil signals``: name, unit, dtype, group, description."""
+        w = max((len(s.name) for s in self.signals), default=4)
+        u = max((len(s.unit) for s in self.signals), default=4)
+        lines = [f"{'name':<{w}}  {'unit':<{u}}  dtype  group  description"]
+        lines += [f"{s.name:<{w}}  {s.unit:<{u}}  {s.dtype:<5}  {s.group:<5}  {s.description}"
+                  for s in self.signals]
+        return "\n".join(lines)
+
+
+def _joint_signals() -> list[Signal]:
+    per_joint = (
+        ("q_set_rad", "rad", "f8", "joint angle setpoint"),
+        ("qd_set_rad_s", "rad/s", "f8", "joint velocity setpoint"),
+        ("q_rad", "rad", "f8", "measured joint angle (controller's view)"),
+        ("da_code", "", "i4", "DA converter code commanded to the drive"),
+        ("enable", "", "u1", "drive enable commanded (0/1)"),
+    )
+    out = [Signal(f"joint{i}.{q}", u, f"joint {i}: {d}", t)
+           for q, u, t, d in per_joint for i in range(1, N_JOINTS + 1)]
+    return out
+
+
+def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
+                   extras: bool = False) -> Registry:
+    """The bench's registry, in the column order of the row ``hil.bench.Bench._tick`` fills today
+    (``t``, ``source``, 7 per-joint blocks, 3 accelerations, then the backend's monitor signals,
+    renamed by :data:`LEGACY_NAMES`).
+
+    Args:
+        monitor_signals: the backend's ``(old name, unit)`` pairs (``backend.monitor_signals``).
+        extras: also append the signals the bench does not fill yet, which the bench adds when it
+            wires the registry in: ``joint{i}.follow_err_rad`` (setpoint − measured),
+            ``loop.lateness_s`` and ``loop.work_s``.
+    """
+    sig = [Signal("loop.t_s", "s", "bench time of the tick (tick index x period)"),
+           Signal("ctl.source", "", "motion source (index into controller.modes.Source)", "u1")]
+    per_joint = _joint_signals()
+    sig += per_joint
+    sig += [Signal(f"drive{i}.status", "", f"drive {i}: status word", "u2")
+            for i in range(1, N_JOINTS + 1)]
+    sig += [Signal(f"joint{i}.counts", "", f"joint {i}: incremental encoder counter (32-bit, wraps)",
+                   "i8") for i in range(1, N_JOINTS + 1)]
+    sig += [Signal(f"tool.accel_{a}_m_s2", "m/s^2", f"tool accelerometer, {a} axis")
+            for a in "xyz"]
+    for old, unit in monitor_signals:
+        new = LEGACY_NAMES.get(old)
+        if new is None:
+            raise SignalError(f"monitor signal {old!r} has no name in the scheme (add it to "
+                              "hil.signals.LEGACY_NAMES)")
+        sig.append(Signal(new, unit, _MONITOR_DESCRIPTIONS.get(new, f"plant port {old}")))
+    if extras:
+        sig += [Signal(f"joint{i}.follow_err_rad", "rad", f"joint {i}: following error "
+                       "(setpoint - measured)") for i in range(1, N_JOINTS + 1)]
+        sig += [Signal("loop.lateness_s", "s", "how late the tick started after its slot"),
+                Signal("loop.work_s", "s", "time the tick's work took")]
+    return Registry(tuple(sig))
+
+
+def _legacy() -> dict[str, str]:
+    m = {"t": "loop.t_s", "source": "ctl.source"}
+    for old, new in (("q_set", "q_set_rad"), ("qd_set", "qd_set_rad_s"), ("q", "q_rad"),
+                     ("da_code", "da_code"), ("enable", "enable"), ("counts", "counts")):
+        for i in range(1, N_JOINTS + 1):
+            m[f"{old}{i}"] = f"joint{i}.{new}"
+    for i in range(1, N_JOINTS + 1):
+        m[f"status{i}"] = f"drive{i}.status"
+        m[f"plant.joint{i}_rad"] = f"plant.joint{i}.link_rad"
+        m[f"joint{i}.angle_rad"] = f"plant.joint{i}.link_rad"  # the FMU's own port name
+    for a in "xyz":
+        m[f"accel_{a}"] = f"tool.accel_{a}_m_s2"
+        m[f"plant.tcp_{a}_m"] = f"plant.tcp.{a}_m"
+        m[f"tcp.{a}_m"] = f"plant.tcp.{a}_m"
+    return m
+
+
+#: Old column names (bench CSV ``q1``, backend ``plant.joint1_rad``, FMU ``joint1.angle_rad``)
+#: → the name in the scheme.
+LEGACY_NAMES: Mapping[str, str] = _legacy()
+
+_MONITOR_DESCRIPTIONS = {
+    **{f"plant.joint{i}.link_rad": f"plant: joint {i} link angle (behind the gear elasticity)"
+       for i in range(1, N_JOINTS + 1)},
+    **{f"plant.tcp.{a}_m": f"plant: tool centre point, {a} (base frame)" for a in "xyz"},
+}
