@@ -81,11 +81,13 @@ class Selection:
         signals: the chosen signals, in registry order.
         columns: their column indices in the registry's row (int64 array).
         decimation: per signal, record every ``decimation``-th tick (>= 1).
+        row_width: length of the registry's row the columns index.
     """
 
     signals: tuple[Signal, ...]
     columns: np.ndarray
     decimation: tuple[int, ...]
+    row_width: int = 0
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -175,7 +177,7 @@ class Registry:
         cols = sorted(chosen)
         sigs = tuple(self.signals[i] for i in cols)
         return Selection(sigs, np.asarray(cols, dtype=np.int64),
-                         tuple(int(dec.get(s.group, 1)) for s in sigs))
+                         tuple(int(dec.get(s.group, 1)) for s in sigs), len(self.signals))
 
     def describe(self) -> str:
         """A table for ``robot-hil signals``: name, unit, dtype, group, description."""

@@ -1,7 +1,8 @@
 """Streaming recorder: the loop pushes rows into a ring, a writer thread drains it to MF4.
 
 Loop side (:meth:`StreamRecorder.record`, :meth:`StreamRecorder.mark`): one row copy into the
-preallocated :class:`~hil.recording.ring.RowRing` (the selected columns of the bench's row),
+preallocated :class:`~hil.recording.ring.RowRing` (the bench's row; the writer keeps the
+selected columns),
 never a lock held across I/O, never a block; a full ring drops the row and counts it.
 Writer side (a daemon thread): every ``chunk_s`` it drains the ring into preallocated buffers,
 writes each decimation group's rows into its channel group of the :class:`Mf4Stream` (one per
@@ -66,9 +67,14 @@ class StreamRecorder:
         self.period_s = float(period_s)
         self.chunk_s = float(chunk_s)
         cap = max(2, int(round(ring_s / period_s)))
-        self.ring = RowRing(len(selection.signals), cap, columns=selection.columns)
+        # the ring holds the registry's whole row (one contiguous copy per tick is cheaper
+        # than gathering the selected columns in the loop); the writer picks the columns
+        width = max(selection.row_width, int(selection.columns.max()) + 1)
+        self.ring = RowRing(width, cap)
+        self.record = self.ring.push      # the loop's call: no extra Python frame
+        self._cols = selection.columns
         self._ticks = np.zeros(cap, dtype=np.int64)
-        self._rows = np.zeros((cap, len(selection.signals)), dtype=np.float64)
+        self._rows = np.zeros((cap, width), dtype=np.float64)
         self._rates = selection.by_rate()
         groups = [ChannelGroup("every tick" if d == 1 else f"every {d} ticks",
                                tuple(selection.signals[i] for i in pos))
@@ -84,8 +90,9 @@ class StreamRecorder:
         self.error: BaseException | None = None
 
     # ------------------------------------------------------------------ loop thread
-    def record(self, tick: int, row: np.ndarray) -> bool:
-        """Copy the tick's selected values into the ring (False: ring full, row dropped)."""
+    def record(self, tick: int, row: np.ndarray) -> bool:  # replaced by ring.push in __init__
+        """Copy the tick's row into the ring (False: ring full, row dropped). ``row`` is the
+        registry's whole row (``selection.row_width`` values)."""
         return self.ring.push(tick, row)
 
     def mark(self, tick: int, label: str) -> None:
@@ -124,7 +131,7 @@ class StreamRecorder:
                                  factor=self.period_s)
             if n == 0 and not marks:
                 return total
-            ticks, rows = self._ticks[:n], self._rows[:n]
+            ticks, rows = self._ticks[:n], self._rows[:n][:, self._cols]
             for g, (d, pos) in enumerate(zip(self._rates, self._pos)):
                 if d == 1:
                     t, v = ticks, rows[:, pos]
