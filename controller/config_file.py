@@ -1,4 +1,5 @@
-"""Reading the user's TOML files (robot, bench, scenario) with errors that name file and key."""
+"""Reading the user's TOML files (robot, bench, scenario, grid, port map) with errors that name
+file and key. A leaf module (standard library only): ``plant_fmu`` and ``hil`` import it too."""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ from typing import Any, Iterable
 
 
 def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, Any]:
-    """Parse a TOML file; ``error(message)`` names the file (and the line of a syntax error)."""
+    """Parse the TOML file ``path`` (a ``what``: "robot file", "grid file", ...); a missing,
+    unreadable, non-UTF-8 or malformed file raises ``error(message)`` naming the file (and the
+    line of a syntax error). The one TOML reader of the project's files."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -27,10 +30,14 @@ def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, 
         raise error(f"{path}: not valid TOML: {exc}") from None
 
 
-def did_you_mean(key: str, known: Iterable[str]) -> str:
-    """`` (did you mean 'x'?)`` for the closest known key, or an empty string."""
-    close = difflib.get_close_matches(key, sorted(known), n=1)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+def did_you_mean(key: str, known: Iterable[str], n: int = 1) -> str:
+    """`` (did you mean 'x'?)`` for the closest known name (up to ``n`` of them, closest first:
+    `` (did you mean 'x', 'y' or 'z'?)``), or an empty string when none is close."""
+    close = [f"'{c}'" for c in difflib.get_close_matches(key, sorted(known), n=n)]
+    if not close:
+        return ""
+    names = close[0] if len(close) == 1 else ", ".join(close[:-1]) + " or " + close[-1]
+    return f" (did you mean {names}?)"
 
 
 def type_problem(value: Any, hint: Any) -> str | None:

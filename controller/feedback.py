@@ -14,9 +14,10 @@ import numpy as np
 
 from controller.frames import AbsolutePosition
 from controller.robot import Robot
+from controller.errors import UserError
 
 
-class FeedbackError(ValueError):
+class FeedbackError(UserError):
     """Bad absolute-position data at power-on."""
 
 
@@ -40,6 +41,9 @@ class Feedback:
         self._delta = [0] * n
         self.ready = False
         self.q = np.zeros(n)  # updated in place by step()
+        src = getattr(robot, "source", "robot")  # named in a power-on range error
+        self._bits = (f"{src}: drives.abs_single_turn_bits = {robot.abs_single_turn_bits}, "
+                      f"abs_multi_turn_bits = {robot.abs_multi_turn_bits}")
 
     def power_on(self, absolute: Sequence[AbsolutePosition], counts: Sequence[int]) -> np.ndarray:
         """Latch the absolute reading (one per axis) and the incremental counters read with it."""
@@ -48,10 +52,10 @@ class Feedback:
         for i, a in enumerate(absolute):
             if not 0 <= a.single_turn < self.single_turn_range:
                 raise FeedbackError(f"axis {i + 1}: single-turn value {a.single_turn} outside "
-                                    f"0..{self.single_turn_range - 1}")
+                                    f"0..{self.single_turn_range - 1} ({self._bits})")
             if not -self.multi_turn_half <= a.multi_turn < self.multi_turn_half:
                 raise FeedbackError(f"axis {i + 1}: multi-turn value {a.multi_turn} outside the "
-                                    f"{2 * self.multi_turn_half}-turn range")
+                                    f"{2 * self.multi_turn_half}-turn range ({self._bits})")
             self._abs_motor_rad[i] = (a.multi_turn + a.single_turn / self.single_turn_range) * 2 * math.pi
             self._last[i] = int(counts[i]) % self._mod
             self._delta[i] = 0

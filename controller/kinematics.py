@@ -36,6 +36,7 @@ from typing import Sequence
 import numpy as np
 
 from controller.robot import Robot
+from controller.errors import UserError
 
 TWO_PI = 2.0 * math.pi
 #: |sin(theta5)| below which the wrist is reported singular (rad-ish; ~0.06 deg)
@@ -50,7 +51,7 @@ _WRIST_DEGENERATE = 1e-10
 _ELBOW_DEGENERATE = 1e-10
 
 
-class KinematicsError(ValueError):
+class KinematicsError(UserError):
     """The robot's geometry does not suit the closed-form IK."""
 
 

@@ -22,11 +22,12 @@ from controller.kinematics import IkStatus, fk, ik, pose_error
 from controller.profiles import ProfileError, SCurve, SCurveStop, TCurve, s_stop
 from controller.robot import Robot
 from controller.shaping import Shaper, shape_samples
+from controller.errors import UserError
 
 ProfileKind = Literal["T", "S"]
 
 
-class MotionError(ValueError):
+class MotionError(UserError):
     """A motion that cannot be executed safely; the message names the first bad point."""
 
 

@@ -105,6 +105,7 @@ from operator import attrgetter, itemgetter
 
 import numpy as np
 from numpy.typing import ArrayLike
+from controller.errors import UserError
 
 __all__ = [
     "ProfileError",
@@ -139,7 +140,7 @@ _NAN4 = (math.nan, math.nan, math.nan, math.nan)
 _first = itemgetter(0)
 
 
-class ProfileError(ValueError):
+class ProfileError(UserError):
     """Invalid parameters or an infeasible (non-monotone) motion request."""
 
 

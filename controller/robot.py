@@ -16,11 +16,12 @@ from typing import Any
 import numpy as np
 
 from controller.config_file import did_you_mean, read_toml
+from controller.errors import UserError
 
 N_JOINTS = 6
 
 
-class RobotFileError(ValueError):
+class RobotFileError(UserError):
     """A robot file (or dict) is malformed; the message names the file and the key."""
 
 

@@ -90,6 +90,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from controller.errors import UserError
 
 __all__ = [
     "KINDS",
@@ -110,7 +111,7 @@ _SNAP_TICKS = 1e-9  # fractional delays this close to a whole tick are snapped o
 _TWO_PI = 2.0 * math.pi
 
 
-class ShaperError(ValueError):
+class ShaperError(UserError):
     """Invalid shaper parameter or input; the message names the parameter."""
 
 

@@ -31,9 +31,10 @@ from controller.motion import (CartesianJog, CartesianLimits, MotionError, Profi
 from controller.position_loop import PositionLoop, PositionLoopConfig
 from controller.robot import Robot
 from controller.servo_enable import AxisState, ServoEnable, ServoEnableConfig
+from controller.errors import RunError
 
 
-class ControllerError(RuntimeError):
+class ControllerError(RunError):
     """A command the controller cannot accept in its present state."""
 
 

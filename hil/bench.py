@@ -9,10 +9,8 @@ record``. The recording is written at the end *and* on any fault, exception or C
 from __future__ import annotations
 
 import math
-import sys
-import time
 import typing
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -29,14 +27,19 @@ from controller.task import Controller, ControllerConfig, ControllerError
 from hil.backends import UnknownBackend, backend_class
 from hil.io import BackendError
 from hil.loop import FixedStepLoop, LoopConfig, LoopReport
+from hil.progress import Progress
 from hil.recorder import Recorder
+from controller.errors import RunError, UserError
 
 
-class BenchError(RuntimeError):
-    """The bench could not run (bad configuration, backend failure); message says why."""
+class BenchError(RunError):
+    """The bench could not run (bad configuration, backend failure); message says why.
+    Exit code 2: nothing ran."""
+
+    exit_code = 2
 
 
-class BenchFileError(ValueError):
+class BenchFileError(UserError):
     """A malformed bench file; the message names the file and the key."""
 
 
@@ -60,6 +63,44 @@ class BenchConfig:
 
 
 _BENCH_KEYS = {"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s"}
+
+
+def override(cfg: BenchConfig, *, robot: str | None = None, backend: str | None = None,
+             backend_options: Mapping[str, Any] | None = None, realtime: bool | None = None,
+             record_capacity_s: float | None = None, trace: str | None = None) -> BenchConfig:
+    """``cfg`` with the given values in place of its own (None: keep it); the one way to
+    override a bench configuration (command line, pytest plugin, scenarios, demo).
+
+    A ``backend`` other than ``cfg``'s drops ``cfg``'s backend options (they belong to the old
+    backend); ``backend_options`` then replaces the options as a whole. ``trace``: CAN trace
+    file (.blf / .asc) added to the options; only a backend whose options take a ``trace``
+    (a CAN backend) records one, others are refused with :class:`BenchFileError`.
+    """
+    if robot is not None:
+        cfg = replace(cfg, robot=robot)
+    if backend is not None and backend != cfg.backend:
+        cfg = replace(cfg, backend=backend, backend_options={})
+    if backend_options is not None:
+        cfg = replace(cfg, backend_options=dict(backend_options))
+    if realtime is not None:
+        cfg = replace(cfg, realtime=realtime)
+    if record_capacity_s is not None:
+        cfg = replace(cfg, record_capacity_s=record_capacity_s)
+    if trace is not None:
+        if not _takes_trace(cfg.backend):
+            raise BenchFileError(f"a CAN trace records CAN traffic: it needs a CAN backend (cabinet, drives), "
+                                 f"not '{cfg.backend}'")
+        cfg = replace(cfg, backend_options={**cfg.backend_options, "trace": trace})
+    return cfg
+
+
+def _takes_trace(backend: str) -> bool:
+    try:
+        opts = getattr(backend_class(backend), "options_class", None)
+    except UnknownBackend:
+        return False
+    return opts is not None and "trace" in {f.name for f in fields(opts)}
+
 
 
 def _dataclass_from(cls: type, table: Mapping[str, Any], where: str, source: str) -> Any:
@@ -401,7 +442,7 @@ class Bench:
         self._prepare(pending)
         state: dict[str, Any] = {"step": None, "deadline": 0, "first": 0, "error": None,
                                  "backend_dead": False}
-        bar = _Progress(expected_s) if self.progress and expected_s else None
+        bar = Progress(expected_s) if self.progress and expected_s else None
         tick_at_start = self.tick
         fault_tick_at_start = self.controller.fault_tick  # a run stops at a *new* fault
         errors_at_start = len(self.controller.modes.errors)  # ... or a *new* refused command
@@ -451,7 +492,7 @@ class Bench:
         finally:
             if bar:
                 bar.close(done=state["error"] is None and not pending and state["step"] is None,
-                          sim_s=self.tick * self.period_s)
+                          value=self.tick * self.period_s)
         self.reports.append(report)
         self._run_ticks.append((tick_at_start, self.tick - tick_at_start))
         if state["error"] is None:
@@ -526,37 +567,3 @@ class Bench:
     def loop_summary(self) -> dict[str, Any]:
         """The loop report of the (last) run as a dict."""
         return self.reports[-1].to_dict() if self.reports else {}
-
-
-class _Progress:
-    """A one-line progress bar on stderr (simulated seconds)."""
-
-    def __init__(self, total_s: float) -> None:
-        self.total = max(total_s, 1e-9)
-        self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-        self._last = -1
-        self._milestone = 0  # last 20 % step written when stderr is not a terminal
-
-    def update(self, sim_s: float) -> None:
-        frac = min(sim_s / self.total, 1.0)
-        pct = int(frac * 100)
-        if pct == self._last:
-            return
-        self._last = pct
-        if self.tty:
-            n = int(frac * 30)
-            sys.stderr.write(f"\r  [{'#' * n}{'.' * (30 - n)}] {pct:3d}%  {sim_s:6.2f} s simulated, "
-                             f"{time.perf_counter() - self.t0:5.1f} s wall")
-            sys.stderr.flush()
-        elif pct // 20 > self._milestone:  # a line when a new 20 % step is reached, even between updates
-            self._milestone = pct // 20
-            sys.stderr.write(f"  {self._milestone * 20}% ({sim_s:.2f} s simulated)\n")
-
-    def close(self, done: bool = False, sim_s: float | None = None) -> None:
-        """End the bar; ``done``: the run finished, so it ends at 100 % (the total was an estimate)."""
-        if done and sim_s is not None:
-            self.total = min(self.total, max(sim_s, 1e-9))
-            self.update(sim_s)
-        if self.tty:
-            sys.stderr.write("\n")

@@ -1,7 +1,9 @@
 """The ``robot-hil`` command line.
 
-User mistakes (bad files, bad numbers, unreachable targets) end with a one-line message and a
-non-zero exit, never a traceback.
+Every error robot-hil raises on purpose (:class:`controller.errors.RobotHilError`) ends a
+command with one line ``robot-hil: error: <message>`` and its ``exit_code``: 2 for a user
+mistake (:class:`~controller.errors.UserError`: bad file, flag, number, unreachable target)
+and for a bench that could not start, 1 for a failure at run time; never a traceback.
 """
 
 from __future__ import annotations
@@ -15,9 +17,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from controller.errors import RobotHilError, UserError
 
-class UserError(Exception):
-    """A mistake in the user's input: printed as one line, exit code 2."""
+__all__ = ["UserError", "build_parser", "main"]
 
 
 def _version() -> str:
@@ -99,24 +101,13 @@ def cmd_kin_ik(args: argparse.Namespace) -> int:
 
 
 def _bench_config(args: argparse.Namespace):
-    from dataclasses import replace
-
-    from hil.bench import BenchConfig, load_bench
+    from hil.bench import BenchConfig, load_bench, override
 
     cfg = load_bench(args.bench) if args.bench else BenchConfig()
-    if getattr(args, "robot", None):
-        cfg = replace(cfg, robot=args.robot)
-    if getattr(args, "backend", None):
-        cfg = replace(cfg, backend=args.backend, backend_options={} if args.backend != cfg.backend
-                      else cfg.backend_options)
-    if getattr(args, "realtime", False):
-        cfg = replace(cfg, realtime=True)
-    if getattr(args, "trace", None):
-        if cfg.backend not in ("cabinet", "drives"):
-            raise UserError(f"--trace records CAN traffic: it needs a CAN backend (cabinet, drives), "
-                            f"not '{cfg.backend}'")
-        cfg = replace(cfg, backend_options={**cfg.backend_options, "trace": args.trace})
-    return cfg
+    return override(cfg, robot=getattr(args, "robot", None) or None,
+                    backend=getattr(args, "backend", None) or None,
+                    realtime=True if getattr(args, "realtime", False) else None,
+                    trace=getattr(args, "trace", None) or None)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -138,38 +129,22 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from controller.robot import RobotFileError
-    from hil.bench import BenchError, BenchFileError
-    from hil.io import BackendError
-    from hil.scenario import (ScenarioError, ScenarioResult, ScenarioRunner, StepResult, load_scenario,
-                              write_junit, write_summary)
+    from hil.scenario import (ScenarioResult, ScenarioRunner, StepResult, load_scenario, write_junit,
+                              write_summary)
 
-    scenarios = []
-    for path in args.scenario:  # every file is checked before the first one runs
-        try:
-            scenarios.append(load_scenario(path))
-        except ScenarioError as exc:
-            raise UserError(str(exc)) from None
+    scenarios = [load_scenario(path) for path in args.scenario]  # all checked before the first runs
     results, broken = [], False
     for sc in scenarios:
         out = Path(args.out) / sc.name
         cfg = None
         if args.bench or args.backend or args.trace:
-            from dataclasses import replace
+            from hil.bench import load_bench, override
 
-            from hil.bench import load_bench
-
-            cfg = load_bench(args.bench) if args.bench else sc.bench
-            if args.backend and args.backend != cfg.backend:
-                cfg = replace(cfg, backend=args.backend, backend_options={})
-            if args.trace:
-                if cfg.backend not in ("cabinet", "drives"):
-                    raise UserError(f"--trace records CAN traffic: it needs a CAN backend (cabinet or "
-                                    f"drives), not '{cfg.backend}'")
-                cfg = replace(cfg, backend_options={**cfg.backend_options, "trace": args.trace})
+            cfg = override(load_bench(args.bench) if args.bench else sc.bench, backend=args.backend or None,
+                           trace=args.trace or None)
         try:
             res = ScenarioRunner(sc, out_dir=out, bench_config=cfg).run()
-        except (ScenarioError, BenchError, BenchFileError, BackendError, RobotFileError) as exc:
+        except RobotHilError as exc:
             # it could not start: an error entry (JUnit too), and the other scenarios still run
             print(f"robot-hil: error: scenario '{sc.name}': {exc}", file=sys.stderr)
             broken = True
@@ -289,19 +264,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 0
-    from controller.kinematics import KinematicsError
-    from controller.motion import MotionError
-    from controller.robot import RobotFileError
-    from hil.bench import BenchError, BenchFileError
-    from hil.faults import FaultError
-    from hil.io import BackendError
-
     try:
         return func(args)
-    except (UserError, RobotFileError, BenchFileError, BenchError, BackendError, MotionError,
-            KinematicsError, FaultError) as exc:
+    except RobotHilError as exc:  # before OSError: a hub error is both
         print(f"robot-hil: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     except OSError as exc:  # an output path that cannot be written (not a directory, no permission)
         where = f" {exc.filename}" if exc.filename else ""
         print(f"robot-hil: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)

@@ -16,7 +16,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -25,13 +25,14 @@ import numpy as np
 from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
 from controller.profiles import SCurve, TCurve
-from hil.bench import Bench, BenchConfig, Enable, Home, Mark, MoveJoint, MoveLinear, Wait
+from hil.bench import Bench, BenchConfig, Enable, Home, Mark, MoveJoint, MoveLinear, Wait, override
 from hil.plain_data import plain
 from tools.report import REPORT_KEYS, format_table, reduction_pct, write_report
 from tools.vibration import gravity_in_tool, vibration_metrics
+from controller.errors import RunError
 
 
-class DemoError(RuntimeError):
+class DemoError(RunError):
     """The experiment could not run to the end (fault, refused move); recording was written."""
 
 
@@ -202,7 +203,7 @@ def private_bus(cfg: BenchConfig, tag: str | None = None) -> BenchConfig | None:
     if isolate is None:
         return cfg
     options = isolate(cfg.backend_options, tag or f"run{os.getpid()}-{next(_RUNS)}")
-    return None if options is None else replace(cfg, backend_options=options)
+    return None if options is None else override(cfg, backend_options=options)
 
 
 def run_line_move(bench_config: BenchConfig, move: LineMove) -> dict[str, Any]:
@@ -226,7 +227,7 @@ def run_line_move(bench_config: BenchConfig, move: LineMove) -> dict[str, Any]:
         raise DemoError(f"analysis window {window_s:.3f} s is shorter than the move ({duration:.3f} s)")
     n_win = int(round(window_s / dt))
     expected = move.pre_settle_s + window_s + 8.0  # enable, home, joint move and margin
-    cfg = replace(bench_config, record_capacity_s=min(bench_config.record_capacity_s, expected + 20.0))
+    cfg = override(bench_config, record_capacity_s=min(bench_config.record_capacity_s, expected + 20.0))
     cfg = private_bus(cfg) or cfg  # a real bus stays shared: the caller runs those serially
     start_pose, goal_pose = move.pose(move.start_xyz_m), move.pose(move.goal_xyz_m)
     wall0 = time.perf_counter()

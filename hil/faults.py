@@ -34,9 +34,10 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from controller.frames import DriveStatus, Sensors
+from controller.errors import UserError
 
 
-class FaultError(ValueError):
+class FaultError(UserError):
     """A fault that cannot be injected (unknown name, bad parameter, backend lacks it)."""
 
 

@@ -18,12 +18,18 @@ from typing import Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from controller.frames import AbsolutePosition, Actuators, DriveStatus, Sensors
+from controller.errors import RunError
 
 __all__ = ["AbsolutePosition", "Actuators", "Backend", "BackendError", "DriveStatus", "Sensors"]
 
 
-class BackendError(RuntimeError):
-    """A backend could not start, power on or reach its plant; the message says why."""
+class BackendError(RunError):
+    """A backend could not start, power on or reach its plant; the message says why.
+
+    Exit code 2: it reaches the command line only when the bench could not start (a failure
+    during a run ends that run's step instead)."""
+
+    exit_code = 2
 
 
 @runtime_checkable

@@ -63,6 +63,9 @@ from typing import Any, Callable
 
 import numpy as np
 
+from hil.plain_data import plain
+from hil.stats import format_summary, summary
+
 __all__ = ["LoopConfig", "LoopReport", "FixedStepLoop", "clock_ns"]
 
 #: The clock of the real-time deadlines (ns). Tests and ticks may read it to compare with
@@ -74,7 +77,7 @@ _PR_SET_TIMERSLACK = 29
 _PR_GET_TIMERSLACK = 30
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
-_STAT_KEYS = ("p50", "p99", "p99_9", "max")
+_STAT_KEYS = ("p50", "p99", "p99_9", "max")  # the report's keys of hil.stats.summary
 
 
 @dataclass(frozen=True)
@@ -158,10 +161,10 @@ class LoopReport:
             "ticks": int(self.ticks),
             "overruns": int(self.overruns),
             "skipped": int(self.skipped),
-            "lateness_us": {k: _plain(v) for k, v in self.lateness_us.items()},
-            "work_us": {k: _plain(v) for k, v in self.work_us.items()},
+            "lateness_us": plain(self.lateness_us),
+            "work_us": plain(self.work_us),
             "wall_s": float(self.wall_s),
-            "realtime_factor": _plain(self.realtime_factor),
+            "realtime_factor": plain(self.realtime_factor),
             "notes": list(self.notes),
             "stopped_by": self.stopped_by,
             "sim_time_s": float(self.sim_time_s),
@@ -171,9 +174,7 @@ class LoopReport:
     def format(self) -> str:
         """Short human-readable multi-line summary."""
         def stats(d: dict[str, float | None]) -> str:
-            if d.get("p50") is None:
-                return "n/a"
-            return "  ".join(f"{k.replace('_', '.')} {d[k]:9.1f}" for k in _STAT_KEYS)
+            return format_summary(d, _STAT_KEYS, "9.1f")
 
         rtf = "n/a" if self.realtime_factor is None else f"{self.realtime_factor:.3f}"
         lines = [
@@ -188,19 +189,14 @@ class LoopReport:
         return "\n".join(lines)
 
 
-def _plain(v: Any) -> Any:
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
 def _stats_us(samples_ns: np.ndarray, max_ns: int | None) -> dict[str, float | None]:
-    if samples_ns.size == 0:
-        return {k: None for k in _STAT_KEYS}
-    p = np.percentile(samples_ns, [50.0, 99.0, 99.9]) / 1e3
-    mx = float(samples_ns.max()) if max_ns is None else float(max_ns)
-    return {"p50": float(p[0]), "p99": float(p[1]), "p99_9": float(p[2]), "max": mx / 1e3}
+    """The report's part of :func:`hil.stats.summary` in µs; ``max_ns``: the exact maximum
+    (the ring may have dropped it)."""
+    s = summary(samples_ns / 1e3)
+    out = {k: s[k] for k in _STAT_KEYS}
+    if s["n"] and max_ns is not None:
+        out["max"] = float(max_ns) / 1e3
+    return out
 
 
 class _Libc:

@@ -20,23 +20,20 @@ collection of ``*.scenario.toml`` files as test items.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from controller.errors import RobotHilError
 
 
-class HilExpectationError(AssertionError):
+class HilExpectationError(RobotHilError, AssertionError):
     """An expectation of a bench step failed (signal, bound and tick in the message)."""
 
 
 class HilBench:
     """The fixture's object: step methods that run on the bench and check expectations."""
-
-    ACTIONS = ("enable", "disable", "home", "move_joint", "move_linear", "jog", "wait", "stop",
-               "inject", "reset_fault")
 
     def __init__(self, bench: Any, runner: Any) -> None:
         self.bench = bench
@@ -53,7 +50,9 @@ class HilBench:
         return res
 
     def __getattr__(self, name: str):
-        if name in HilBench.ACTIONS:
+        from hil.scenario import ACTIONS  # the one list of step actions (compare: its own method)
+
+        if name in ACTIONS and name != "compare":
             return lambda expect=None, **keys: self.step(name, expect, **keys)
         raise AttributeError(name)
 
@@ -94,15 +93,14 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.fixture
 def hil_bench(request: pytest.FixtureRequest, tmp_path: Path):
-    from hil.bench import Bench, BenchConfig, load_bench
+    from hil.bench import Bench, BenchConfig, load_bench, override
     from hil.scenario import Scenario, ScenarioRunner
 
     bench_file = request.config.getoption("--hil-bench")
     cfg = load_bench(bench_file) if bench_file else BenchConfig()
     marker = request.node.get_closest_marker("hil_backend")
     backend = marker.args[0] if marker else request.config.getoption("--hil-backend")
-    if backend and backend != cfg.backend:
-        cfg = replace(cfg, backend=backend, backend_options={})
+    cfg = override(cfg, backend=backend or None)
     out = Path(request.config.getoption("--hil-out") or tmp_path)
     runner = ScenarioRunner(Scenario(request.node.name, "<hil_bench>", cfg, [], {}), log=None)
     with Bench(cfg) as bench:
@@ -119,7 +117,7 @@ def pytest_collect_file(parent: pytest.Collector, file_path: Path):
     return None
 
 
-class ScenarioFailure(Exception):
+class ScenarioFailure(RobotHilError):
     pass
 
 

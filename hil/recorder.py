@@ -255,7 +255,7 @@ class Recorder:
         }
         tmp = json_p.with_name(json_p.name + ".tmp")
         with open(tmp, "w") as f:
-            json.dump(plain(side), f, indent=2, allow_nan=False, default=_json_default)
+            json.dump(plain(side), f, indent=2, allow_nan=False, default=repr)  # repr: anything else
             f.write("\n")
         os.replace(tmp, json_p)
         return [csv_p, json_p, npz_p]
@@ -329,16 +329,6 @@ class Recorder:
             if int(side.get("ticks", data.shape[0])) != data.shape[0]:
                 raise ValueError(f"{p}: sidecar says {side['ticks']} rows, CSV has {data.shape[0]}")
         return Recording(tuple(names), tuple(units), period, data, events, dropped, meta)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (Path, os.PathLike)):
-        return os.fspath(o)
-    return repr(o)
 
 
 @contextlib.contextmanager

@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 import time
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -57,17 +57,19 @@ from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
 from controller.task import State
 from hil.bench import (Bench, BenchConfig, BenchFileError, Home, MoveJoint, MoveLinear, Step, bench_from_dict,
-                       load_bench)
+                       load_bench, override)
 from tools.report import REPORT_KEYS
+from controller.errors import UserError
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UserError):
     """A malformed or impossible scenario; the message names the file and the key."""
 
 
 # ---------------------------------------------------------------------------- schema
 _SHAPER = {"shaper": str, "shaper_hz": float, "shaper_zeta": float}
 _MOTION = {"settle_s": float, "timeout_s": float}
+#: the one list of step actions (``do``) and their keys; the pytest fixture's step methods too
 ACTIONS: dict[str, dict[str, type | tuple]] = {
     "enable": {},
     "disable": {},
@@ -401,10 +403,7 @@ class ScenarioRunner:
                  log: Callable[[str], None] | None = print, backend: str | None = None,
                  bench_config: BenchConfig | None = None) -> None:
         self.sc = scenario
-        cfg = bench_config or scenario.bench
-        if backend is not None and backend != cfg.backend:
-            cfg = replace(cfg, backend=backend, backend_options={})
-        self.cfg = cfg
+        self.cfg = override(bench_config or scenario.bench, backend=backend)
         self.out_dir = out_dir
         self.log = log or (lambda s: None)
         self.results: list[StepResult] = []

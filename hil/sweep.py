@@ -39,7 +39,6 @@ import itertools
 import os
 import sys
 import time
-import tomllib
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -48,8 +47,11 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from hil.plain_data import plain
+from controller.config_file import read_toml
+from controller.errors import RunError, UserError
+from hil.progress import Progress as ProgressDisplay
 
-__all__ = ["MODES", "SweepError", "run_many", "print_progress", "plain", "grid_points", "load_grid",
+__all__ = ["MODES", "SweepError", "GridFileError", "run_many", "print_progress", "plain", "grid_points", "load_grid",
            "failed", "succeeded"]
 
 MODES = ("serial", "processes", "dask")
@@ -58,8 +60,12 @@ Outcome = dict[str, Any]
 Progress = Callable[[int, int, Outcome], None]
 
 
-class SweepError(RuntimeError):
+class SweepError(RunError):
     """The sweep itself could not run (bad mode, no Dask, unreachable scheduler, bad grid)."""
+
+
+class GridFileError(UserError, SweepError):
+    """A bad parameter grid (file or axes): a user mistake, and a :class:`SweepError`."""
 
 
 # ---------------------------------------------------------------------------- one run
@@ -199,15 +205,20 @@ def failed(outcomes: Sequence[Outcome]) -> list[Outcome]:
 
 
 def print_progress(label: Callable[[int], str] = str, stream: TextIO | None = None) -> Progress:
-    """A progress callback printing ``[done/total] label(index)  ok|FAILED  wall`` per run."""
+    """A progress callback: one line ``[done/total] label(index)  ok|FAILED  wall`` per run
+    (above a bar of the runs done on a terminal; see :class:`hil.progress.Progress`)."""
     out = stream or sys.stderr
-    width = [0]
+    state: dict[str, Any] = {}
 
     def cb(done: int, total: int, o: Outcome) -> None:
-        width[0] = width[0] or len(str(total))
-        state = "ok" if o["ok"] else f"FAILED: {o['error']}"
-        out.write(f"  [{done:{width[0]}d}/{total}] {label(o['index'])}  {state}  ({o['wall_s']:.2f} s)\n")
-        out.flush()
+        bar = state.get("bar")
+        if bar is None:
+            bar = state["bar"] = ProgressDisplay(total, describe=lambda v: f"{v:.0f}/{total} runs", stream=out)
+        width = len(str(total))
+        result = "ok" if o["ok"] else f"FAILED: {o['error']}"
+        bar.update(done, note=f"  [{done:{width}d}/{total}] {label(o['index'])}  {result}  ({o['wall_s']:.2f} s)")
+        if done >= total:
+            bar.close(done=True, value=done)
 
     return cb
 
@@ -220,7 +231,7 @@ def grid_points(axes: Mapping[str, Sequence[Any]], fixed: Mapping[str, Any] | No
     """
     for name, values in axes.items():
         if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or not values:
-            raise SweepError(f"grid axis '{name}': must be a non-empty list, got {values!r}")
+            raise GridFileError(f"grid axis '{name}': must be a non-empty list, got {values!r}")
     base = dict(fixed or {})
     names = list(axes)
     return [{**base, **dict(zip(names, combo))} for combo in itertools.product(*(axes[n] for n in names))]
@@ -244,25 +255,20 @@ def load_grid(path: str | Path) -> tuple[dict[str, list[Any]], dict[str, Any]]:
     Returns ``(axes, fixed)``; errors name the file and the key.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SweepError(f"{path}: cannot read grid file ({exc.strerror or exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, GridFileError, "grid file")
     unknown = set(data) - {"grid", "fixed"}
     if unknown:
-        raise SweepError(f"{path}: unknown table '{sorted(unknown)[0]}' (known: grid, fixed)")
+        raise GridFileError(f"{path}: unknown table '{sorted(unknown)[0]}' (known: grid, fixed)")
     axes, fixed = data.get("grid", {}), data.get("fixed", {})
     if not isinstance(axes, dict) or not axes:
-        raise SweepError(f"{path}: needs a [grid] table with at least one list")
+        raise GridFileError(f"{path}: needs a [grid] table with at least one list")
     if not isinstance(fixed, dict):
-        raise SweepError(f"{path}: [fixed] must be a table")
+        raise GridFileError(f"{path}: [fixed] must be a table")
     axes, fixed = _flatten(axes), _flatten(fixed)
     for name, values in axes.items():
         if not isinstance(values, list) or not values:
-            raise SweepError(f"{path}: key 'grid.{name}': must be a non-empty list")
+            raise GridFileError(f"{path}: key 'grid.{name}': must be a non-empty list")
     both = set(axes) & set(fixed)
     if both:
-        raise SweepError(f"{path}: key '{sorted(both)[0]}' is both in [grid] and [fixed]")
+        raise GridFileError(f"{path}: key '{sorted(both)[0]}' is both in [grid] and [fixed]")
     return {k: list(v) for k, v in axes.items()}, dict(fixed)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 from xml.sax.saxutils import escape, quoteattr
+from controller.errors import RunError
 
 __all__ = ["BuildError", "Variable", "build_fmu", "default_cache_dir", "fmi_include_dir",
            "find_compiler", "main", "parse_variables", "robot_model_description", "SOURCE_DIR"]
@@ -47,7 +48,7 @@ _BUILD_FORMAT = "robot-hil-fmu-build/3"
 _CFLAGS = ("-std=c99", "-O2", "-fno-math-errno", "-fPIC", "-Wall")
 
 
-class BuildError(RuntimeError):
+class BuildError(RunError):
     """The FMU cannot be built (no compiler, no FMI headers, compile error, bad sources)."""
 
 

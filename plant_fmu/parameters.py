@@ -19,12 +19,13 @@ Derived defaults (documented here because they are not in the robot file):
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import fields
 from typing import Any
 
 import numpy as np
+
+from controller.config_file import did_you_mean
 
 __all__ = ["fmu_start_values", "drive_gains", "PAYLOAD_INERTIA_PER_KG", "SHORT_OVERRIDES"]
 
@@ -107,9 +108,7 @@ def fmu_start_values(robot: Any, **overrides: Any) -> dict[str, float | bool | i
             dyn_values[key] = value
         else:
             known = sorted(set(fmu_vars) | set(SHORT_OVERRIDES) | set(dyn_fields))
-            close = difflib.get_close_matches(key, known, n=5, cutoff=0.5)
-            hint = f"; closest: {', '.join(close)}" if close else ""
-            raise ValueError(f"unknown override '{key}'{hint}")
+            raise ValueError(f"unknown override '{key}'{did_you_mean(key, known, n=5)}")
 
     out: dict[str, float | bool | int] = {}
 

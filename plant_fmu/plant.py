@@ -31,18 +31,20 @@ FMI 2 logging goes through fmpy's native ``addLoggerProxy`` (it formats the vari
 that proxy keeps a single, process-wide Python target, so this module registers one dispatcher
 that routes messages to the right plant by ``componentEnvironment`` (messages of other FMUs are
 printed like fmpy does).
+
+Of ``controller`` this module imports only the two leaf modules without dependencies,
+:mod:`controller.errors` (the error tree) and :mod:`controller.config_file` (the TOML reader and
+"did you mean"), so ``plant_fmu`` stays independent of the controller itself.
 """
 
 from __future__ import annotations
 
 import ctypes
-import difflib
 import itertools
 import os
 import shutil
 import sys
 import threading
-import tomllib
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -50,15 +52,21 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from controller.config_file import did_you_mean, read_toml
+from controller.errors import RunError, UserError
 
-__all__ = ["FmuPlant", "PlantError", "PortMap", "default_port_map_path", "load_port_map"]
+__all__ = ["FmuPlant", "PlantError", "PortMap", "PortMapError", "default_port_map_path", "load_port_map"]
 
 _DEFAULT_PORT_MAP = Path(__file__).resolve().parent / "robot_fmu_ports.toml"
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 
 
-class PlantError(RuntimeError):
+class PlantError(RunError):
     """Bad port map / FMU / step size, or an FMU call that failed (message quotes the FMU log)."""
+
+
+class PortMapError(UserError, PlantError):
+    """A port map that cannot be read or is malformed (a user mistake; also a PlantError)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -98,12 +106,7 @@ def load_port_map(port_map: str | Path | Mapping[str, Any] | PortMap | None = No
     if isinstance(port_map, (str, Path)):
         path = Path(port_map)
         source = str(path)
-        try:
-            data: Mapping[str, Any] = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise PlantError(f"cannot read port map {path}: {exc.strerror or exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise PlantError(f"port map {path} is not valid TOML: {exc}") from None
+        data: Mapping[str, Any] = read_toml(path, PortMapError, "port map")
     elif isinstance(port_map, Mapping):
         data = port_map
     else:
@@ -115,15 +118,15 @@ def load_port_map(port_map: str | Path | Mapping[str, Any] | PortMap | None = No
         if key in sections and isinstance(value, Mapping):
             for port, var in value.items():
                 if not isinstance(var, str):
-                    raise PlantError(f"port map {source}: [{key}] '{port}' must map to a variable name (string), got {var!r}")
+                    raise PortMapError(f"port map {source}: [{key}] '{port}' must map to a variable name (string), got {var!r}")
                 if port in names and names[port] != var:
-                    raise PlantError(f"port map {source}: port '{port}' is mapped twice ('{names[port]}', '{var}')")
+                    raise PortMapError(f"port map {source}: port '{port}' is mapped twice ('{names[port]}', '{var}')")
                 names[port] = var
                 sections[key].append(port)
         elif isinstance(value, str):
             names[key] = value
         else:
-            raise PlantError(f"port map {source}: '{key}' must map to a variable name (string) or be an "
+            raise PortMapError(f"port map {source}: '{key}' must map to a variable name (string) or be an "
                              f"[inputs]/[outputs] table, got {value!r}")
     return PortMap(names, tuple(sections["inputs"]), tuple(sections["outputs"]), source)
 
@@ -350,9 +353,7 @@ class FmuPlant:
 
     def _unknown_msg(self, what: str, name: str, variables: Mapping[str, Any], extra: Mapping[str, str]) -> str:
         candidates = sorted(set(variables) | set(extra))
-        close = difflib.get_close_matches(name, candidates, n=5, cutoff=0.5)
-        hint = f"; closest names: {', '.join(close)}" if close else ""
-        return f"{what}: no such variable in {self.fmu_path.name}{hint}"
+        return f"{what}: no such variable in {self.fmu_path.name}{did_you_mean(name, candidates, n=5)}"
 
     def _resolve(self, port: str, direction: str, variables: Mapping[str, Any]) -> Any:
         var_name = self.port_map.variable(port)

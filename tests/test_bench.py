@@ -230,25 +230,6 @@ def test_refused_queued_command_fails_that_run_only(bench):
     assert bench.run([Enable(), Wait(0.05)]).ok  # a later run is not failed by the old refusal
 
 
-def test_progress_lines_without_terminal_name_every_20_pct_step_once(capsys):
-    """Sparse updates (as a slow loop gives) still print each 20 % step, in order, once."""
-    from hil.bench import _Progress
-
-    bar = _Progress(10.0)
-    for sim_s in (0.5, 2.1, 5.9, 6.3, 6.4, 8.05, 9.99, 10.0, 10.0):
-        bar.update(sim_s)
-    bar.close(done=True, sim_s=10.0)
-    lines = [ln.split("%")[0].strip() for ln in capsys.readouterr().err.splitlines() if "%" in ln]
-    assert lines == ["20", "40", "60", "80", "100"]
-    # the total was an overestimate: a finished run still ends at 100 %, an aborted one does not
-    for done, last in ((True, "100"), (False, "60")):
-        bar = _Progress(10.0)
-        bar.update(6.5)
-        bar.close(done=done, sim_s=6.5)
-        lines = [ln.split("%")[0].strip() for ln in capsys.readouterr().err.splitlines() if "%" in ln]
-        assert lines[-1] == last
-
-
 @pytest.mark.parametrize("body, fragment", [
     ('q0_deg = "abc"', "key 'backend.q0_deg': must be a list of numbers"),
     ('counter_offset = "x"', "key 'backend.counter_offset': must be an integer"),

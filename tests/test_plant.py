@@ -560,9 +560,9 @@ def run_generic(p: FmuPlant, n: int, u: np.ndarray) -> np.ndarray:
 
 
 def test_bad_port_maps_and_failing_calls(robot_fmu: Path, massspring_fmu: Path, robot, tmp_path: Path) -> None:
-    with pytest.raises(PlantError, match=r"drive1\.comand_V.*closest names: drive1\.command_V"):
+    with pytest.raises(PlantError, match=r"drive1\.comand_V.*did you mean 'drive1\.command_V'"):
         FmuPlant(robot_fmu, inputs=["drive1.comand_V"], outputs=[])
-    with pytest.raises(PlantError, match=r"maps to 'joint1.angle'.*closest names: joint1\.angle_rad"):
+    with pytest.raises(PlantError, match=r"maps to 'joint1.angle'.*did you mean 'joint1\.angle_rad'"):
         FmuPlant(robot_fmu, {"q1": "joint1.angle"}, inputs=[], outputs=["q1"])
     with pytest.raises(PlantError, match="causality 'output'; an input port needs causality 'input'"):
         FmuPlant(robot_fmu, {"cmd": "joint1.angle_rad"}, inputs=["cmd"], outputs=[])

@@ -8,11 +8,10 @@ lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slot
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
-
 import numpy as np
 
-from hil.bench import Bench, BenchConfig, Enable, Wait
+from hil.bench import Bench, BenchConfig, Enable, Wait, override
+from hil.stats import summary
 
 
 def _run(cfg: BenchConfig, seconds: float) -> tuple[np.ndarray, dict, int]:
@@ -32,23 +31,24 @@ def main() -> None:
     args = ap.parse_args()
     from hil.transport.canhub import CanHub
 
-    virtual = replace(BenchConfig(), backend="cabinet", backend_options={
+    virtual = override(BenchConfig(), backend="cabinet", backend_options={
         "can": {"interface": "virtual", "channel": "bench"}, "cabinet": "thread", "allow_overload": True,
         "tpdo_timeout_cycles": 1000})
     with CanHub("127.0.0.1", 0) as hub:
-        hubcfg = replace(BenchConfig(), backend="cabinet", backend_options={
+        hubcfg = override(BenchConfig(), backend="cabinet", backend_options={
             "can": {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port, "channel": "vcan0",
                     "tcp_tune": True}, "cabinet": "process", "allow_overload": True,
             "tpdo_timeout_cycles": 1000})
         cases = [("in-process (virtual bus), lockstep", virtual),
                  ("cross-process (hub), lockstep", hubcfg),
-                 ("in-process (virtual bus), real time 1 kHz", replace(virtual, realtime=True)),
-                 ("cross-process (hub), real time 1 kHz", replace(hubcfg, realtime=True))]
+                 ("in-process (virtual bus), real time 1 kHz", override(virtual, realtime=True)),
+                 ("cross-process (hub), real time 1 kHz", override(hubcfg, realtime=True))]
         print(f"{'case':45s} {'cycles':>7s} {'median µs':>10s} {'p99 µs':>8s} {'missed':>7s} "
               f"{'overruns':>9s} {'skipped':>8s}")
         for name, cfg in cases:
             lat, loop, missed = _run(cfg, args.seconds)
-            print(f"{name:45s} {len(lat):7d} {np.median(lat):10.1f} {np.percentile(lat, 99):8.1f} "
+            s = summary(lat)
+            print(f"{name:45s} {s['n']:7d} {s['p50']:10.1f} {s['p99']:8.1f} "
                   f"{missed:7d} {loop['overruns']:9d} {loop['skipped']:8d}")
     print("cycle = RPDOs + SYNC sent -> the 6 TPDOs and 3 accelerometer frames of that cycle received;\n"
           "real-time rows: the cabinet answers while the loop sleeps; 'missed' cycles had not all\n"

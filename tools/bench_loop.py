@@ -11,15 +11,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from hil.bench import Bench, BenchConfig, Enable, MoveLinear, Wait
+from hil.stats import format_summary, summary
 
 
 def controller_cost_us(n_moves: int = 3) -> dict[str, float]:
-    """Median / p99 µs of Controller.step alone during line moves on the FMU plant."""
+    """:func:`hil.stats.summary` (µs) of Controller.step alone during line moves on the FMU plant."""
     samples: list[float] = []
     with Bench(BenchConfig()) as b:
         b.power_on()
@@ -36,8 +35,7 @@ def controller_cost_us(n_moves: int = 3) -> dict[str, float]:
                 act = ctl.step(0.0, b.period_s, s)
                 samples.append((time.perf_counter_ns() - t0) / 1e3)
                 be.write(act)
-    arr = np.array(samples)
-    return {"ticks": len(arr), "p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99))}
+    return summary(samples)
 
 
 def demo_rtf() -> tuple[float, float]:
@@ -65,14 +63,14 @@ def main() -> None:
     args = ap.parse_args()
     c = controller_cost_us()
     print(f"Controller.step during line moves: median {c['p50']:.1f} µs, p99 {c['p99']:.1f} µs "
-          f"over {c['ticks']} ticks (target: median < 50 µs)")
+          f"over {c['n']} ticks (target: median < 50 µs)")
     rtf, sim = demo_rtf()
     print(f"demo in virtual time: {sim:.2f} s simulated, real-time factor {rtf:.1f}x (target >= 10x)")
     r = realtime_run(args.rt_seconds)
     lat, work = r["lateness_us"], r["work_us"]
     print(f"1 kHz real time, FMU plant, {r['ticks']} ticks: overruns {r['overruns']}, skipped {r['skipped']}")
-    print("  lateness µs  p50 {p50:.1f}  p99 {p99:.1f}  p99.9 {p99_9:.1f}  max {max:.1f}".format(**lat))
-    print("  tick work µs p50 {p50:.1f}  p99 {p99:.1f}  p99.9 {p99_9:.1f}  max {max:.1f}".format(**work))
+    print(f"  lateness µs  {format_summary(lat)}")
+    print(f"  tick work µs {format_summary(work)}")
     for n in r.get("notes", []):
         print(f"  note: {n}")
 

@@ -27,11 +27,11 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from hil.stats import summary
+
 
 def _stats(ns: np.ndarray) -> dict[str, float]:
-    us = ns / 1000.0
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
-            "p99.9": float(np.percentile(us, 99.9)), "max": float(us.max())}
+    return summary(ns / 1000.0)
 
 
 def _time(fn: Callable[[int], None], n: int) -> np.ndarray:
@@ -106,7 +106,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          ("FmuPlant.set_inputs", only(lambda: plant.set_inputs(u0))),
                          ("FmuPlant.outputs", only(plant.outputs))):
             s = _stats(_time(fn, n))
-            if name not in best or s["median"] < best[name]["median"]:
+            if name not in best or s["p50"] < best[name]["p50"]:
                 best[name] = s
     plant.close()
 
@@ -147,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for _ in range(args.repeats):
         s = _stats(_time(peer, n))
         name = "peer: fmpy setReal/doStep/getReal (lists)"
-        if name not in best or s["median"] < best[name]["median"]:
+        if name not in best or s["p50"] < best[name]["p50"]:
             best[name] = s
     slave.terminate()
     slave.freeInstance()
@@ -157,9 +157,9 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"(sub-step 0.1 ms, RK4), {n} steps x best of {args.repeats}")
     print(f"{'measurement':44s} {'median':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s}   [µs per step]")
     for name, s in best.items():
-        print(f"{name:44s} {s['median']:8.2f} {s['p99']:8.2f} {s['p99.9']:8.2f} {s['max']:8.1f}")
-    full = best["full set_inputs+step+outputs"]["median"]
-    inside = best["raw fmi2DoStep (inside the FMU)"]["median"]
+        print(f"{name:44s} {s['p50']:8.2f} {s['p99']:8.2f} {s['p99_9']:8.2f} {s['max']:8.1f}")
+    full = best["full set_inputs+step+outputs"]["p50"]
+    inside = best["raw fmi2DoStep (inside the FMU)"]["p50"]
     print(f"share inside the FMU: {100.0 * inside / full:.0f} %   Python-side overhead: {full - inside:.2f} µs "
           f"(target < 5)   total: {full:.2f} µs (target < 30)   real-time factor at {args.step_ms:g} ms: "
           f"{args.step_ms * 1000.0 / full:.0f}x")

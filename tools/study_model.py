@@ -20,12 +20,13 @@ from controller.profiles import SCurve, TCurve
 from controller.shaping import make_shaper, shape_samples
 from hil.demo import LineMove
 from tools.vibration import amplitude_spectrum, band_amplitude, table2_stats
+from controller.errors import RunError
 
 __all__ = ["StudyError", "sinc_law_pct", "shaper_gain", "time_matched_a_max", "linear_mode_signal", "model_metrics",
            "measure_mode"]
 
 
-class StudyError(RuntimeError):
+class StudyError(RunError):
     """The study could not run (reference run failed, mode not found, bad parameters)."""
 
 

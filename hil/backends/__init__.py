@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 from importlib import metadata
 from typing import Any
+from controller.errors import UserError
 
 BACKENDS: dict[str, str] = {
     "fmu": "hil.backends.fmu:FmuBackend",
@@ -18,7 +19,7 @@ BACKENDS: dict[str, str] = {
 }
 
 
-class UnknownBackend(ValueError):
+class UnknownBackend(UserError):
     pass
 
 

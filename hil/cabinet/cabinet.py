@@ -32,11 +32,12 @@ from hil.cabinet import protocol as P
 from hil.cabinet.drive import DriveEmulator
 from hil.io import BackendError
 from hil.cabinet.serial_link import PtyResponder
+from controller.errors import RunError
 
 log = logging.getLogger("robot_hil.cabinet")
 
 
-class CabinetError(RuntimeError):
+class CabinetError(RunError):
     """The cabinet cannot start (its CAN bus, serial port or plant)."""
 
 

@@ -37,6 +37,7 @@ import struct
 from pathlib import Path
 
 from controller.frames import DriveStatus
+from controller.errors import RunError
 
 #: the drive's object dictionary, used by both ends (LocalNode in the cabinet, RemoteNode here)
 EDS_PATH = Path(__file__).with_name("drive.eds")
@@ -176,7 +177,7 @@ STX, ETX = 0x02, 0x03
 REQUEST_LEN, RESPONSE_LEN = 5, 11
 
 
-class FrameError(ValueError):
+class FrameError(RunError, ValueError):
     """A malformed or corrupted RS232 frame."""
 
 

@@ -19,11 +19,12 @@ from typing import Callable, Sequence
 
 from controller.frames import AbsolutePosition
 from hil.cabinet import protocol as P
+from controller.errors import RunError
 
 log = logging.getLogger("robot_hil.cabinet.serial")
 
 
-class SerialLinkError(RuntimeError):
+class SerialLinkError(RunError):
     pass
 
 

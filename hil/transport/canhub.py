@@ -65,13 +65,14 @@ import re
 import selectors
 import signal
 import socket
-import statistics
 import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Collection, Sequence
+from controller.errors import RunError
+from hil.stats import format_summary, summary
 
 __all__ = [
     "DEFAULT_CHANNEL",
@@ -107,7 +108,7 @@ _UNSUPPORTED = frozenset({b"fdsend", b"sendrtr", b"add", b"update", b"delete", b
 _NO_BUS, _BCM, _RAW = "no-bus", "bcm", "raw"
 
 
-class CanHubError(OSError):
+class CanHubError(OSError, RunError):
     """The hub cannot start: port in use, refused address, ..."""
 
 
@@ -784,7 +785,7 @@ def bench(cycles: int = 2000, warmup: int = 200, n_drives: int = 6, tcp_tune: bo
     Three processes: the hub (``python -m hil.transport.canhub --port 0``), the cabinet peer
     and this process as controller. One cycle = SYNC + ``n_drives`` RPDOs sent, ``n_drives``
     TPDOs received (13 frames for 6 drives); timed from the SYNC send to the last TPDO
-    received. Returns percentiles in µs and prints them.
+    received. Returns :func:`hil.stats.summary` of the round trips in µs and prints it.
     """
     import can
 
@@ -830,18 +831,12 @@ def bench(cycles: int = 2000, warmup: int = 200, n_drives: int = 6, tcp_tune: bo
                     samples.append(dt / 1e3)
             bus.send(can.Message(arbitration_id=_NMT_ID, data=b"\x02\x00", is_extended_id=False))
         peer.wait(10)
-        samples.sort()
-
-        def pct(p: float) -> float:
-            return samples[min(len(samples) - 1, int(p / 100 * len(samples)))]
-
-        res = {"median_us": statistics.median(samples), "p90_us": pct(90), "p99_us": pct(99),
-               "p99.9_us": pct(99.9), "max_us": samples[-1], "mean_us": statistics.fmean(samples)}
+        res = summary(samples)
         frames = 1 + 2 * n_drives
         print(f"canhub bench: {frames}-frame cycle (SYNC + {n_drives} RPDO + {n_drives} TPDO) "
               f"controller -> hub -> cabinet -> hub -> controller, 3 processes, "
               f"tcp_tune={tcp_tune}, {cycles} cycles after {warmup} warm-up")
-        print("round trip [µs]: " + "  ".join(f"{k[:-3]} {v:.0f}" for k, v in res.items()))
+        print(f"round trip [µs]: {format_summary(res, fmt='.0f')}  mean {res['mean']:.0f}")
         print("(p99.9/max include hypervisor stalls; only p50/p99 are meaningful here)")
         hub.send_signal(signal.SIGINT)
         try:
