@@ -543,11 +543,14 @@ def test_errors_name_the_parameter(call, name):
 
 def test_module_is_pure():
     tree = ast.parse(Path(shaping.__file__).read_text())
-    imported = set()
+    imported, project = set(), set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             imported |= {a.name.split(".")[0] for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             imported.add((node.module or "").split(".")[0])
+            if (node.module or "").startswith("controller"):
+                project.add(node.module)
     assert not imported & {"time", "threading", "can", "serial", "fmpy", "scipy", "os", "io"}
-    assert imported <= {"__future__", "math", "dataclasses", "numpy"}
+    assert imported <= {"__future__", "math", "dataclasses", "numpy", "controller"}
+    assert project <= {"controller.errors"}  # the error tree: a leaf without dependencies
