@@ -34,10 +34,11 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from controller.frames import DriveStatus, Sensors
+from controller.errors import UserError
 from hil.io import BackendABC
 
 
-class FaultError(ValueError):
+class FaultError(UserError):
     """A fault that cannot be injected (unknown name, bad parameter, backend lacks it)."""
 
 

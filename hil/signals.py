@@ -24,6 +24,7 @@ Selection (:meth:`Registry.select`) takes exact names and :mod:`fnmatch` globs
 
 from __future__ import annotations
 
+from controller.errors import UserError
 import fnmatch
 import re
 from dataclasses import dataclass, field
@@ -41,7 +42,7 @@ _NAME = re.compile(r"^[a-z][a-z0-9_]*(\.[a-z0-9_]+)+$")
 _DTYPES = ("f8", "f4", "u1", "u2", "u4", "u8", "i1", "i2", "i4", "i8")
 
 
-class SignalError(ValueError):
+class SignalError(UserError):
     """A bad signal name, pattern, dtype or decimation."""
 
 

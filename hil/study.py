@@ -51,7 +51,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from hil.bench import BenchConfig
+from hil.bench import BenchConfig, override
 from hil.demo import DemoConfig, LineMove, private_bus, run_line_move
 from hil.plain_data import plain
 from hil.sweep import SweepError, grid_points, load_grid, print_progress, run_many
@@ -391,9 +391,9 @@ def _run_plan(runs: Sequence[PlannedRun], bench: BenchConfig, run_kw: Mapping[st
 def _virtual(bench: BenchConfig, log: Log) -> BenchConfig:
     if bench.realtime:
         log("note: the study runs in virtual time (the bench file's realtime = true is ignored)")
-        bench = replace(bench, realtime=False)
+        bench = override(bench, realtime=False)
     if bench.robot is not None:  # workers may run elsewhere: pass an absolute path
-        bench = replace(bench, robot=str(Path(bench.robot).resolve()))
+        bench = override(bench, robot=str(Path(bench.robot).resolve()))
     return bench
 
 
@@ -606,16 +606,12 @@ def _bench_from_args(args: argparse.Namespace) -> BenchConfig:
     from hil.bench import load_bench
 
     cfg = load_bench(args.bench) if args.bench else BenchConfig()
-    if args.robot:
-        cfg = replace(cfg, robot=args.robot)
-    return cfg
+    return override(cfg, robot=args.robot or None)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``robot-hil study [options]``: 0 on success, 1 if runs failed, 2 on a usage error."""
-    from controller.motion import MotionError
-    from controller.robot import RobotFileError
-    from hil.bench import BenchError, BenchFileError
+    from controller.errors import RobotHilError
 
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     mode = "serial" if args.serial else "processes"
@@ -634,9 +630,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             result = run_grid(axes, fixed, bench, cfg, args.out, **kw)
             return 0 if all(r["ok"] for r in result["rows"]) else 1
         study = run_study(args.out, bench, cfg, **kw)
-    except (StudyError, SweepError, RobotFileError, BenchFileError, BenchError, MotionError) as exc:
+    except RobotHilError as exc:
         print(f"robot-hil study: error: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_code
     except KeyboardInterrupt:
         print("robot-hil study: interrupted", file=sys.stderr)
         return 130

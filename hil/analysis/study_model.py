@@ -18,6 +18,7 @@ import numpy as np
 
 from controller.profiles import SCurve, TCurve
 from controller.shaping import make_shaper, shape_samples
+from controller.errors import RunError
 from hil.analysis.vibration import amplitude_spectrum, band_amplitude, table2_stats
 
 if TYPE_CHECKING:  # a move description only (distance, limits, profile, shaper); no bench
@@ -27,7 +28,7 @@ __all__ = ["StudyError", "sinc_law_pct", "shaper_gain", "time_matched_a_max", "l
            "measure_mode"]
 
 
-class StudyError(RuntimeError):
+class StudyError(RunError):
     """The study could not run (reference run failed, mode not found, bad parameters)."""
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 from importlib import metadata
 from typing import Any
+from controller.errors import UserError
 
 from hil.io import BackendABC
 
@@ -21,7 +22,7 @@ BACKENDS: dict[str, str] = {
 }
 
 
-class UnknownBackend(ValueError):
+class UnknownBackend(UserError):
     """No backend is registered under that name (the message lists the known ones)."""
 
 

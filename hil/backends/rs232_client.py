@@ -3,6 +3,7 @@ retried on a checksum error or timeout (frames: :mod:`hil.wire.rs232`)."""
 
 from __future__ import annotations
 
+from controller.errors import RunError
 import time
 from typing import Sequence
 
@@ -10,7 +11,7 @@ from controller.frames import AbsolutePosition
 from hil.wire import rs232 as P
 
 
-class SerialLinkError(RuntimeError):
+class SerialLinkError(RunError):
     """No valid absolute reading over RS232 (port, axis and the last problem in the message)."""
 
 

@@ -32,13 +32,14 @@ from hil.backends.fmu import FmuBackend
 from hil.cabinet.config import CabinetConfig, CabinetConfigError, read_bench_file
 from hil.cabinet.drive import DriveEmulator
 from hil.cabinet.serial_link import PtyResponder
+from controller.errors import RunError
 from hil.io import BackendError
 from hil.wire import canopen_frames as P
 
 log = logging.getLogger("robot_hil.cabinet")
 
 
-class CabinetError(RuntimeError):
+class CabinetError(RunError):
     """The cabinet cannot start (its CAN bus, serial port or plant)."""
 
 

@@ -10,6 +10,7 @@ of the controller-side client (:data:`CLIENT_KEYS`); any other key is an error.
 
 from __future__ import annotations
 
+from controller.errors import UserError
 import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -19,7 +20,7 @@ from controller.config_file import did_you_mean, read_toml, type_problem
 from hil.backends.fmu import FmuBackendOptions
 
 
-class CabinetConfigError(ValueError):
+class CabinetConfigError(UserError):
     """A bad cabinet configuration; the message names the file and the key."""
 
 

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+from controller.errors import RunError
 import struct
 
 STX, ETX = 0x02, 0x03
@@ -15,7 +16,7 @@ REQUEST, RESPONSE = 0x41, 0x50
 REQUEST_LEN, RESPONSE_LEN = 5, 11
 
 
-class FrameError(ValueError):
+class FrameError(RunError, ValueError):
     """A malformed or corrupted RS232 frame."""
 
 
