@@ -84,8 +84,10 @@ _SCHEMA: dict[str, dict[str, tuple[int, ...]]] = {
         "da_full_scale_V": (),
     },
 }
-_INTEGER_KEYS = {"abs_single_turn_bits", "abs_multi_turn_bits", "incremental_counts_per_rev",
-                 "incremental_counter_bits", "da_bits"}
+#: the integer drive-train keys and what they may be: counters and converters that exist in hardware
+_INTEGER_RANGES = {"abs_single_turn_bits": (1, 32), "abs_multi_turn_bits": (1, 32),
+                   "incremental_counts_per_rev": (4, 2**31), "incremental_counter_bits": (16, 64), "da_bits": (8, 24)}
+_INTEGER_KEYS = set(_INTEGER_RANGES)
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -161,11 +163,19 @@ class Robot:
         for key in ("reducer_ratio", "motor_max_speed_rpm"):
             if np.any(d[key] <= 0):
                 p.fail(f"drives.{key}", "every value must be > 0")
-        for key in _INTEGER_KEYS:
-            if d[key] < 1:
-                p.fail(f"drives.{key}", "must be >= 1")
+        for key, (lo, hi) in _INTEGER_RANGES.items():
+            if not lo <= d[key] <= hi:
+                p.fail(f"drives.{key}", f"must be an integer in [{lo}, {hi}], got {d[key]:g}")
         if not d["da_full_scale_V"] > 0:
             p.fail("drives.da_full_scale_V", "must be > 0")
+        # the signed multi-turn counter must tell every joint position apart on the motor side
+        turns = np.maximum(np.abs(lower), np.abs(upper)) * d["reducer_ratio"] / (2.0 * math.pi)
+        half = 2.0 ** (int(d["abs_multi_turn_bits"]) - 1)
+        if np.any(turns >= half):
+            i = int(np.argmax(turns / half))
+            p.fail("drives.abs_multi_turn_bits", f"{int(d['abs_multi_turn_bits'])} bits count ±{half:g} motor "
+                   f"turns, but joint {i + 1} needs ±{turns[i]:.1f} (limit × reducer ratio): the absolute "
+                   "reading would alias")
 
         dynamics = p.dynamics(data["dynamics"]) if data.get("dynamics") else None
 

@@ -106,7 +106,7 @@ _FILES = {
     "scenario_types": "[[steps]]\ndo = 'wait'\nseconds = 'x'\n",
     "scenario_ok": "[[steps]]\ndo = 'enable'\n",
     "robot_types": "name = 'x'\n[kinematics]\na_m = [0, 0]\n",
-    "robot_absolute": None,  # the default robot with a 2-bit multi-turn counter: bad absolute reading
+    "robot_absolute": None,  # the default robot with a 2-bit multi-turn counter: aliased absolute reading
     "grid_types": "[grid]\nftj = 5\n",
     "grid_unknown": "[grd]\nftj = [1.0]\n",
 }
@@ -126,7 +126,7 @@ MATRIX = [
     (["demo", "--bench", "{bench_plant_parameter}"], None, "unknown override 'payload_kgg'"),
     (["demo", "--robot", "{non_utf8}"], "non_utf8", "not a UTF-8 text file"),
     (["demo", "--robot", "{robot_types}"], "robot_types", "kinematics.a_m"),
-    (["demo", "--robot", "{robot_absolute}"], "robot_absolute", "multi-turn value"),
+    (["demo", "--robot", "{robot_absolute}"], "robot_absolute", "would alias"),
     (["run", "{non_utf8}"], "non_utf8", "not a UTF-8 text file"),
     (["run", "{not_toml}"], "not_toml", "not valid TOML"),
     (["run", "{scenario_unknown}"], "scenario_unknown", "steps[0].speed"),

@@ -133,3 +133,20 @@ def test_bad_toml_syntax(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(RobotFileError, match="cannot read"):
         Robot.load(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize("key,value", [("da_bits", 1), ("da_bits", 40), ("abs_single_turn_bits", 0),
+                                       ("incremental_counter_bits", 8), ("incremental_counts_per_rev", 2)])
+def test_integer_drive_keys_out_of_hardware_range(tmp_path, key, value):
+    _expect_error(tmp_path, lambda d: d["drives"].__setitem__(key, value), f"drives.{key}", "must be an integer in")
+
+
+def test_multi_turn_counter_too_short_for_the_joint_range(tmp_path):
+    # joint 6: ±360° × 50 = ±50 motor turns, the most of the six; 6 bits count ±32: positions alias
+    _expect_error(tmp_path, lambda d: d["drives"].__setitem__("abs_multi_turn_bits", 6),
+                  "drives.abs_multi_turn_bits", "joint 6", "±50.0", "alias")
+    text = default_robot_path().read_text()
+    assert "abs_multi_turn_bits = 16" in text
+    p = tmp_path / "ok.toml"
+    p.write_text(text.replace("abs_multi_turn_bits = 16", "abs_multi_turn_bits = 7"))  # ±64 turns: enough
+    assert Robot.load(p).abs_multi_turn_bits == 7

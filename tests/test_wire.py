@@ -276,7 +276,8 @@ def _under(names: set[str], *prefixes: str) -> set[str]:
 def test_the_wire_and_the_emulations_import_neither_end_nor_the_controller():
     for folder in ("wire", "emulation"):
         for path in sorted((ROOT / "hil" / folder).glob("*.py")):
-            assert not _under(_imports(path), "hil.cabinet", "hil.backends", "hil.bench", "controller"), path
+            names = _imports(path) - {"controller.errors", "controller.errors.RunError", "controller.errors.UserError"}
+            assert not _under(names, "hil.cabinet", "hil.backends", "hil.bench", "controller"), path  # errors: a leaf
 
 
 def test_the_emulator_and_the_client_do_not_import_each_other():
@@ -298,3 +299,10 @@ def test_the_cabinet_knows_every_key_of_a_cabinet_bench_table():
     backend_keys = {f.name for f in fields(CabinetBackendOptions)} | {"name"}
     assert BENCH_KEYS | CLIENT_KEYS | {"bus_cycle_ticks"} == backend_keys
     assert not BENCH_KEYS & CLIENT_KEYS
+
+
+def test_the_cabinet_knows_the_top_level_keys_of_a_bench_file():
+    from hil import bench
+    from hil.cabinet.config import BENCH_FILE_KEYS
+
+    assert BENCH_FILE_KEYS == bench._BENCH_KEYS

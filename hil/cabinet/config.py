@@ -10,13 +10,13 @@ of the controller-side client (:data:`CLIENT_KEYS`); any other key is an error.
 
 from __future__ import annotations
 
-from controller.errors import UserError
 import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
 from controller.config_file import did_you_mean, read_toml, type_problem
+from controller.errors import UserError
 from hil.backends.fmu import FmuBackendOptions
 
 
@@ -112,10 +112,18 @@ def table_from_bench(backend: Mapping[str, Any], period_s: float, source: str) -
     return out
 
 
+#: the top-level keys of a bench file (the bench's own schema; a test keeps the two equal)
+BENCH_FILE_KEYS = frozenset({"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s"})
+
+
 def read_bench_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
     """(robot file or None for the default robot, the cabinet's own table) of a bench file."""
     path = Path(path)
     data = read_toml(path, CabinetConfigError, "bench file")
+    for key in data:  # a misspelt key must not leave the cabinet on a default (e.g. its period)
+        if key not in BENCH_FILE_KEYS:
+            raise CabinetConfigError(f"{path}: key '{key}': unknown key{did_you_mean(key, BENCH_FILE_KEYS)} "
+                                     f"(known: {', '.join(sorted(BENCH_FILE_KEYS))})")
     period = data.get("period_s", 1e-3)
     if not isinstance(period, (int, float)) or isinstance(period, bool) or not (0 < period <= 0.1):
         raise CabinetConfigError(f"{path}: key 'period_s': must be a number in (0, 0.1] s, got {period!r}")
