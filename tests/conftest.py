@@ -1,10 +1,64 @@
-"""Shared fixtures."""
+"""Shared fixtures: the default robot, an FMU bench, a loopback CAN hub and bench
+configurations for the cabinet backend (in a thread on a virtual bus, or in its own process
+over the hub)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Any, Callable, Iterator
 
 import pytest
 
 from controller.robot import default_robot
+from hil.bench import Bench, BenchConfig
+from hil.transport.canhub import CanHub
 
 
 @pytest.fixture(scope="session")
 def robot():
     return default_robot()
+
+
+@pytest.fixture
+def bench() -> Iterator[Bench]:
+    """The default bench (in-process plant FMU), opened and powered on; closed afterwards."""
+    b = Bench(BenchConfig())
+    b.open()
+    b.power_on()
+    yield b
+    b.close()
+
+
+@pytest.fixture
+def hub() -> Iterator[CanHub]:
+    """A loopback socketcand hub on an ephemeral port of 127.0.0.1."""
+    with CanHub("127.0.0.1", 0) as h:
+        yield h
+
+
+@pytest.fixture
+def cabinet_config() -> Callable[..., BenchConfig]:
+    """Factory: the cabinet backend, the cabinet in a thread on a virtual python-can channel of
+    its own; keyword arguments are further backend options."""
+
+    def make(**opts: Any) -> BenchConfig:
+        base = {"can": {"interface": "virtual", "channel": f"test-{time.monotonic_ns()}"}, "cabinet": "thread"}
+        base.update(opts)
+        return replace(BenchConfig(), backend="cabinet", backend_options=base)
+
+    return make
+
+
+@pytest.fixture
+def hub_config(hub: CanHub) -> Callable[..., BenchConfig]:
+    """Factory: the cabinet backend, the cabinet in its own process, both joined through the
+    test's ``hub`` on ``channel``; keyword arguments are further backend options."""
+
+    def make(channel: str = "vcan0", **opts: Any) -> BenchConfig:
+        can_cfg = {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port, "channel": channel,
+                   "tcp_tune": True}
+        return replace(BenchConfig(), backend="cabinet",
+                       backend_options={"can": can_cfg, "cabinet": "process", **opts})
+
+    return make

@@ -16,13 +16,7 @@ from hil.bench import (Bench, BenchConfig, BenchFileError, Enable, MoveJoint, Mo
 DT = 1e-3
 
 
-@pytest.fixture
-def bench():
-    b = Bench(BenchConfig())
-    b.open()
-    b.power_on()
-    yield b
-    b.close()
+# ``bench``: the default bench, opened and powered on (conftest.py)
 
 
 def test_enable_sequence_on_plant(bench):

@@ -104,12 +104,6 @@ def test_serial_absolute_read_over_pty_with_garbage_and_corruption():
 
 
 # ---------------------------------------------------------------------------- the cabinet over CAN
-def _cabinet_config(**opts):
-    base = {"can": {"interface": "virtual", "channel": f"test-{time.monotonic_ns()}"}, "cabinet": "thread"}
-    base.update(opts)
-    return replace(BenchConfig(), backend="cabinet", backend_options=base)
-
-
 def _short_move(b):
     start = fk(b.robot, b.robot.home)
     goal = start.copy()
@@ -117,9 +111,9 @@ def _short_move(b):
     return [Enable(), MoveLinear(goal, "S", CartesianLimits(v_max=0.3, a_max=3.0, j_max=100.0)), Wait(0.2)]
 
 
-def test_lockstep_bit_identical_to_fmu_backend():
+def test_lockstep_bit_identical_to_fmu_backend(cabinet_config):
     recs = {}
-    for name, cfg in (("fmu", BenchConfig()), ("cabinet", _cabinet_config())):
+    for name, cfg in (("fmu", BenchConfig()), ("cabinet", cabinet_config())):
         with Bench(cfg) as b:
             b.power_on()
             res = b.run(_short_move(b))
@@ -133,8 +127,8 @@ def test_lockstep_bit_identical_to_fmu_backend():
         assert np.array_equal(a.column(n), c.column(n)), n
 
 
-def test_drive_fault_over_can_stops_safely():
-    with Bench(_cabinet_config()) as b:
+def test_drive_fault_over_can_stops_safely(cabinet_config):
+    with Bench(cabinet_config()) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
         b.backend.inject(3, "drive_fault", 0x8400)
@@ -146,8 +140,8 @@ def test_drive_fault_over_can_stops_safely():
         assert (3, 0x8400) in b.backend.emcy
 
 
-def test_lost_tpdos_detected_within_timeout():
-    with Bench(_cabinet_config(tpdo_timeout_cycles=4, lockstep_timeout_s=0.05)) as b:
+def test_lost_tpdos_detected_within_timeout(cabinet_config):
+    with Bench(cabinet_config(tpdo_timeout_cycles=4, lockstep_timeout_s=0.05)) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
         t_fault = b.tick
@@ -158,8 +152,8 @@ def test_lost_tpdos_detected_within_timeout():
         assert b.controller.fault_tick - t_fault <= 4 + 2
 
 
-def test_corrupted_serial_at_power_on_is_retried():
-    with Bench(_cabinet_config()) as b:
+def test_corrupted_serial_at_power_on_is_retried(cabinet_config):
+    with Bench(cabinet_config()) as b:
         b.backend.cabinet.serial.corrupt_next = 3
         q = b.power_on()
         assert b.backend.serial_retries_used == 3
@@ -167,60 +161,50 @@ def test_corrupted_serial_at_power_on_is_retried():
         np.testing.assert_array_equal(q, ref.power_on())
 
 
-def test_malformed_frames_are_survived():
+def test_malformed_frames_are_survived(cabinet_config):
     import can
 
-    cfg = _cabinet_config()
+    cfg = cabinet_config()
     with Bench(cfg) as b:
         b.power_on()
         bus = can.Bus(**cfg.backend_options["can"])
         try:
             bus.send(can.Message(arbitration_id=P.RPDO1_BASE + 1, data=b"\x01", is_extended_id=False))
             bus.send(can.Message(arbitration_id=0x7FF, data=b"\xff" * 8, is_extended_id=False))
-            time.sleep(0.05)
+            deadline = time.monotonic() + 5.0
+            while b.backend.cabinet.malformed < 1 and time.monotonic() < deadline:
+                time.sleep(0.01)
         finally:
             bus.shutdown()
-        assert b.backend.cabinet.malformed >= 1
+        # the short RPDO is counted (and ignored); a frame on an ID nobody serves is not malformed
+        assert b.backend.cabinet.malformed == 1
         assert b.run([Enable(), Wait(0.05)]).ok
+        assert b.backend.cabinet.malformed == 1
 
 
-def test_trace_file_holds_both_directions(tmp_path):
+def test_trace_file_holds_both_directions(tmp_path, cabinet_config):
     import can
 
     trace = tmp_path / "bench.asc"
-    with Bench(_cabinet_config(trace=str(trace))) as b:
+    with Bench(cabinet_config(trace=str(trace))) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.02)]).ok
     ids = {m.arbitration_id for m in can.ASCReader(str(trace))}
     assert P.SYNC in ids and P.RPDO1_BASE + 1 in ids and P.TPDO1_BASE + 6 in ids
 
 
-def test_realtime_run_refused_when_bus_would_overload():
-    cfg = replace(_cabinet_config(), realtime=True)
+def test_realtime_run_refused_when_bus_would_overload(cabinet_config):
+    cfg = replace(cabinet_config(), realtime=True)
     b = Bench(cfg)
     with pytest.raises(BenchError, match="refusing a real-time run"):
         b.open()
 
 
 # ---------------------------------------------------------------------------- two processes, hub
-@pytest.fixture
-def hub():
-    from hil.transport.canhub import CanHub
-
-    with CanHub("127.0.0.1", 0) as h:
-        yield h
-
-
-def _hub_config(hub, **opts):
-    can_cfg = {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port, "channel": "vcan0",
-               "tcp_tune": True}
-    return replace(BenchConfig(), backend="cabinet",
-                   backend_options={"can": can_cfg, "cabinet": "process", **opts})
-
-
-def test_cabinet_process_over_hub_bit_identical(hub):
+@pytest.mark.slow
+def test_cabinet_process_over_hub_bit_identical(hub, hub_config):
     recs = {}
-    for name, cfg in (("fmu", BenchConfig()), ("hub", _hub_config(hub))):
+    for name, cfg in (("fmu", BenchConfig()), ("hub", hub_config())):
         with Bench(cfg) as b:
             b.power_on()
             res = b.run(_short_move(b))
@@ -233,8 +217,9 @@ def test_cabinet_process_over_hub_bit_identical(hub):
     assert hub.stats().frames_forwarded > 13 * a.ticks
 
 
-def test_killed_cabinet_process_detected_then_restarted_one_brought_up(hub):
-    cfg = _hub_config(hub, tpdo_timeout_cycles=5, lockstep_timeout_s=0.1)
+@pytest.mark.slow
+def test_killed_cabinet_process_detected_then_restarted_one_brought_up(hub_config):
+    cfg = hub_config(tpdo_timeout_cycles=5, lockstep_timeout_s=0.1)
     with Bench(cfg) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
@@ -262,8 +247,8 @@ def test_cli_demo_fails_cleanly_when_no_cabinet_answers(tmp_path, capsys, hub):
     assert "no heartbeat from CANopen node(s) [1, 2, 3, 4, 5, 6]" in err and "Traceback" not in err
 
 
-def test_bus_cycle_a_multiple_of_the_control_period():
-    cfg = _cabinet_config(bus_cycle_ticks=2)
+def test_bus_cycle_a_multiple_of_the_control_period(cabinet_config):
+    cfg = cabinet_config(bus_cycle_ticks=2)
     with Bench(cfg) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.2)]).ok
@@ -291,8 +276,8 @@ def test_cabinet_without_its_bus_is_one_clear_error(capsys):
     assert rc == 2 and "cannot open the CAN bus" in err and "Traceback" not in err
 
 
-def test_bus_load_between_70_and_100_pct_warns_with_what_would_fit():
+def test_bus_load_between_70_and_100_pct_warns_with_what_would_fit(cabinet_config):
     # 16 frames (2080 bits worst case) every 3 ms at 800 kbit/s: 2.6 ms busy, 86.7 %
-    with Bench(_cabinet_config(bitrate=800_000, bus_cycle_ticks=3)) as b:
+    with Bench(cabinet_config(bitrate=800_000, bus_cycle_ticks=3)) as b:
         msg = b.backend.bus_load_message
     assert "87 %" in msg and "fits, above 70 %" in msg and "longer bus cycle" in msg and "CAN FD" in msg

@@ -65,12 +65,7 @@ while time.monotonic() < end:
 
 
 # ----------------------------------------------------------------------------- helpers
-@pytest.fixture
-def hub() -> Iterator[CanHub]:
-    with CanHub(port=0) as h:
-        yield h
-
-
+# (``hub``, a loopback hub on an ephemeral port, comes from conftest.py)
 @pytest.fixture
 def open_bus() -> Iterator[Callable[..., can.BusABC]]:
     made: list[can.BusABC] = []
@@ -309,7 +304,6 @@ def test_cross_process_round_trips(hub, open_bus):
     try:
         _wait_line(_line_reader(p.stdout), r"ready")
         ctl = open_bus(hub)
-        answered = 0
         for i in range(200):
             ext = i % 2 == 1
             aid = (0x1000000 + 2 * i) if ext else (0x100 + 2 * i)
@@ -318,8 +312,6 @@ def test_cross_process_round_trips(hub, open_bus):
             m = ctl.recv(5.0)
             assert m is not None, f"round trip {i} not answered"
             assert (m.arbitration_id, m.is_extended_id, bytes(m.data)) == (aid + 1, ext, data)
-            answered += 1
-        assert answered == 200
         ctl.send(_msg(0, b"", False))
         assert p.wait(10) == 0
     finally:

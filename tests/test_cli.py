@@ -4,16 +4,16 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from controller.kinematics import fk
 from hil.cli import main
 
 
 def test_version(capsys):
-    try:
+    with pytest.raises(SystemExit) as e:
         main(["--version"])
-    except SystemExit as e:
-        assert e.code == 0
+    assert e.value.code == 0
     assert "robot-hil" in capsys.readouterr().out
 
 
@@ -46,8 +46,6 @@ def test_bad_robot_file_no_traceback(tmp_path):
     assert "Traceback" not in r.stderr
     assert str(bad) in r.stderr and "kinematics.a_m" in r.stderr
 
-
-import pytest  # noqa: E402
 
 
 @pytest.mark.parametrize("argv, fragment", [

@@ -15,6 +15,7 @@ def demo_out(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_report_json_has_exactly_the_contract_keys(demo_out):
     rep = json.loads((demo_out / "report.json").read_text())
     assert set(rep) == {"t_curve", "s_curve", "reduction_pct", "loop", "run", "config"}
@@ -31,6 +32,7 @@ def test_report_json_has_exactly_the_contract_keys(demo_out):
     assert rep["reduction_pct"]["peak_to_peak"] == pytest.approx(100 * (t - s) / t)
 
 
+@pytest.mark.slow
 def test_s_curve_lowers_vibration(demo_out):
     rep = json.loads((demo_out / "report.json").read_text())
     assert rep["s_curve"]["peak_to_peak"] < rep["t_curve"]["peak_to_peak"]
@@ -38,6 +40,7 @@ def test_s_curve_lowers_vibration(demo_out):
     assert rep["reduction_pct"]["band_10_30_max"] > 10.0
 
 
+@pytest.mark.slow
 def test_report_files_and_recording(demo_out):
     for name in ("report.md", "time_domain.png", "spectrum.png", "recording.csv", "recording.json"):
         assert (demo_out / name).is_file(), name
@@ -48,6 +51,7 @@ def test_report_files_and_recording(demo_out):
     assert "T-curve move" in labels and "S-curve move" in labels
 
 
+@pytest.mark.slow
 def test_secondary_vibration_only_metric(demo_out):
     """EXPERIMENT.md: with the commanded acceleration removed as well, the p-p reduction is
     larger than on the paper's signal (the rigid-body part is common to both curves)."""

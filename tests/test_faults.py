@@ -13,28 +13,17 @@ from hil.bench import Bench, BenchConfig, Enable, Step, Wait
 from hil.faults import FaultError
 
 
-@pytest.fixture(scope="module")
-def hub():
-    from hil.transport.canhub import CanHub
-
-    with CanHub("127.0.0.1", 0) as h:
-        yield h
-
-
-def _config(backend, request=None):
+def _config(backend, request):
     """``fmu``; ``cabinet``: the cabinet in a thread on a ``virtual`` bus; ``hub``: the cabinet
     in its own process, both joined through the loopback hub (socketcand)."""
     if backend == "fmu":
         return BenchConfig()
-    opts = {"can": {"interface": "virtual", "channel": f"faults-{time.monotonic_ns()}"},
-            "tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.05, "heartbeat_timeout_s": 2.0}
+    opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.05, "heartbeat_timeout_s": 2.0}
     if backend == "hub":
-        hub = request.getfixturevalue("hub")
         # a longer lockstep wait: a stall of the shared machine must not look like a lost link
-        opts.update(can={"interface": "socketcand", "host": "127.0.0.1", "port": hub.port,
-                         "channel": f"faults{time.monotonic_ns()}", "tcp_tune": True},
-                    cabinet="process", lockstep_timeout_s=0.2)
-    return replace(BenchConfig(), backend="cabinet", backend_options=opts)
+        return request.getfixturevalue("hub_config")(channel=f"faults{time.monotonic_ns()}",
+                                                      **{**opts, "lockstep_timeout_s": 0.2})
+    return request.getfixturevalue("cabinet_config")(**opts)
 
 
 class StartMove(Step):
@@ -56,11 +45,19 @@ FAULTS = [  # fault, params, detection bound (ticks), message fragment, backends
     ("cabinet_kill", {}, 4 + 1, "link", ("cabinet", "hub")),
     ("plant_error", {}, 2, "EMCY 0x6100, the cabinet's plant failed", ("cabinet", "hub")),
 ]
-CASES = [(be, f, p, bound, frag) for f, p, bound, frag, backends in FAULTS for be in backends]
+# the cabinet in its own process (over the hub) is the slow end-to-end variant
+SLOW = {"hub"}
 
 
-@pytest.mark.parametrize("backend, fault, params, bound, fragment", CASES,
-                         ids=[f"{c[0]}-{c[1]}" for c in CASES])
+def _backend_params(*backends):
+    return [pytest.param(be, marks=pytest.mark.slow) if be in SLOW else be for be in backends]
+
+
+CASES = [pytest.param(be, f, p, bound, frag, id=f"{be}-{f}", marks=[pytest.mark.slow] if be in SLOW else [])
+         for f, p, bound, frag, backends in FAULTS for be in backends]
+
+
+@pytest.mark.parametrize("backend, fault, params, bound, fragment", CASES)
 def test_fault_reaction(backend, fault, params, bound, fragment, tmp_path, request):
     with Bench(_config(backend, request)) as b:
         b.power_on()
@@ -97,12 +94,14 @@ def test_plant_error_injected_into_the_fmu(tmp_path):
         b.inject("plant_error")
         res = b.run([Wait(1.0)])
         assert not res.ok and "plant FMU error" in res.message
-        assert "communication" in res.message.lower() or "time" in res.message.lower()  # the FMU's own log
+        # the FMU's own log: the injected error is a step at the wrong communication point
+        assert "FMU log: [Error] fmi2DoStep: currentCommunicationPoint" in res.message, res.message
+        assert "does not match the FMU time" in res.message, res.message
         files = b.write_recording(tmp_path, "rec")
         assert "FAULT" in files[1].read_text()
 
 
-@pytest.mark.parametrize("backend", ["cabinet", "hub"])
+@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub"))
 def test_serial_checksum_fault_at_power_on_on_cabinet(backend, request):
     with Bench(_config(backend, request)) as b:
         b.inject("serial_checksum", count=2)
@@ -116,7 +115,7 @@ def test_serial_checksum_fault_at_power_on_on_cabinet(backend, request):
             b.power_on()
 
 
-@pytest.mark.parametrize("backend", ["cabinet", "hub"])
+@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub"))
 def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
     """A TPDO delay of two bus cycles: no fault, and (lockstep) the very same numbers as without it."""
     recs = []
@@ -138,7 +137,7 @@ def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
         assert np.array_equal(recs[0][k], recs[1][k]), k
 
 
-@pytest.mark.parametrize("backend", ["fmu", "cabinet", "hub"])
+@pytest.mark.parametrize("backend", _backend_params("fmu", "cabinet", "hub"))
 def test_overrun_burst_is_skipped_not_caught_up(backend, request):
     cfg = replace(_config(backend, request), realtime=True)
     if backend != "fmu":  # a shared machine stalls now and then: only the burst may count here
@@ -172,8 +171,8 @@ def test_backend_specific_faults_refused_on_fmu():
     ("drive_fault", {"axis": 7}, "parameter 'axis'"),
     ("overrun_burst", {"stall_ms": -1}, "stall_ms"),
 ])
-def test_bad_fault_parameters_refused_before_arming(backend, fault, params, fragment):
-    with Bench(_config(backend)) as b:
+def test_bad_fault_parameters_refused_before_arming(backend, fault, params, fragment, request):
+    with Bench(_config(backend, request)) as b:
         with pytest.raises(FaultError, match=fragment):
             b.inject(fault, **params)
         assert not b.faults
@@ -186,7 +185,7 @@ def test_bad_fault_parameters_refused_before_arming(backend, fault, params, frag
     ("serial_checksum", {"count": 0}, "parameter 'count'"),
     ("cabinet_kill", {"now": True}, "unknown parameter 'now'"),
 ])
-def test_bad_backend_fault_parameters_refused_on_cabinet(fault, params, fragment):
-    with Bench(_config("cabinet")) as b:
+def test_bad_backend_fault_parameters_refused_on_cabinet(fault, params, fragment, request):
+    with Bench(_config("cabinet", request)) as b:
         with pytest.raises(FaultError, match=fragment):
             b.inject(fault, **params)

@@ -108,6 +108,7 @@ def _away_from_singularities(robot, q, margin=1e-3):
     return abs(math.sin(q[2] + robot.mdh[2, 3] - phi)) > margin
 
 
+@pytest.mark.slow  # 10 000 seeded poses
 def test_ik_all_round_trip_property(robot):
     rng = np.random.default_rng(SEED + 4)
     checked = 0

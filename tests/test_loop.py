@@ -58,7 +58,7 @@ def test_virtual_exact_times_and_n_ticks() -> None:
     assert (rep.ticks, rep.overruns, rep.skipped, rep.last_k) == (2500, 0, 0, 2499)
     assert rep.sim_time_s == pytest.approx(2.5)
     assert set(rep.lateness_us) == STAT_KEYS and all(v is None for v in rep.lateness_us.values())
-    assert set(rep.work_us) == STAT_KEYS and all(v is not None and v >= 0 for v in rep.work_us.values())
+    assert set(rep.work_us) == STAT_KEYS and all(v is not None and v > 0 for v in rep.work_us.values())
     assert rep.work_us["p50"] <= rep.work_us["p99"] <= rep.work_us["p99_9"] <= rep.work_us["max"]
     assert loop.last_report is rep
 

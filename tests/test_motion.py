@@ -174,7 +174,7 @@ def test_mode_switch_preempt_stops_first(robot):
     q2 = robot.home + np.radians([-20, 0, 0, 0, 0, 0])
     ms.command(Source.JOINT, lambda q: joint_move(robot, q, q1, DT), "a")
     trace = []
-    for k in range(150):  # still accelerating: a stop now ends well short of q1
+    for _ in range(150):  # still accelerating: a stop now ends well short of q1
         ms.step()
         trace.append(ms.q_set.copy())
     ms.command(Source.JOINT, lambda q: joint_move(robot, q, q2, DT), "b", policy="preempt")

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.robot import default_robot
 from plant_fmu.build import BuildError, build_fmu, parse_variables
 from plant_fmu.parameters import drive_gains, fmu_start_values
 from plant_fmu.plant import FmuPlant, PlantError, load_port_map
@@ -39,11 +38,6 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def robot_fmu(fmu_dir: Path) -> Path:
     return build_fmu(fmu_dir)
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return default_robot()
 
 
 def make_plant(fmu: Path, robot, step_s: float = 1e-3, **overrides) -> FmuPlant:

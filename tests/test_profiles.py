@@ -157,6 +157,7 @@ def ruckig_solver():
 N_BULK = 200_000
 
 
+@pytest.mark.slow  # 200 000 seeded cases
 @needs_ruckig
 def test_scurve_random_bulk_against_ruckig():
     solve = ruckig_solver()
@@ -283,6 +284,7 @@ def test_scurve_dense_sampling_continuity_and_limits():
 
 
 # ------------------------------------------------------------------ T-curve: random bulk
+@pytest.mark.slow  # 200 000 seeded cases
 def test_tcurve_random_bulk_against_bisection():
     n = 200_000
     rng = np.random.default_rng(4242)

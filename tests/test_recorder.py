@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tracemalloc
 import warnings
 from pathlib import Path
 
@@ -135,15 +136,31 @@ def test_capacity_drop_is_counted_and_warned(tmp_path: Path) -> None:
     assert Recorder.load(tmp_path / "full.csv").dropped == 2
 
 
-def test_record_does_not_allocate_new_buffers() -> None:
-    rec = Recorder(SIGNALS, 1000, period_s=1e-3)
-    buf_before = rec.data.base if rec.data.base is not None else rec.data
+def test_record_does_not_allocate() -> None:
+    """N record() calls copy into the preallocated buffer: the memory they allocate at peak
+    (tracemalloc, numpy's buffers included) stays below a small bound that does not grow with N;
+    a row kept per call would take at least 32 bytes x N."""
     row = np.ones(4)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        for _ in range(1000):
-            rec.record(row)
-    assert np.shares_memory(rec.data, buf_before)
+    peaks = {}
+    for n in (1_000, 50_000):
+        rec = Recorder(SIGNALS, n, period_s=1e-3)
+        buf_before = rec.data.base if rec.data.base is not None else rec.data
+        rec.record(row)  # first call outside the measurement
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            tracemalloc.start()
+            try:
+                start, _ = tracemalloc.get_traced_memory()
+                for _ in range(n - 1):
+                    rec.record(row)
+                _, peak = tracemalloc.get_traced_memory()
+            finally:
+                tracemalloc.stop()
+        peaks[n] = peak - start
+        assert rec.ticks == n and rec.dropped == 0
+        assert np.shares_memory(rec.data, buf_before)
+        np.testing.assert_array_equal(rec.data, np.ones((n, 4)))
+    assert max(peaks.values()) < 1024, peaks
 
 
 @pytest.mark.parametrize("bad", [[("a,b", "")], [("a", "m]")], [("a", ""), ("a", "")], []])

@@ -21,6 +21,7 @@ def test_examples_pass_on_fmu_backend(name, tmp_path):
     assert (tmp_path / "recording.csv").is_file() and (tmp_path / "summary.md").is_file()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_experiment", "faults"])
 def test_examples_pass_on_cabinet_backend(name, tmp_path):
     res = run_file(EXAMPLES / f"{name}.scenario.toml", out_dir=tmp_path, backend="cabinet", log=None)
@@ -149,6 +150,7 @@ def test_on_cabinet(hil_bench):
 '''
 
 
+@pytest.mark.slow  # a nested pytest run
 def test_pytest_plugin_fixture_and_scenario_items(tmp_path):
     (tmp_path / "test_user.py").write_text(PLUGIN_TEST)
     (tmp_path / "strict.scenario.toml").write_text(FAILING)
@@ -168,20 +170,13 @@ def test_pytest_plugin_fixture_and_scenario_items(tmp_path):
     assert names["faults"].find("failure") is None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_experiment", "faults"])
-def test_examples_pass_on_cabinet_over_the_hub(name, tmp_path):
-    from dataclasses import replace
-
-    from hil.bench import BenchConfig
+def test_examples_pass_on_cabinet_over_the_hub(name, tmp_path, hub_config):
     from hil.scenario import ScenarioRunner
-    from hil.transport.canhub import CanHub
 
     sc = load_scenario(EXAMPLES / f"{name}.scenario.toml")
-    with CanHub("127.0.0.1", 0) as hub:
-        cfg = replace(BenchConfig(), backend="cabinet", backend_options={
-            "can": {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port, "channel": "vcan0",
-                    "tcp_tune": True}, "cabinet": "process"})
-        res = ScenarioRunner(sc, bench_config=cfg, log=None).run()
+    res = ScenarioRunner(sc, bench_config=hub_config(), log=None).run()
     assert res.ok, [s.failure_text() for s in res.steps if not s.ok]
 
 

@@ -25,6 +25,7 @@ def study(tmp_path_factory):
     return out, json.loads((out / "study.json").read_text())
 
 
+@pytest.mark.slow
 def test_cli_writes_study_json_report_plots_and_recordings(study):
     out, s = study
     for name in ("study.md", "band_vs_tj.png", "time_matched.png", "shaper_robustness.png", "ring.png",
@@ -46,12 +47,14 @@ def test_cli_writes_study_json_report_plots_and_recordings(study):
     assert len(windows) == 1 and len(dirs) == 1
 
 
+@pytest.mark.slow
 def test_mode_measured_from_the_ring(study):
     md = study[1]["mode"]
     assert 14.0 < md["f_hz"] < 15.5  # the default plant's first mode along the demo move ≈ 14.7 Hz
     assert 0.015 < md["zeta"] < 0.035 and md["zeta_source"].startswith("ring decay fit")
 
 
+@pytest.mark.slow
 def test_band_reduction_follows_the_sinc_law(study):
     sweep = study[1]["sweep"]
     assert [round(p["ftj"], 3) for p in sweep] == [0.3, 0.5, 1.0]
@@ -65,6 +68,7 @@ def test_band_reduction_follows_the_sinc_law(study):
     assert 25 <= c["paper_like_band_pct"] <= 50 and 15 <= c["paper_like_pp_pct"] <= 35
 
 
+@pytest.mark.slow
 def test_s_plus_zvd_removes_the_band(study):
     s = study[1]
     zvd = next(r for r in s["shapers"] if r["kind"] == "S+ZVD")
@@ -76,6 +80,7 @@ def test_s_plus_zvd_removes_the_band(study):
     assert zv[0.0] > zv[-10.0] and zv[0.0] > zv[10.0]  # tuned is best
 
 
+@pytest.mark.slow
 def test_time_matched_control(study):
     s = study[1]
     for p in s["sweep"]:
@@ -110,6 +115,7 @@ def test_measure_mode_on_a_synthetic_ring():
     assert sinc_law_pct(1.0) == pytest.approx(100.0) and sinc_law_pct(0.0) == pytest.approx(0.0)
 
 
+@pytest.mark.slow
 def test_grid_reports_a_failing_point_with_its_parameters(tmp_path):
     cfg = StudyConfig(settle_s=0.3, pre_settle_s=0.3)
     res = run_grid({"distance_m": [0.30, 3.0], "payload_kg": [0.0, 2.0]}, {"profile": "S", "jerk_time_s": 0.034},
@@ -124,6 +130,7 @@ def test_grid_reports_a_failing_point_with_its_parameters(tmp_path):
     assert (tmp_path / "grid.json").is_file() and (tmp_path / "grid.csv").is_file()
 
 
+@pytest.mark.slow
 def test_cli_grid_file(tmp_path):
     g = tmp_path / "grid.toml"
     g.write_text('[fixed]\nprofile = "S"\nsettle_s = 0.3\npre_settle_s = 0.3\n'
@@ -138,6 +145,7 @@ def test_cli_grid_file(tmp_path):
     assert main(["--grid", str(bad), "--out", str(tmp_path / "o2"), "--serial", "--no-progress"]) == 2
 
 
+@pytest.mark.slow
 def test_grid_on_cabinet_benches_in_parallel_matches_fmu(tmp_path):
     """Runs side by side on a CAN bench get buses of their own (a private hub each, or their own
     virtual channel): same numbers as the in-process FMU backend, none failing."""

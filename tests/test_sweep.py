@@ -47,6 +47,10 @@ def _square(x: int) -> dict:
     return {"y": x * x}
 
 
+def _whoami(x: int) -> dict:
+    return {"pid": os.getpid(), "ppid": os.getppid()}
+
+
 def _die(x: int) -> dict:
     if x == 2:
         os._exit(3)  # a worker crash (as a segfaulting plant would)
@@ -62,6 +66,20 @@ def test_outcomes_in_task_order_with_progress():
     assert outs[3]["params"] == {"x": 3}
 
 
+@pytest.mark.slow
+def test_runs_execute_in_child_processes_of_the_caller():
+    """``processes``: each run in a worker the caller itself started (its parent is this
+    process), at most ``workers`` of them; ``serial``: here."""
+    outs = run_many(_whoami, [{"x": i} for i in range(6)], mode="processes", workers=2)
+    pids = {o["result"]["pid"] for o in outs}
+    assert all(o["ok"] and o["pid"] == o["result"]["pid"] for o in outs)
+    assert all(o["result"]["ppid"] == os.getpid() for o in outs)
+    assert os.getpid() not in pids and 1 <= len(pids) <= 2
+    outs = run_many(_whoami, [{"x": 0}], mode="serial")
+    assert outs[0]["pid"] == outs[0]["result"]["pid"] == os.getpid()
+
+
+@pytest.mark.slow
 def test_exception_in_a_run_is_reported_with_params_in_processes():
     outs = run_many(_square, [{"x": 2}, {"x": -1}, {"x": 3}], mode="processes", workers=2)
     assert [o["ok"] for o in outs] == [True, False, True]
@@ -70,6 +88,7 @@ def test_exception_in_a_run_is_reported_with_params_in_processes():
     assert outs[2]["result"] == {"y": 9}
 
 
+@pytest.mark.slow
 def test_a_dying_worker_loses_only_its_own_run():
     outs = run_many(_die, [{"x": i} for i in range(4)], mode="processes", workers=2)
     assert [o["ok"] for o in outs] == [True, True, False, True]
@@ -99,19 +118,26 @@ def test_load_grid(tmp_path):
 
 
 # ---------------------------------------------------------------------------- real runs
+@pytest.mark.slow
 def test_serial_equals_local_processes(serial_outcomes):
     procs = run_many(run_line_move, _tasks(_moves()), mode="processes", workers=2)
-    assert len({o["pid"] for o in procs}) >= 1 and all(o["pid"] != os.getpid() for o in procs)
+    assert all(o["pid"] == os.getpid() for o in serial_outcomes)
+    pids = {o["pid"] for o in procs}  # run in the pool's (at most two) workers, not here
+    assert None not in pids and os.getpid() not in pids and len(pids) <= 2
     assert _numbers(procs) == _numbers(serial_outcomes)
 
 
+@pytest.mark.slow
 def test_serial_equals_dask_local_cluster(serial_outcomes):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
                                   dashboard_address=None, processes=True) as cluster:
         # by scheduler address, as `robot-hil study --dask tcp://...` does
         outs = run_many(run_line_move, _tasks(_moves()), dask=cluster.scheduler_address)
-        assert all(o["pid"] != os.getpid() for o in outs)
+        with distributed.Client(cluster) as client:
+            worker_pids = set(client.run(os.getpid).values())
+        assert len(worker_pids) == 2 and os.getpid() not in worker_pids
+        assert {o["pid"] for o in outs} <= worker_pids  # every run on one of the cluster's workers
         assert _numbers(outs) == _numbers(serial_outcomes)
         # a failing run on the cluster is reported, the others kept
         bad = DemoConfig().line_move("T", goal_xyz_m=(2.0, 0.0, 0.45), **_SHORT)
@@ -120,6 +146,7 @@ def test_serial_equals_dask_local_cluster(serial_outcomes):
         assert outs[1]["params"]["move"]["goal_xyz_m"] == [2.0, 0.0, 0.45]
 
 
+@pytest.mark.slow
 def test_unreachable_move_fails_with_its_parameters_others_succeed(serial_outcomes):
     d = DemoConfig()
     unreachable = d.line_move("T", goal_xyz_m=(2.0, 0.0, 0.45), **_SHORT)

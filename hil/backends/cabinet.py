@@ -504,7 +504,7 @@ class CabinetBackend:
     def close(self) -> None:
         if self.network is not None:
             try:
-                for i, nid in enumerate(self.nodes):  # leave the drives disabled
+                for nid in self.nodes:  # leave the drives disabled
                     self.network.send_message(P.RPDO1_BASE + nid, P.RPDO.pack(P.Cw.SHUTDOWN, 0, 0, 0))
                 self.network.send_message(P.SYNC, b"")
             except Exception:
