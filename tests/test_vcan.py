@@ -1,4 +1,4 @@
-"""The bench on a real SocketCAN ``vcan0`` (run by CI inside ``../shared/tools/vcan-vm``):
+"""The bench on a real SocketCAN ``vcan0`` (run by CI inside a throwaway VM with ``vcan0`` up):
 the cabinet demo over ``socketcan`` in two processes gives the in-process numbers, a killed
 cabinet is caught and the drives stopped, and a python-can listener sees the documented traffic."""
 
@@ -26,7 +26,7 @@ def _vcan0_available() -> bool:
 
 
 _NEEDS = ("needs a SocketCAN interface vcan0 (Linux: modprobe vcan; ip link add dev vcan0 type vcan; "
-          "ip link set up vcan0) — CI runs these inside ../shared/tools/vcan-vm")
+          "ip link set up vcan0) — CI runs these inside a VM with vcan0 up")
 # CI sets ROBOT_HIL_REQUIRE_VCAN=1 inside the VM: there a missing vcan0 must fail, not skip
 _REQUIRED = os.environ.get("ROBOT_HIL_REQUIRE_VCAN") == "1"
 _AVAILABLE = _vcan0_available()
