@@ -1,0 +1,390 @@
+"""A CiA 402 CANopen master configured by a bus file: boots the bus as real masters do, then
+runs the cyclic exchange with precompiled PDO layouts.
+
+Boot (:meth:`CanopenMaster.boot`): NMT reset communication (all nodes); every node's boot-up
+(``0x700 + id``, data ``00``) within its ``boot_timeout_s`` (missing ones named); 0x1000
+(CiA 402 in the low 16 bits) and 0x1018 against the file; by SDO: every PDO of the EDS
+disabled (COB-ID bit 31), the file's PDOs written (mapping count 0, entries, count, transmission
+type, COB-ID valid), 0x6060 mode, 0x1006 SYNC period (µs), 0x1017 / 0x1016 heartbeats, the
+file's extra writes; every value read back and compared; NMT start; statusword and position read once by SDO (the state before the first SYNC); the
+master's heartbeat.
+
+Per tick: :meth:`set_commands` (rad/s for CSV drives → 0x60FF, rad for CSP drives → 0x607A, in
+the drive's units), :meth:`cycle` (the enable sequencer's controlwords, one raw ``can.Message``
+per RPDO packed with a precompiled ``struct.Struct``, then SYNC every ``sync_period_ticks``);
+TPDOs are unpacked in the bus thread into per-object lists (:meth:`value`). EMCY frames are
+decoded into text (:attr:`emcy`). :meth:`close`: controlword 0x06 then 0x00, NMT stop, no more
+SYNC. Nothing here assumes which drive (or emulator) is on the other end.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import can
+
+from hil.canopen_master import busfile as B
+from hil.canopen_master.busfile import BusFile, NodeConfig, PdoConfig
+from hil.canopen_master.cia402 import DISABLE_VOLTAGE, SHUTDOWN, DriveState, EnableSequencer, state_of
+from hil.canopen_master.emcy import EmcyEvent, decode_frame
+
+log = logging.getLogger("robot_hil.canopen_master")
+
+NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
+COB_INVALID = 0x8000_0000
+INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+
+
+class MasterError(RuntimeError):
+    """The bus could not be booted or run (the message names the node and the step)."""
+
+
+@dataclass(frozen=True)
+class _Rpdo:
+    node: int  # position in the bus file's node list
+    message: can.Message
+    layout: struct.Struct
+    sources: tuple[list, ...]  # per mapped object: the list of its values (one per node)
+
+
+def _wrap32(v: int) -> int:
+    return (v + (1 << 31)) % (1 << 32) - (1 << 31)
+
+
+class CanopenMaster:
+    """The master of one bus file's drives (see the module docstring).
+
+    ``period_s``: the control period (s); ``bus``: an open python-can bus to use (default: the
+    bus file's ``[can]`` table, opened at :meth:`boot` and closed at :meth:`close`)."""
+
+    def __init__(self, bus_file: BusFile, period_s: float, bus: can.BusABC | None = None) -> None:
+        self.file = bus_file
+        self.period_s = period_s
+        self.nodes: tuple[NodeConfig, ...] = bus_file.nodes
+        n = len(self.nodes)
+        self._bus = bus
+        self._own_bus = bus is None
+        self.network = None
+        self.remote: list[Any] = []
+        self.started = False
+        self.tick = 0
+        self.emcy: list[EmcyEvent] = []
+        self.on_emcy: list[Callable[[EmcyEvent], None]] = []
+        self.last_heartbeat = [0.0] * n  # time.monotonic() of each node's last heartbeat
+        self.nmt_state = [None] * n  # last heartbeat state byte
+        self._booted = [threading.Event() for _ in range(n)]
+        self.sequencers = [EnableSequencer(bus_file.master.enable_timeout_ticks) for _ in range(n)]
+        self.enable = [False] * n
+        self.fault_reset = [False] * n
+        self._switch_off = False
+        # one list per mapped object key, one value per node (drive units)
+        self.outputs: dict[tuple[int, int], list[int]] = {}
+        self.inputs: dict[tuple[int, int], list[int]] = {}
+        for node in self.nodes:
+            for p in node.rpdo:
+                for o in p.objects:
+                    self.outputs.setdefault(o.key, [0] * n)
+            for p in node.tpdo:
+                for o in p.objects:
+                    self.inputs.setdefault(o.key, [0] * n)
+        self._controlword = self.outputs[B.CONTROLWORD]
+        self._statusword = self.inputs[B.STATUSWORD]
+        self._rpdos = [_Rpdo(i, can.Message(arbitration_id=p.cob_id, is_extended_id=False, data=bytes(p.layout.size)),
+                             p.layout, tuple(self.outputs[o.key] for o in p.objects))
+                       for i, node in enumerate(self.nodes) for p in node.rpdo]
+        self._sync = can.Message(arbitration_id=bus_file.master.sync_cob_id, is_extended_id=False, data=b"")
+        self._tpdo_slot: dict[int, int] = {}
+        sync_tpdos = [(i, p) for i, node in enumerate(self.nodes) for p in node.tpdo if p.transmission_type == 1]
+        self._expected = len(sync_tpdos)
+        for k, (i, p) in enumerate(sync_tpdos):
+            self._tpdo_slot[p.cob_id] = k
+        self._got = [False] * self._expected
+        self._n_got = 0
+        self._cycle_done = threading.Event()
+        self._heartbeat_task = None
+        self._target_keys = [B.TARGET_VELOCITY if nd.mode == "csv" else B.TARGET_POSITION for nd in self.nodes]
+
+    # ------------------------------------------------------------------ boot
+    def boot(self) -> None:
+        """Everything up to NMT start (see the module docstring); :class:`MasterError` names
+        the node and step that failed, and leaves the bus closed."""
+        import canopen
+
+        if self._bus is None:
+            try:
+                self._bus = can.Bus(**dict(self.file.can))
+            except Exception as exc:  # python-can raises several types for a bad config
+                raise MasterError(f"{self.file.path}: cannot open the CAN bus {dict(self.file.can)}: {exc}") from None
+        self.network = canopen.Network(self._bus)
+        for i, nd in enumerate(self.nodes):
+            node = canopen.RemoteNode(nd.node_id, self.file.od[nd.node_id])
+            node.sdo.RESPONSE_TIMEOUT = self.file.master.sdo_timeout_s
+            self.network.add_node(node)
+            self.remote.append(node)
+            self.network.subscribe(0x700 + nd.node_id, self._heartbeat_cb(i))
+            self.network.subscribe(0x080 + nd.node_id, self._emcy_cb(i))
+        try:
+            self.network.connect()
+            self._reset_and_wait()
+            for i in range(len(self.nodes)):
+                self._check_identity(i)
+            for i in range(len(self.nodes)):
+                self._configure(i)
+            for i, nd in enumerate(self.nodes):
+                for p in nd.tpdo:
+                    self.network.subscribe(p.cob_id, self._tpdo_cb(i, p))
+            self.network.send_message(0x000, bytes((NMT_START, 0)))
+            for i in range(len(self.nodes)):  # the state before the first SYNC, for the sequencer
+                for key in (B.STATUSWORD, B.POSITION_ACTUAL):
+                    self.inputs[key][i] = int(self._read(i, *key, "first state"))
+            mid = self.file.master.node_id
+            self._heartbeat_task = self.network.send_periodic(0x700 + mid, bytes((0x05,)),
+                                                              self.file.master.heartbeat_ms / 1000.0)
+            self.started = True
+        except BaseException:
+            self.close()
+            raise
+
+    def _reset_and_wait(self) -> None:
+        for ev in self._booted:
+            ev.clear()
+        self.network.send_message(0x000, bytes((NMT_RESET_COMM, 0)))
+        t0 = time.monotonic()
+        missing = []
+        for i, nd in enumerate(self.nodes):
+            left = nd.boot_timeout_s - (time.monotonic() - t0)
+            if not self._booted[i].wait(max(left, 0.0)):
+                missing.append(nd)
+        if missing:
+            names = ", ".join(f"{nd.node_id} ('{nd.name}')" for nd in missing)
+            raise MasterError(f"no boot-up from node(s) {names} within {max(n.boot_timeout_s for n in missing):g} s "
+                              f"after NMT reset communication on {dict(self.file.can) if self._own_bus else 'the bus'}")
+
+    def _read(self, i: int, index: int, sub: int, step: str) -> int | float:
+        od = self.file.od[self.nodes[i].node_id]
+        var = od.get_variable(index, sub)
+        try:
+            return var.decode_raw(self.remote[i].sdo.upload(index, sub))
+        except Exception as exc:
+            raise MasterError(f"node {self.nodes[i].node_id}: {step}: SDO read of 0x{index:04X}:{sub:02X} failed: {exc}") from None
+
+    def _write(self, i: int, index: int, sub: int, value: int | float, step: str) -> None:
+        od = self.file.od[self.nodes[i].node_id]
+        var = od.get_variable(index, sub)
+        try:
+            self.remote[i].sdo.download(index, sub, var.encode_raw(value))
+        except Exception as exc:
+            raise MasterError(f"node {self.nodes[i].node_id}: {step}: SDO write of 0x{index:04X}:{sub:02X} "
+                              f"= {value!r} failed: {exc}") from None
+
+    def _check_identity(self, i: int) -> None:
+        nd = self.nodes[i]
+        dev = self._read(i, 0x1000, 0, "device type")
+        if dev & 0xFFFF != 402:
+            raise MasterError(f"node {nd.node_id} ('{nd.name}'): device type 0x{dev:08X} is not a CiA 402 drive")
+        for name, index, sub, want in nd.identity.expected():
+            got = self._read(i, index, sub, "identity")
+            if got != want:
+                raise MasterError(f"node {nd.node_id} ('{nd.name}'): {name} (0x{index:04X}:{sub:02X}) is 0x{got:08X}, "
+                                  f"the bus file {self.file.path} expects 0x{want:08X} (identity.{name})")
+
+    def _configure(self, i: int) -> None:
+        """PDOs, mode, SYNC period, heartbeats and extra writes by SDO, then read back."""
+        nd = self.nodes[i]
+        od = self.file.od[nd.node_id]
+        expect: list[tuple[int, int, int | float, int]] = []  # index, sub, value, compare mask
+        wanted = {(0x1400, p.number): p for p in nd.rpdo} | {(0x1800, p.number): p for p in nd.tpdo}
+        for comm_base in (0x1400, 0x1800):
+            for number in range(1, 513):
+                comm = comm_base + number - 1
+                if comm not in od:
+                    continue
+                cob = self._read(i, comm, 1, f"PDO {comm:04X}")
+                if not cob & COB_INVALID:
+                    self._write(i, comm, 1, cob | COB_INVALID, "disable PDO")
+                p: PdoConfig | None = wanted.get((comm_base, number))
+                if p is None:
+                    expect.append((comm, 1, COB_INVALID, COB_INVALID))
+                    continue
+                mapping = comm + 0x200
+                self._write(i, mapping, 0, 0, "PDO mapping")
+                for k, o in enumerate(p.objects, 1):
+                    self._write(i, mapping, k, o.mapping_entry, "PDO mapping")
+                    expect.append((mapping, k, o.mapping_entry, 0xFFFFFFFF))
+                self._write(i, mapping, 0, len(p.objects), "PDO mapping")
+                expect.append((mapping, 0, len(p.objects), 0xFF))
+                self._write(i, comm, 2, p.transmission_type, "PDO transmission type")
+                expect.append((comm, 2, p.transmission_type, 0xFF))
+                self._write(i, comm, 1, p.cob_id, "enable PDO")
+                expect.append((comm, 1, p.cob_id, COB_INVALID | 0x7FF))
+        writes: list[tuple[int, int, int | float]] = [(0x6060, 0, nd.mode_code)]
+        if 0x1006 in od:
+            writes.append((0x1006, 0, round(self.period_s * self.file.master.sync_period_ticks * 1e6)))
+        writes.append((0x1017, 0, nd.heartbeat_producer_ms))
+        if nd.heartbeat_consumer_ms is not None:
+            writes.append((0x1016, 1, self.file.master.node_id << 16 | nd.heartbeat_consumer_ms))
+        writes += [(w.index, w.subindex, w.value) for w in nd.sdo]
+        for index, sub, value in writes:
+            self._write(i, index, sub, value, "configuration")
+            expect.append((index, sub, value, -1))
+        for index, sub, value, mask in expect:
+            got = self._read(i, index, sub, "read-back")
+            ok = got == value if mask == -1 else (int(got) & mask) == (int(value) & mask)
+            if not ok:
+                raise MasterError(f"node {nd.node_id} ('{nd.name}'): read-back of 0x{index:04X}:{sub:02X} gave "
+                                  f"{got!r}, {value!r} was written")
+
+    # ------------------------------------------------------------------ bus-thread callbacks
+    def _heartbeat_cb(self, i: int):
+        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
+            if not data:
+                return
+            self.last_heartbeat[i] = time.monotonic()
+            self.nmt_state[i] = data[0] & 0x7F
+            if data[0] == 0x00:
+                self._booted[i].set()
+        return cb
+
+    def _emcy_cb(self, i: int):
+        nd = self.nodes[i]
+
+        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
+            ev = decode_frame(nd.node_id, bytes(data), timestamp)
+            if ev is None:
+                return
+            self.emcy.append(ev)
+            log.warning("%s", ev.message)
+            for f in self.on_emcy:
+                f(ev)
+        return cb
+
+    def _tpdo_cb(self, i: int, p: PdoConfig):
+        unpack = p.layout.unpack_from
+        size = p.layout.size
+        dests = tuple(self.inputs[o.key] for o in p.objects)
+        slot = self._tpdo_slot.get(p.cob_id) if p.transmission_type == 1 else None
+
+        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
+            if len(data) < size:
+                return
+            for dest, v in zip(dests, unpack(data)):
+                dest[i] = v
+            if slot is not None and not self._got[slot]:
+                self._got[slot] = True
+                self._n_got += 1
+                if self._n_got == self._expected:
+                    self._cycle_done.set()
+        return cb
+
+    # ------------------------------------------------------------------ per tick
+    def set_commands(self, values: Sequence[float]) -> None:
+        """Per node: the speed command (rad/s, CSV) or position setpoint (rad, CSP) at the joint."""
+        for i, nd in enumerate(self.nodes):
+            key = self._target_keys[i]
+            if key == B.TARGET_VELOCITY:
+                v = nd.units.velocity_to_drive(values[i])
+                self.outputs[key][i] = min(max(v, INT32_MIN), INT32_MAX)
+            else:
+                self.outputs[key][i] = _wrap32(nd.units.position_to_drive(values[i]))
+
+    def pack(self) -> list[can.Message]:
+        """Step the enable sequencers and pack this tick's RPDOs (the messages are reused)."""
+        sw, cw = self._statusword, self._controlword
+        for i, seq in enumerate(self.sequencers):
+            cw[i] = seq.step(sw[i], self.enable[i], self.fault_reset[i], self._switch_off)
+        out = []
+        for r in self._rpdos:
+            i = r.node
+            r.message.data = r.layout.pack(*[src[i] for src in r.sources])
+            out.append(r.message)
+        return out
+
+    def cycle(self) -> bool:
+        """One control tick: on a bus cycle, send the RPDOs then SYNC; True when a SYNC went out."""
+        self.tick += 1
+        if (self.tick - 1) % self.file.master.sync_period_ticks:
+            return False
+        send = self._bus.send
+        for msg in self.pack():
+            send(msg)
+        self._got = [False] * self._expected
+        self._n_got = 0
+        self._cycle_done.clear()
+        send(self._sync)
+        return True
+
+    def wait_cycle(self, timeout_s: float) -> bool:
+        """Wait for every every-SYNC TPDO of the last cycle; False on timeout."""
+        return self._expected == 0 or self._cycle_done.wait(timeout_s)
+
+    # ------------------------------------------------------------------ feedback
+    def value(self, index: int, sub: int = 0) -> list[int]:
+        """The latest values (drive units, one per node) of a TPDO-mapped object."""
+        return self.inputs[(index, sub)]
+
+    def states(self) -> list[DriveState]:
+        return [state_of(sw) for sw in self._statusword]
+
+    def positions_rad(self) -> list[float]:
+        """0x6064 of every node as a joint angle (rad; the counter's own zero)."""
+        return [nd.units.position_from_drive(v) for nd, v in zip(self.nodes, self.inputs[B.POSITION_ACTUAL])]
+
+    def velocities_rad_s(self) -> list[float] | None:
+        """0x606C of every node at the joint (rad/s), None when it is not mapped."""
+        vals = self.inputs.get(B.VELOCITY_ACTUAL)
+        return None if vals is None else [nd.units.velocity_from_drive(v) for nd, v in zip(self.nodes, vals)]
+
+    def enable_problems(self) -> list[str]:
+        """One line per drive whose enable sequence ran past ``enable_timeout_ticks``."""
+        return [f"node {nd.node_id} ('{nd.name}'): not operation enabled after {s.waiting_ticks} ticks "
+                f"(stuck in {s.state.value})" for nd, s in zip(self.nodes, self.sequencers) if s.timed_out]
+
+    def heartbeat_late(self, limit_s: float) -> list[int]:
+        """Node IDs whose last heartbeat is older than ``limit_s``."""
+        now = time.monotonic()
+        return [nd.node_id for nd, t in zip(self.nodes, self.last_heartbeat) if now - t > limit_s]
+
+    def read_absolute(self) -> dict[int, int]:
+        """0x6064 by SDO for the nodes whose ``absolute_source`` is "0x6064": node ID → increments."""
+        return {nd.node_id: int(self._read(i, 0x6064, 0, "absolute position"))
+                for i, nd in enumerate(self.nodes) if nd.absolute_source == "0x6064"}
+
+    # ------------------------------------------------------------------ shutdown
+    def close(self, settle_s: float = 0.01) -> None:
+        """Disable the drives (0x06 then 0x00), NMT stop, stop SYNC and the heartbeat."""
+        if self.network is not None:
+            try:
+                if self.started:
+                    for cw in (SHUTDOWN, DISABLE_VOLTAGE):
+                        for i in range(len(self.nodes)):
+                            self.enable[i] = False
+                        self._switch_off = cw == DISABLE_VOLTAGE
+                        for _ in range(2):
+                            for msg in self.pack():
+                                self._bus.send(msg)
+                            self._bus.send(self._sync)
+                            time.sleep(settle_s)
+                    self.network.send_message(0x000, bytes((NMT_STOP, 0)))
+            except Exception as exc:  # the bus may be gone already
+                log.warning("CANopen master close: %s", exc)
+            if self._heartbeat_task is not None:
+                self._heartbeat_task.stop()
+                self._heartbeat_task = None
+            self.started = False
+            self.network.disconnect() if self._own_bus else self._stop_notifier()
+            self.network = None
+        elif self._own_bus and self._bus is not None:
+            self._bus.shutdown()
+        if self._own_bus:
+            self._bus = None
+
+    def _stop_notifier(self) -> None:
+        """Stop listening on a bus that belongs to the caller (it stays open)."""
+        if self.network.notifier is not None:
+            self.network.notifier.stop()
+            self.network.notifier = None
