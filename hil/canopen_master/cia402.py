@@ -57,12 +57,19 @@ _ENABLE_STEP = {
 }
 
 
-def state_of(statusword: int) -> DriveState:
-    """The drive state a statusword reports (CiA 402 masks 0x4F / 0x6F)."""
+def _decode(statusword: int) -> DriveState:
     for mask, value, state in STATUSWORD_TABLE:
         if statusword & mask == value:
             return state
     return DriveState.NOT_READY_TO_SWITCH_ON
+
+
+_BY_LOW_BYTE = tuple(_decode(b) for b in range(256))  # the table only looks at bits 0-6
+
+
+def state_of(statusword: int) -> DriveState:
+    """The drive state a statusword reports (CiA 402 masks 0x4F / 0x6F)."""
+    return _BY_LOW_BYTE[statusword & 0xFF]
 
 
 class EnableSequencer:
