@@ -198,6 +198,8 @@ def test_shipped_bench_files_load():
     from pathlib import Path
 
     for f in (Path(__file__).resolve().parent.parent / "hil" / "benches").glob("*.toml"):
+        if f.name.endswith(".bus.toml"):  # CANopen bus files (tests/test_canopen_master.py)
+            continue
         cfg = load_bench(f)
         assert cfg.period_s == 0.001, f
     cfg = load_bench(Path(__file__).resolve().parent.parent / "hil" / "benches" / "fmu.toml")

@@ -285,6 +285,13 @@ def test_a_bad_bus_file_is_refused_with_file_and_key(tmp_path, edit, message):
     assert __import__("re").search(message, text), text
 
 
+def test_every_shipped_bus_file_loads():
+    files = sorted(EXAMPLE.parent.glob("*.bus.toml"))
+    assert EXAMPLE in files
+    for f in files:
+        assert load_bus_file(f).nodes
+
+
 def test_the_example_bus_file_loads():
     bf = load_bus_file(EXAMPLE)
     assert bf.node_ids == (1, 2, 3, 4, 5, 6)
