@@ -95,12 +95,12 @@ class BackendABC(abc.ABC):
         """Release everything ``open`` took; safe to call twice."""
 
     # ------------------------------------------------------------------ optional capabilities
-    def advance_to(self, t_s: float) -> None:
+    def advance_to(self, t_s: float) -> None:  # noqa: B027 - optional capability, a no-op by default
         """Called before each tick's :meth:`read` with the loop's time of that tick (s). A
         backend whose plant only moves when stepped catches up here on the slots the loop
         skipped in real time; default: nothing to do."""
 
-    def monitor(self, out: np.ndarray) -> None:
+    def monitor(self, out: np.ndarray) -> None:  # noqa: B027 - optional capability, a no-op by default
         """Write the :attr:`monitor_signals` of this tick into ``out``; default: none."""
 
     def inject_fault(self, name: str, **params: Any) -> None:

@@ -54,7 +54,7 @@ import numpy as np
 from hil.bench import BenchConfig, override
 from hil.demo import DemoConfig, LineMove, private_bus, run_line_move
 from hil.plain_data import plain
-from hil.sweep import SweepError, grid_points, load_grid, print_progress, run_many
+from hil.sweep import grid_points, load_grid, print_progress, run_many
 from hil.analysis.report import REPORT_KEYS, reduction_pct
 from hil.analysis.study_model import (StudyError, linear_mode_signal, measure_mode, model_metrics, shaper_gain,
                                sinc_law_pct, time_matched_a_max)

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.frames import Actuators, Sensors
 from hil.backends import NotABackend, UnknownBackend, available, backend_class
 from hil.bench import Bench, BenchConfig, BenchFileError, Enable, MoveJoint, Wait
 from hil.faults import FaultError

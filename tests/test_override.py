@@ -43,4 +43,4 @@ def test_one_list_of_step_actions():
         if act != "compare":
             assert callable(getattr(hb, act))
     with pytest.raises(AttributeError):
-        hb.not_an_action
+        hb.not_an_action  # noqa: B018 - the attribute access is what must raise

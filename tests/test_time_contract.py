@@ -11,7 +11,6 @@ import pytest
 
 from controller.feedback import encode_absolute
 from controller.frames import DriveStatus, Sensors
-from controller.kinematics import fk
 from controller.modes import ModeSwitch, Source
 from controller.motion import CartesianJog, joint_move
 from controller.task import Controller
@@ -115,7 +114,7 @@ def test_every_source_skips_setpoints_as_planned(robot, source):
             ms.command(Source.JOG, lambda q: CartesianJog(robot, q, DT, "y", 0.2), "jog")
         else:
             goal = robot.home + np.array([0.3, -0.2, 0.25, 0.1, -0.1, 0.2])
-            ms.command(Source.JOINT, lambda q: joint_move(robot, q, goal, DT), "move")
+            ms.command(Source.JOINT, lambda q, goal=goal: joint_move(robot, q, goal, DT), "move")
     stop_at = 150
     seen = {}
     for slot in range(400):

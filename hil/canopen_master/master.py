@@ -99,9 +99,9 @@ class CanopenMaster:
                        for i, node in enumerate(self.nodes) for p in node.rpdo]
         self._sync = can.Message(arbitration_id=bus_file.master.sync_cob_id, is_extended_id=False, data=b"")
         self._tpdo_slot: dict[int, int] = {}
-        sync_tpdos = [(i, p) for i, node in enumerate(self.nodes) for p in node.tpdo if p.transmission_type == 1]
+        sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
-        for k, (i, p) in enumerate(sync_tpdos):
+        for k, p in enumerate(sync_tpdos):
             self._tpdo_slot[p.cob_id] = k
         self._got = [False] * self._expected
         self._n_got = 0
