@@ -51,6 +51,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from controller.errors import UserError
 from hil.bench import BenchConfig, override
 from hil.demo import DemoConfig, LineMove, private_bus, run_line_move
 from hil.plain_data import plain
@@ -60,10 +61,14 @@ from hil.analysis.study_model import (StudyError, linear_mode_signal, measure_mo
                                sinc_law_pct, time_matched_a_max)
 from hil.analysis.study_report import format_summary, write_signal, write_study_report
 
-__all__ = ["StudyConfig", "StudyError", "run_study", "run_grid", "measure_mode", "sinc_law_pct",
+__all__ = ["StudyConfig", "StudyError", "StudyInputError", "run_study", "run_grid", "measure_mode", "sinc_law_pct",
            "time_matched_a_max", "shaper_gain", "linear_mode_signal", "main"]
 
 Log = Callable[[str], None]
+
+
+class StudyInputError(UserError, StudyError):
+    """A bad study input (a flag, a configuration value, a grid key): a user mistake (exit 2)."""
 
 
 # ---------------------------------------------------------------------------- configuration
@@ -96,13 +101,13 @@ class StudyConfig:
 
     def __post_init__(self) -> None:
         if not self.lengths_m or any(not (L > 0) for L in self.lengths_m):
-            raise StudyError(f"lengths_m must be positive lengths (m), got {self.lengths_m!r}")
+            raise StudyInputError(f"lengths_m must be positive lengths (m), got {self.lengths_m!r}")
         if not (0 < self.ftj_min <= self.ftj_max) or self.points < 1:
-            raise StudyError("need 0 < ftj_min <= ftj_max and points >= 1")
+            raise StudyInputError("need 0 < ftj_min <= ftj_max and points >= 1")
         if not (self.settle_s > 0 and self.pre_settle_s >= 0 and 0 <= self.ring_skip_s < self.settle_s):
-            raise StudyError("need settle_s > 0, pre_settle_s >= 0, 0 <= ring_skip_s < settle_s")
+            raise StudyInputError("need settle_s > 0, pre_settle_s >= 0, 0 <= ring_skip_s < settle_s")
         if self.jerk_times_s is not None and any(not (t > 0) for t in self.jerk_times_s):
-            raise StudyError(f"jerk_times_s must be > 0 s, got {self.jerk_times_s!r}")
+            raise StudyInputError(f"jerk_times_s must be > 0 s, got {self.jerk_times_s!r}")
 
     @property
     def nominal_m(self) -> float:
@@ -451,7 +456,7 @@ def _grid_task(point: Mapping[str, Any], bench: BenchConfig, cfg: StudyConfig, r
     unknown = set(point) - GRID_MOVE_KEYS - GRID_BENCH_KEYS - {"direction"}
     unknown = {k for k in unknown if not k.startswith("plant.")}
     if unknown:
-        raise StudyError(f"grid key '{sorted(unknown)[0]}' unknown (known: "
+        raise StudyInputError(f"grid key '{sorted(unknown)[0]}' unknown (known: "
                          f"{', '.join(sorted(GRID_MOVE_KEYS | GRID_BENCH_KEYS))}, plant.<FMU parameter>)")
     mv = {k: point[k] for k in GRID_MOVE_KEYS - {"distance_m", "jerk_time_s"} if k in point}
     a_max = float(point.get("a_max", cfg.move.a_max))
@@ -618,7 +623,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     kw = dict(mode=mode, workers=args.workers, dask=args.dask, progress=not args.no_progress)
     try:
         if args.workers is not None and args.workers < 1:
-            raise StudyError("--workers must be >= 1")
+            raise StudyInputError("--workers must be >= 1")
         bench = _bench_from_args(args)
         cfg = StudyConfig(lengths_m=tuple(args.lengths), ftj_min=args.ftj_min, ftj_max=args.ftj_max,
                           points=args.points, extra_ftj=() if args.no_extra else (0.5, 1.0),

@@ -30,10 +30,11 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from controller.config_file import did_you_mean, read_toml, type_problem
+from controller.errors import UserError
 from hil.canopen_master.units import VELOCITY_UNITS, Units
 
 
-class BusFileError(ValueError):
+class BusFileError(UserError):
     """A bus file that cannot be used (the message names the file and the key)."""
 
 

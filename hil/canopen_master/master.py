@@ -28,6 +28,7 @@ from typing import Any, Callable, Sequence
 
 import can
 
+from controller.errors import RunError
 from hil.canopen_master import busfile as B
 from hil.canopen_master.busfile import BusFile, NodeConfig, PdoConfig
 from hil.canopen_master.cia402 import DISABLE_VOLTAGE, SHUTDOWN, DriveState, EnableSequencer, state_of
@@ -40,7 +41,7 @@ COB_INVALID = 0x8000_0000
 INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
 
 
-class MasterError(RuntimeError):
+class MasterError(RunError):
     """The bus could not be booted or run (the message names the node and the step)."""
 
 
