@@ -1,0 +1,66 @@
+"""The dependency direction of the packages, read from the sources: ``hil`` → ``controller``,
+``plant_fmu``; ``plant_fmu`` → only the two leaf modules of ``controller`` (errors, config files);
+``controller`` → neither, nor a clock, threads or I/O libraries; nothing imports ``tools/``."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("controller", "plant_fmu", "hil")
+
+
+def _imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+    return out
+
+
+def _modules(package: str) -> list[Path]:
+    return sorted((ROOT / package).rglob("*.py"))
+
+
+def _top(name: str) -> str:
+    return name.split(".")[0]
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_package_imports_tools(package):
+    for path in _modules(package):
+        assert "tools" not in {_top(n) for n in _imports(path)}, path
+
+
+def test_controller_imports_no_other_package_nor_clock_threads_or_io():
+    banned = {"hil", "plant_fmu", "tools", "time", "threading", "can", "serial", "fmpy", "socket", "subprocess"}
+    for path in _modules("controller"):
+        assert not {_top(n) for n in _imports(path)} & banned, path
+
+
+def test_plant_fmu_uses_only_the_leaf_modules_of_controller():
+    for path in _modules("plant_fmu"):
+        names = _imports(path)
+        assert not {_top(n) for n in names} & {"hil", "tools"}, path
+        assert {n for n in names if _top(n) == "controller"} <= {"controller.errors", "controller.config_file"}, path
+
+
+def test_the_leaf_modules_import_nothing_of_the_project():
+    for leaf in ("controller/errors.py", "controller/config_file.py"):
+        assert not {_top(n) for n in _imports(ROOT / leaf)} & {"controller", "hil", "plant_fmu", "tools"}, leaf
+
+
+def test_the_installed_packages_do_not_include_tools():
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    packages = cfg["tool"]["setuptools"]["packages"]
+    assert not [p for p in packages if _top(p) == "tools"]
+    # every package folder with Python code under the three packages is listed (nothing silently left out)
+    found = {".".join(p.parent.relative_to(ROOT).parts) for pkg in PACKAGES for p in (ROOT / pkg).rglob("__init__.py")}
+    assert found <= set(packages), sorted(found - set(packages))
