@@ -36,6 +36,8 @@ from hil.backends import UnknownBackend, backend_class
 from hil.io import BackendABC, BackendError
 from hil.loop import FixedStepLoop, LoopConfig, LoopReport
 from hil.progress import Progress
+from hil.live.config import LiveConfig
+from hil.params import bench_params
 from hil.recorder import Recorder
 from controller.errors import RunError, UserError
 
@@ -65,17 +67,19 @@ class BenchConfig:
     loop: Mapping[str, Any] = field(default_factory=dict)  # LoopConfig fields but the period / mode
     record_capacity_s: float = 120.0
     source: str = "<defaults>"
+    live: LiveConfig | None = None  # live view + parameter server (hil.live); None: off
 
     def load_robot(self) -> Robot:
         return default_robot() if self.robot is None else Robot.load(self.robot)
 
 
-_BENCH_KEYS = {"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s"}
+_BENCH_KEYS = {"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s", "live"}
 
 
 def override(cfg: BenchConfig, *, robot: str | None = None, backend: str | None = None,
              backend_options: Mapping[str, Any] | None = None, realtime: bool | None = None,
-             record_capacity_s: float | None = None, trace: str | None = None) -> BenchConfig:
+             record_capacity_s: float | None = None, trace: str | None = None,
+             live: LiveConfig | None = None) -> BenchConfig:
     """``cfg`` with the given values in place of its own (None: keep it); the one way to
     override a bench configuration (command line, pytest plugin, scenarios, demo).
 
@@ -83,7 +87,10 @@ def override(cfg: BenchConfig, *, robot: str | None = None, backend: str | None 
     backend); ``backend_options`` then replaces the options as a whole. ``trace``: CAN trace
     file (.blf / .asc) added to the options; only a backend whose options take a ``trace``
     (a CAN backend) records one, others are refused with :class:`BenchFileError`.
+    ``live``: start the live view and parameter server (:mod:`hil.live`) with the bench.
     """
+    if live is not None:
+        cfg = replace(cfg, live=live)
     if robot is not None:
         cfg = replace(cfg, robot=robot)
     if backend is not None and backend != cfg.backend:
@@ -183,9 +190,14 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
     cap = data.get("record_capacity_s", 120.0)
     if not isinstance(cap, (int, float)) or cap <= 0:
         raise BenchFileError(f"{source}: key 'record_capacity_s': must be a number > 0")
+    live = data.get("live")
+    if live is not None:
+        if not isinstance(live, dict):
+            raise BenchFileError(f"{source}: key 'live': must be a table (host, port, rate_hz, signals, pace)")
+        live = _dataclass_from(LiveConfig, live, "live", source)
     return BenchConfig(robot=robot, period_s=float(period), realtime=rt, backend=name,
                        backend_options=backend, controller=config, loop=loop, record_capacity_s=float(cap),
-                       source=source)
+                       source=source, live=live)
 
 
 def make_backend(config: BenchConfig, robot: Robot) -> BackendABC:
@@ -388,6 +400,8 @@ class Bench:
         self._mon = np.zeros(len(self.backend.monitor_signals))
         self._source_code = {s: float(i) for i, s in enumerate(Source)}
         self.faults: list = []  # armed sensor-level faults (hil.faults)
+        self.params = bench_params(self)  # tunable by name, applied at the tick boundary
+        self.live = None  # hil.live.session.LiveSession while the live view runs
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> "Bench":
@@ -396,6 +410,10 @@ class Bench:
         except BackendError as exc:
             raise BenchError(str(exc)) from None
         self._opened = True
+        if self.config.live is not None:
+            from hil.live.session import LiveSession
+
+            self.live = LiveSession(self, self.config.live).start()
         return self
 
     def power_on(self) -> np.ndarray:
@@ -403,6 +421,9 @@ class Bench:
         return self.controller.power_on(absolute, counts)
 
     def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
         if self._opened:
             self.backend.close()
             self._opened = False
@@ -422,6 +443,7 @@ class Bench:
     def _tick(self) -> None:
         """One tick at slot :attr:`slot` (then the next slot)."""
         be, ctl, s = self.backend, self.controller, self.sensors
+        self.params.apply_pending(self)
         t = self.slot * self.period_s
         be.advance_to(t)
         be.read(s)
@@ -446,6 +468,8 @@ class Bench:
             row[47:] = self._mon
         be.write(act)
         self.recorder.record(row)
+        if self.live is not None:
+            self.live.push(row)
         self.tick += 1
         self.slot += 1
 

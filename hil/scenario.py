@@ -82,6 +82,7 @@ ACTIONS: dict[str, dict[str, type | tuple]] = {
     "stop": {"settle_s": float},
     "inject": {"fault": str, "params": dict},
     "reset_fault": {},
+    "set_param": {"name": str, "value": float},
     "compare": {"metric": str, "baseline": str, "candidate": str, "min_reduction_pct": float},
 }
 EXPECT_KEYS: dict[str, type | tuple] = {
@@ -275,6 +276,15 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
             raise ScenarioError(f"{src}: key '{where}.axis': one of {', '.join(JOG_AXES)}, got {st['axis']!r}")
         if st.get("frame", "base") not in ("base", "tool"):
             raise ScenarioError(f"{src}: key '{where}.frame': 'base' or 'tool', got {st['frame']!r}")
+    if act == "set_param":
+        from hil.params import PARAM_NAMES
+
+        for k in ("name", "value"):
+            if k not in st:
+                raise ScenarioError(f"{src}: key '{where}.{k}': required for set_param")
+        if st["name"] not in PARAM_NAMES:
+            raise ScenarioError(f"{src}: key '{where}.name': unknown parameter "
+                                f"{st['name']!r}{did_you_mean(st['name'], PARAM_NAMES)}")
     if act == "wait" and "seconds" not in st:
         raise ScenarioError(f"{src}: key '{where}.seconds': required for wait")
     if act == "inject":
@@ -368,6 +378,8 @@ class _ScenarioStep(Step):
             bench.inject(sp["fault"], **dict(sp.get("params", {})))
         elif act == "reset_fault":
             ctl.reset_fault()
+        elif act == "set_param":  # validated now, applied at the next tick (an event there)
+            bench.params.request(sp["name"], sp["value"])
 
     def poll(self, bench: Bench) -> bool:
         act = self.spec["do"]

@@ -1,0 +1,216 @@
+"""Live view: a real Foxglove WebSocket client (the ``websockets`` package speaking the
+Foxglove protocol) against the bench's server on 127.0.0.1, during a run on the real FMU."""
+
+from __future__ import annotations
+
+import json
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("foxglove")
+from websockets.sync.client import connect  # noqa: E402
+
+from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait, override  # noqa: E402
+from hil.live.config import LiveConfig, LiveConfigError, parse_live  # noqa: E402
+from hil.live.pose import link_transforms, quaternion  # noqa: E402
+from hil.live.ring import LiveRing  # noqa: E402
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+KP = "position_loop.kp_1_s.j1"
+
+
+class FoxgloveClient:
+    """Just enough of the Foxglove WebSocket protocol: advertise, subscribe, message data,
+    get/set parameters."""
+
+    def __init__(self, url: str) -> None:
+        self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5).__enter__()
+        self.channels: dict[str, int] = {}
+        self.messages: list[tuple[int, int, bytes]] = []  # (subscription, log time ns, payload)
+        self.replies: list[dict] = []
+        self.status: list[dict] = []
+        while "/signals/joint" not in self.channels:
+            self._handle(self.ws.recv(timeout=5))
+
+    def _handle(self, m: str | bytes) -> None:
+        if isinstance(m, bytes):
+            assert m[0] == 1  # message data
+            sub, log_time = struct.unpack_from("<IQ", m, 1)
+            self.messages.append((sub, log_time, m[13:]))
+            return
+        msg = json.loads(m)
+        if msg["op"] == "advertise":
+            self.channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+        elif msg["op"] == "parameterValues":
+            self.replies.append(msg)
+        elif msg["op"] == "status":
+            self.status.append(msg)
+
+    def subscribe(self, topic: str, sub_id: int) -> None:
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": self.channels[topic]}]}))
+
+    def set_param(self, name: str, value: float, req: str) -> None:
+        self.ws.send(json.dumps({"op": "setParameters", "parameters": [{"name": name, "value": value}], "id": req}))
+
+    def pump(self, until, timeout_s: float = 10.0) -> None:
+        end = time.monotonic() + timeout_s
+        while not until() and time.monotonic() < end:
+            try:
+                self._handle(self.ws.recv(timeout=0.2))
+            except TimeoutError:
+                pass
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def _wait_for_sink(bench: Bench, group: str) -> None:
+    end = time.monotonic() + 5
+    while not bench.live._chan[group].has_sinks():
+        assert time.monotonic() < end, "the server never registered the subscription"
+        time.sleep(0.01)
+
+
+def _expected_da(bench: Bench, rec, k: int, kp: float, j: int = 0) -> int:
+    """The DA code of joint ``j`` at row ``k`` from the position-loop law with gain ``kp``."""
+    r = bench.robot
+    ff = bench.controller.loop.config.velocity_feedforward
+    e = rec.column(f"q_set{j + 1}")[k] - rec.column(f"q{j + 1}")[k]
+    w = r.reducer_ratio[j] * (kp * e + ff * rec.column(f"qd_set{j + 1}")[k])
+    wmax = r.motor_max_speed_rad_s[j]
+    cmax = (1 << (r.da_bits - 1)) - 1
+    return int(np.rint(np.clip(w, -wmax, wmax) * cmax / wmax))
+
+
+def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
+    live = LiveConfig(signals=("joint*.q_rad", "joint*.da_code"), rate_hz=100.0, pace="realtime", param_port=-1)
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        bench.power_on()
+        client = FoxgloveClient(bench.live.url)
+        client.subscribe("/signals/joint", 7)
+        _wait_for_sink(bench, "joint")
+        sent, done = threading.Event(), threading.Event()
+
+        def listen() -> None:  # during the run: read, and set the gain once data flows
+            def step():
+                if not sent.is_set() and len(client.messages) >= 30:
+                    client.set_param(KP, 120.0, "set1")
+                    sent.set()
+                return done.is_set() and bool(client.replies)
+            client.pump(step, timeout_s=30)
+
+        th = threading.Thread(target=listen)
+        th.start()
+        q_goal = bench.robot.home + np.radians([40, 0, 0, 0, 0, 0])
+        res = bench.run([Enable(), MoveJoint(q_goal=q_goal, speed_scale=0.3), Wait(0.2)])
+        done.set()
+        th.join()
+        client.close()
+    assert res.ok, res.message
+    rec = bench.recorder
+    period = bench.period_s
+    # signals: every 10th tick (100 Hz at 1 kHz), each value the recorded one, log time = its t
+    assert len(client.messages) >= 50
+    every = 10
+    for sub, log_time, payload in client.messages:
+        assert sub == 7
+        msg = json.loads(payload)
+        k = int(round(msg["t_s"] / period))
+        assert k % every == 0
+        assert log_time == int(round(msg["t_s"] * 1e9))
+        assert msg["t_s"] == rec.column("t")[k]
+        for i in range(1, 7):
+            assert msg[f"joint{i}"]["q_rad"] == rec.column(f"q{i}")[k]
+            assert msg[f"joint{i}"]["da_code"] == rec.column(f"da_code{i}")[k]
+        assert set(msg) == {"t_s"} | {f"joint{i}" for i in range(1, 7)}
+    # the parameter: answered with the new value, applied at one tick, an event there
+    assert client.replies[0]["id"] == "set1"
+    assert client.replies[0]["parameters"][0]["value"] == 120.0
+    events = [e for e in rec.events if e.label.startswith(f"param {KP}")]
+    assert [e.label for e in events] == [f"param {KP} 40 → 120"]
+    t_applied = events[0].tick
+    assert bench.params.changes == [(t_applied, KP, 40.0, 120.0)]
+    moving = np.abs(rec.column("qd_set1")) > 0
+    assert moving[t_applied - 1] and moving[t_applied], "the gain was meant to change during the move"
+    da = rec.column("da_code1")
+    # the position-loop law with the old gain holds up to the tick before, the new one from it on
+    for k in range(t_applied - 5, t_applied):
+        assert da[k] == _expected_da(bench, rec, k, 40.0)
+    after = range(t_applied, t_applied + 50)
+    for k in after:
+        assert da[k] == _expected_da(bench, rec, k, 120.0)
+    assert any(da[k] != _expected_da(bench, rec, k, 40.0) for k in after)  # the gain does act
+
+
+def _run(live: LiveConfig | None, stalled_client: bool = False):
+    q_goal = BenchConfig().load_robot().home + np.radians([20, -10, 10, 0, 0, 30])
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        bench.power_on()
+        client = None
+        if stalled_client:  # subscribes to everything, then never reads again
+            client = FoxgloveClient(bench.live.url)
+            for i, topic in enumerate(sorted(client.channels)):
+                client.subscribe(topic, i + 1)
+            for g in bench.live._groups:
+                _wait_for_sink(bench, g)
+        res = bench.run([Enable(), MoveJoint(q_goal=q_goal), Wait(0.1)])
+        if client is not None:
+            client.ws.close()
+        return res, bench.recorder, None
+
+
+def test_a_stalled_client_does_not_change_the_run():
+    ref, ref_rec, _ = _run(None)
+    live = LiveConfig(rate_hz=1000.0, pace="free", param_port=-1)
+    res, rec, _ = _run(live, stalled_client=True)
+    assert ref.ok and res.ok, (ref.message, res.message)
+    assert rec.ticks == ref_rec.ticks
+    for name in ("q1", "da_code1", "q6", "accel_x"):
+        np.testing.assert_array_equal(rec.column(name), ref_rec.column(name))
+
+
+def test_ring_drops_the_oldest_rows_and_counts_them():
+    ring = LiveRing(3, 8)
+    for k in range(5):
+        ring.push(np.full(3, float(k)))
+    first, rows = ring.take()
+    assert first == 0 and rows[:, 0].tolist() == [0, 1, 2, 3, 4] and ring.dropped == 0
+    for k in range(5, 30):
+        ring.push(np.full(3, float(k)))
+    first, rows = ring.take()
+    assert rows[:, 0].tolist() == list(range(first, 30))
+    assert rows.shape[0] == 7 and ring.dropped == 30 - 5 - 7
+    assert ring.take()[1].shape[0] == 0
+
+
+def test_frames_compose_to_the_forward_kinematics(robot):
+    from controller.kinematics import fk
+
+    q = robot.home + np.array([0.3, -0.2, 0.4, 0.5, -0.6, 0.7])
+    t = np.eye(4)
+    for _parent, _child, m in link_transforms(robot, q):
+        t = t @ m
+    np.testing.assert_allclose(t, fk(robot, q), atol=1e-12)
+    # quaternion round trip through a rotation matrix
+    x, y, z, w = quaternion(t[:3, :3])
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    np.testing.assert_allclose(r, t[:3, :3], atol=1e-12)
+
+
+def test_live_settings_are_checked():
+    assert parse_live("") == LiveConfig()
+    assert parse_live("9000") == LiveConfig(port=9000)
+    assert parse_live("0.0.0.0:9001") == LiveConfig(host="0.0.0.0", port=9001)
+    for bad in ("x", "1:2:abc"):
+        with pytest.raises(LiveConfigError):
+            parse_live(bad)
+    with pytest.raises(LiveConfigError):
+        LiveConfig(rate_hz=0)
+    with pytest.raises(LiveConfigError):
+        LiveConfig(pace="fast")
