@@ -107,7 +107,27 @@ def _bench_config(args: argparse.Namespace):
     return override(cfg, robot=getattr(args, "robot", None) or None,
                     backend=getattr(args, "backend", None) or None,
                     realtime=True if getattr(args, "realtime", False) else None,
-                    trace=getattr(args, "trace", None) or None)
+                    trace=getattr(args, "trace", None) or None, live=_live(args, cfg))
+
+
+def _live(args: argparse.Namespace, cfg=None):
+    """The live settings of ``--live [HOST:]PORT``, ``--live-rate``, ``--live-pace`` (None: off)."""
+    from dataclasses import replace
+
+    from hil.live.config import parse_live
+
+    text = getattr(args, "live", None)
+    base = getattr(cfg, "live", None)
+    if text is None and base is None:
+        return None
+    live = parse_live(text) if text is not None else base
+    if getattr(args, "live_rate", None) is not None:
+        live = replace(live, rate_hz=args.live_rate)
+    if getattr(args, "live_pace", None) is not None:
+        live = replace(live, pace=args.live_pace)
+    if live.port_file is None:
+        live = replace(live, port_file=str(Path(args.out) / "live.json"))
+    return live
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -137,11 +157,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     for sc in scenarios:
         out = Path(args.out) / sc.name
         cfg = None
-        if args.bench or args.backend or args.trace:
+        if args.bench or args.backend or args.trace or args.live is not None:
             from hil.bench import load_bench, override
 
-            cfg = override(load_bench(args.bench) if args.bench else sc.bench, backend=args.backend or None,
-                           trace=args.trace or None)
+            base = load_bench(args.bench) if args.bench else sc.bench
+            cfg = override(base, backend=args.backend or None, trace=args.trace or None,
+                           live=_live(args, base))
         try:
             res = ScenarioRunner(sc, out_dir=out, bench_config=cfg).run()
         except RobotHilError as exc:
@@ -178,6 +199,27 @@ def cmd_cabinet(args: argparse.Namespace) -> int:
     from hil.cabinet.cabinet import main as cabinet_main
 
     return cabinet_main(args.rest)
+
+
+def cmd_param(args: argparse.Namespace) -> int:
+    from hil.param_server import main as param_main
+
+    return param_main(args.rest)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from hil.live.replay import main as replay_main
+
+    return replay_main(args.rest)
+
+
+def _add_live_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", nargs="?", const="", metavar="[HOST:]PORT",
+                   help="serve the run live to Foxglove (ws://127.0.0.1, a free port unless given) "
+                   "and its parameters to 'robot-hil param'")
+    p.add_argument("--live-rate", type=float, metavar="HZ", help="live publish rate per signal group (default 100)")
+    p.add_argument("--live-pace", choices=("realtime", "free"),
+                   help="virtual time with --live: paced to real time (default) or free-running")
 
 
 def cmd_canhub(args: argparse.Namespace) -> int:
@@ -217,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--settle", type=float, metavar="S", help="settling time recorded after each move (s)")
     demo.add_argument("--no-progress", action="store_true", help="print steps instead of a progress bar")
     demo.add_argument("--trace", metavar="FILE", help="CAN trace of the run (.blf or .asc; CAN backends)")
+    _add_live_flags(demo)
     demo.set_defaults(func=cmd_demo)
 
     run = sub.add_parser("run", help="run TOML acceptance scenarios (steps, expectations, faults)")
@@ -226,7 +269,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", metavar="NAME", help="run on this backend instead of the scenario's")
     run.add_argument("--bench", metavar="FILE", help="run on this bench file instead of the scenario's bench")
     run.add_argument("--trace", metavar="FILE", help="CAN trace of the run (.blf or .asc; CAN backends)")
+    _add_live_flags(run)
     run.set_defaults(func=cmd_run)
+
+    par = sub.add_parser("param", help="parameters of a running bench: 'robot-hil param list|get|set'",
+                         add_help=False)
+    par.add_argument("rest", nargs=argparse.REMAINDER)
+    par.set_defaults(func=cmd_param)
+
+    rep = sub.add_parser("replay", help="replay a recorded MF4 into Foxglove (--live) or export it to MCAP",
+                         add_help=False)
+    rep.add_argument("rest", nargs=argparse.REMAINDER)
+    rep.set_defaults(func=cmd_replay)
 
     plant = sub.add_parser("plant", help="the plant FMU: 'robot-hil plant build [--out DIR]'")
     plant.add_argument("rest", nargs=argparse.REMAINDER)
@@ -250,7 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: sub-commands that parse their own arguments (argparse's REMAINDER misses a leading option)
-_PASS_THROUGH = {"plant": cmd_plant, "cabinet": cmd_cabinet, "canhub": cmd_canhub, "study": cmd_study}
+_PASS_THROUGH = {"plant": cmd_plant, "cabinet": cmd_cabinet, "canhub": cmd_canhub, "study": cmd_study,
+                 "param": cmd_param, "replay": cmd_replay}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

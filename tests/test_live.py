@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("foxglove")
+from websockets.exceptions import ConnectionClosed  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
 from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait, override  # noqa: E402
@@ -63,6 +64,8 @@ class FoxgloveClient:
                 self._handle(self.ws.recv(timeout=0.2))
             except TimeoutError:
                 pass
+            except ConnectionClosed:
+                return
 
     def close(self) -> None:
         self.ws.close()
