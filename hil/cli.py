@@ -114,7 +114,7 @@ def _live(args: argparse.Namespace, cfg=None):
     """The live settings of ``--live [HOST:]PORT``, ``--live-rate``, ``--live-pace`` (None: off)."""
     from dataclasses import replace
 
-    from hil.live.config import parse_live
+    from hil.live.config import free_port, parse_live
 
     text = getattr(args, "live", None)
     base = getattr(cfg, "live", None)
@@ -127,6 +127,11 @@ def _live(args: argparse.Namespace, cfg=None):
         live = replace(live, pace=args.live_pace)
     if live.port_file is None:
         live = replace(live, port_file=str(Path(args.out) / "live.json"))
+    # one port for the whole command (the demo runs a bench per move): a client stays connected
+    if live.port == 0:
+        live = replace(live, port=free_port(live.host))
+    if live.param_port == 0:
+        live = replace(live, param_port=free_port())
     return live
 
 

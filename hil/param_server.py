@@ -119,6 +119,9 @@ class ParamClient:
 def _port(args: argparse.Namespace) -> int:
     if args.port is not None:
         return args.port
+    if args.live_file is None:  # the newest a running bench wrote under hil-out/
+        found = sorted(Path("hil-out").glob("**/live.json"), key=lambda p: p.stat().st_mtime)
+        args.live_file = str(found[-1]) if found else "hil-out/*/live.json"
     f = Path(args.live_file)
     if not f.is_file():
         raise UserError(f"no running bench: {f} not found (start it with --live, or give --port)")
@@ -129,8 +132,8 @@ def main(argv: Sequence[str]) -> int:
     """``robot-hil param list|get NAME|set NAME VALUE [--port P | --live-file F]``."""
     p = argparse.ArgumentParser(prog="robot-hil param", description="parameters of a running bench")
     p.add_argument("--port", type=int, help="the bench's parameter port (printed at start)")
-    p.add_argument("--live-file", default="hil-out/live.json", metavar="FILE",
-                   help="ports file the running bench wrote (default: %(default)s)")
+    p.add_argument("--live-file", metavar="FILE",
+                   help="ports file the running bench wrote (OUT/live.json; default: the newest under hil-out/)")
     sub = p.add_subparsers(dest="op", required=True)
     sub.add_parser("list", help="all parameters: name, value, unit, range, during motion")
     g = sub.add_parser("get", help="one parameter's value")

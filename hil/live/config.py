@@ -52,3 +52,12 @@ def parse_live(text: str) -> LiveConfig:
     except ValueError:
         raise LiveConfigError(f"--live: expected PORT or HOST:PORT, got {text!r}") from None
     return LiveConfig(host=host or "127.0.0.1", port=p)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` now (so that the benches of one command share one port)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])

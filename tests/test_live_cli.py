@@ -1,0 +1,36 @@
+"""``--live`` on the command line and the ``[live]`` table of a bench file."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("foxglove")
+
+from hil.bench import BenchFileError, bench_from_dict  # noqa: E402
+from hil.cli import main  # noqa: E402
+from hil.live.config import LiveConfig  # noqa: E402
+
+
+def test_bench_file_live_table():
+    cfg = bench_from_dict({"live": {"port": 9100, "rate_hz": 50.0, "signals": ["joint*.q_rad"], "pace": "free"}})
+    assert cfg.live == LiveConfig(port=9100, rate_hz=50.0, signals=("joint*.q_rad",), pace="free")
+    assert bench_from_dict({}).live is None
+    with pytest.raises(BenchFileError, match="live.rate"):
+        bench_from_dict({"live": {"rate": 5.0}})
+    with pytest.raises(BenchFileError, match="live"):
+        bench_from_dict({"live": {"pace": "fast"}})
+
+
+def test_run_with_live_serves_on_loopback_and_cleans_up(tmp_path, capsys):
+    sc = tmp_path / "short.scenario.toml"
+    sc.write_text('[[steps]]\ndo = "enable"\n[[steps]]\ndo = "set_param"\n'
+                  'name = "position_loop.kp_1_s.j2"\nvalue = 30.0\n[[steps]]\ndo = "wait"\nseconds = 0.2\n')
+    out = tmp_path / "o"
+    assert main(["run", str(sc), "--live", "--live-pace", "free", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "live: Foxglove WebSocket on ws://127.0.0.1:" in err and "parameters on 127.0.0.1:" in err
+    assert not (out / "live.json").exists()  # removed when the bench closed
+    events = json.loads((out / "short" / "recording.json").read_text())["events"]
+    assert "param position_loop.kp_1_s.j2 40 → 30" in [e["label"] for e in events]
