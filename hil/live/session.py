@@ -140,6 +140,11 @@ class LiveSession:
             from hil.param_server import ParamServer
 
             self.param_server = ParamServer(self.bench.params, host="127.0.0.1", port=self.cfg.param_port).start()
+        # a second Python thread in a real-time run: hand the GIL back to the loop quickly
+        # (hil.loop notes the same); restored when the session stops
+        self._switch = sys.getswitchinterval()
+        if self.bench.config.realtime and self._switch > 1e-4:
+            sys.setswitchinterval(1e-4)
         self._thread = threading.Thread(target=self._run, name="robot-hil-live", daemon=True)
         self._thread.start()
         if self.cfg.port_file:
@@ -161,6 +166,7 @@ class LiveSession:
             self._thread.join(timeout=5)
             self._thread = None
         self._publish()  # the last rows and events
+        sys.setswitchinterval(getattr(self, "_switch", sys.getswitchinterval()))
         if self.param_server is not None:
             self.param_server.stop()
             self.param_server = None
@@ -185,8 +191,10 @@ class LiveSession:
             row = rows[k]
             if tick % self.every == 0:
                 self._publish_row(row)
+                time.sleep(0)  # a GIL hand-over point for the loop thread
             if tick % self.tf_every == 0:
                 self._publish_tf(row)
+                time.sleep(0)
         self._publish_events()
         self._publish_state(rows[-1] if rows.shape[0] else None)
 
