@@ -129,6 +129,7 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
         for i in range(1, 7):
             assert msg[f"joint{i}"]["q_rad"] == rec.column(f"q{i}")[k]
             assert msg[f"joint{i}"]["da_code"] == rec.column(f"da_code{i}")[k]
+            assert msg[f"joint{i}"]["follow_err_rad"] == rec.column(f"q_set{i}")[k] - rec.column(f"q{i}")[k]
         assert set(msg) == {"t_s"} | {f"joint{i}" for i in range(1, 7)}
     # the parameter: answered with the new value, applied at one tick, an event there
     assert client.replies[0]["id"] == "set1"
@@ -204,6 +205,20 @@ def test_frames_compose_to_the_forward_kinematics(robot):
                   [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                   [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
     np.testing.assert_allclose(r, t[:3, :3], atol=1e-12)
+
+
+def test_spectrum_finds_a_sine_with_its_amplitude():
+    from hil.live.session import accel_spectrum
+
+    n, dt = 1024, 1e-3
+    t = np.arange(n) * dt
+    f0 = 16 / (n * dt)  # on a bin: 15.625 Hz
+    a = np.column_stack([0.5 * np.sin(2 * np.pi * f0 * t), np.zeros(n), 0.2 * np.cos(2 * np.pi * 2 * f0 * t) + 3.0])
+    f, amp = accel_spectrum(a, dt, 100.0)
+    assert f[-1] <= 100.0 and f[1] == pytest.approx(1 / (n * dt))
+    assert f[np.argmax(amp[:, 0])] == pytest.approx(f0) and amp[:, 0].max() == pytest.approx(0.5, rel=1e-9)
+    assert f[np.argmax(amp[:, 2])] == pytest.approx(2 * f0) and amp[:, 2].max() == pytest.approx(0.2, rel=1e-9)
+    assert amp[:, 1].max() == 0.0
 
 
 def test_live_settings_are_checked():

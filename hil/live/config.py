@@ -18,7 +18,9 @@ class LiveConfig:
     group (Hz). ``signals``: signal names/globs (hil.signals). ``pace``: in virtual time,
     ``"realtime"`` paces the loop to at most real time, ``"free"`` lets it run free.
     ``param_port``: the JSON-lines parameter server (0: a free port; -1: none).
-    ``port_file``: where to write the ports (JSON), for ``robot-hil param``."""
+    ``port_file``: where to write the ports (JSON), for ``robot-hil param``. ``ring_s``: the
+    loop-to-publisher ring (s of rows). ``transform_hz``: joint frames rate. ``spectrum_*``:
+    the end-acceleration spectrum (rate Hz, window s, shown up to Hz)."""
 
     host: str = "127.0.0.1"
     port: int = 0
@@ -29,6 +31,9 @@ class LiveConfig:
     port_file: str | None = None
     ring_s: float = 2.0
     transform_hz: float = 30.0
+    spectrum_hz: float = 2.0
+    spectrum_window_s: float = 1.0
+    spectrum_max_hz: float = 100.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.port, int) and 0 <= self.port <= 65535):

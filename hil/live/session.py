@@ -45,6 +45,18 @@ def _listener_base() -> type:
     return ServerListener
 
 
+def accel_spectrum(a: np.ndarray, period_s: float, max_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitude spectrum of samples ``a`` (n x k, m/s²) taken every ``period_s`` s: Hann
+    window, mean removed, scaled so that a sine of amplitude A on a bin shows A; frequencies
+    (Hz) up to ``max_hz``."""
+    n = a.shape[0]
+    w = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(n) / n)  # periodic Hann
+    amp = np.abs(np.fft.rfft((a - a.mean(axis=0)) * w[:, None], axis=0)) * (2.0 / w.sum())
+    f = np.fft.rfftfreq(n, period_s)
+    keep = f <= max_hz
+    return f[keep], amp[keep]
+
+
 class _Listener(_listener_base()):  # type: ignore[misc]
     """Foxglove server listener: parameters from the bench's registry."""
 
@@ -86,6 +98,12 @@ class LiveSession:
         self._t_col = reg.index("loop.t_s")
         self._src_col = reg.index("ctl.source")
         self._q_cols = np.asarray([reg.index(f"joint{i}.q_rad") for i in range(1, 7)])
+        self._qs_cols = np.asarray([reg.index(f"joint{i}.q_set_rad") for i in range(1, 7)])
+        self._acc_cols = np.asarray([reg.index(f"tool.accel_{a}_m_s2") for a in "xyz"])
+        self._spec_n = int(2 ** round(math.log2(max(64.0, cfg.spectrum_window_s / bench.period_s))))
+        self._acc_hist = np.zeros((self._spec_n, 3))
+        self._acc_n = 0
+        self._spec_every = max(1, int(round(1.0 / (cfg.spectrum_hz * bench.period_s))))
         self.every = max(1, int(round(1.0 / (cfg.rate_hz * bench.period_s))))
         self.tf_every = max(1, int(round(1.0 / (cfg.transform_hz * bench.period_s))))
         cap = max(64, int(cfg.ring_s / bench.period_s))
@@ -132,6 +150,7 @@ class LiveSession:
         self._chan = {g: Channel(f"/signals/{g}", context=self.ctx) for g in self._groups}
         self._state_chan = Channel("/ctl/state", context=self.ctx)
         self._log_chan = LogChannel("/events", context=self.ctx)
+        self._spec_chan = Channel("/analysis/accel_spectrum", context=self.ctx)
         self._tf_chan = FrameTransformsChannel("/tf", context=self.ctx)
         self.server = foxglove.start_server(name="robot-hil", host=self.cfg.host, port=self.cfg.port,
                                             capabilities=[Capability.Parameters], server_listener=_Listener(self),
@@ -195,6 +214,11 @@ class LiveSession:
             if tick % self.tf_every == 0:
                 self._publish_tf(row)
                 time.sleep(0)
+            self._acc_hist[self._acc_n % self._spec_n] = row[self._acc_cols]
+            self._acc_n += 1
+            if tick % self._spec_every == 0 and self._acc_n >= self._spec_n:
+                self._publish_spectrum(row)
+                time.sleep(0)
         self._publish_events()
         self._publish_state(rows[-1] if rows.shape[0] else None)
 
@@ -207,6 +231,10 @@ class LiveSession:
             for i, (owner, qty) in zip(ix, names):
                 v = float(vals[i])
                 msg.setdefault(owner, {})[qty] = v if math.isfinite(v) else None
+            if g == "joint":  # following error, setpoint − measured (rad), for the joint-error plot
+                err = row[self._qs_cols] - row[self._q_cols]
+                for j in range(6):
+                    msg.setdefault(f"joint{j + 1}", {})["follow_err_rad"] = float(err[j])
             self._chan[g].log(msg, log_time=log_time)
             self.published += 1
 
@@ -223,6 +251,15 @@ class LiveSession:
                                       translation=Vector3(x=float(m[0, 3]), y=float(m[1, 3]), z=float(m[2, 3])),
                                       rotation=Quaternion(x=x, y=y, z=z, w=w)))
         self._tf_chan.log(FrameTransforms(transforms=tfs), log_time=int(round(t * 1e9)))
+
+    def _publish_spectrum(self, row: np.ndarray) -> None:
+        """The end-acceleration spectrum of the last window (oldest sample first)."""
+        a = np.roll(self._acc_hist, -(self._acc_n % self._spec_n), axis=0)
+        f, amp = accel_spectrum(a, self.bench.period_s, self.cfg.spectrum_max_hz)
+        t = float(row[self._t_col])
+        self._spec_chan.log({"t_s": t, "window_s": a.shape[0] * self.bench.period_s, "freq_hz": f.tolist(),
+                             "x_m_s2": amp[:, 0].tolist(), "y_m_s2": amp[:, 1].tolist(),
+                             "z_m_s2": amp[:, 2].tolist()}, log_time=int(round(t * 1e9)))
 
     def log_event(self, text: str, level: str = "INFO", t_s: float | None = None) -> None:
         from foxglove.messages import Log, LogLevel, Timestamp
