@@ -232,3 +232,55 @@ def test_live_settings_are_checked():
         LiveConfig(rate_hz=0)
     with pytest.raises(LiveConfigError):
         LiveConfig(pace="fast")
+
+
+def _layout_paths(node) -> list[str]:
+    out = []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if k == "value" and isinstance(v, str) and v.startswith("/"):
+                out.append(v)
+            else:
+                out += _layout_paths(v)
+    elif isinstance(node, list):
+        for v in node:
+            out += _layout_paths(v)
+    return out
+
+
+def test_shipped_layout_names_only_what_the_bench_publishes():
+    from pathlib import Path
+
+    import hil.live
+
+    layout = json.loads((Path(hil.live.__file__).parent / "paper_experiment.layout.json").read_text())
+    paths = _layout_paths(layout["configById"])
+    assert len(paths) > 20
+    live = LiveConfig(pace="free", param_port=-1)
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        bench.power_on()
+        client = FoxgloveClient(bench.live.url)
+        client.pump(lambda: "/tf" in client.channels and "/analysis/accel_spectrum" in client.channels, 5)
+        topics = sorted(client.channels)
+        for i, topic in enumerate(topics):
+            client.subscribe(topic, i + 1)
+        for g in bench.live._groups:
+            _wait_for_sink(bench, g)
+        bench.params.request(KP, 41.0)  # an event for /events
+        res = bench.run([Enable(), MoveJoint(q_goal=bench.robot.home + np.radians([10, 0, 0, 0, 0, 0])), Wait(1.2)])
+        client.pump(lambda: len({s for s, _, _ in client.messages}) == len(topics), 10)
+        client.close()
+    assert res.ok, res.message
+    last = {topics[sub - 1]: payload for sub, _, payload in client.messages}
+    assert set(last) == set(topics)
+    for p in paths:
+        topic = next(t for t in topics if p == t or p.startswith(t + "."))
+        if client_encoding_is_json(topic):
+            node = json.loads(last[topic])
+            for part in p[len(topic) + 1:].split("."):
+                node = node[part.removesuffix("[:]")]
+            assert isinstance(node, list) if p.endswith("[:]") else isinstance(node, (int, float, str)), p
+
+
+def client_encoding_is_json(topic: str) -> bool:
+    return topic not in ("/tf", "/events")
