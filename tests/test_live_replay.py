@@ -44,7 +44,7 @@ def test_mcap_export_round_trip(tmp_path, capsys):
     assert set(got) == {"/signals/joint", "/signals/tool"}
     joint = got["/signals/joint"]
     assert [k for k, _ in joint] == [int(round(t[k] * 1e9)) for k in range(0, 200, 10)]
-    for (log_time, msg), k in zip(joint, range(0, 200, 10)):
+    for (_log_time, msg), k in zip(joint, range(0, 200, 10)):
         assert msg["t_s"] == t[k]
         assert msg["joint1"]["q_rad"] == v[k, 0] and msg["joint2"]["q_rad"] == v[k, 1]
     assert [m["tool"]["accel_x_m_s2"] for _, m in got["/signals/tool"]] == list(v[::10, 2])
