@@ -125,7 +125,10 @@ def _port(args: argparse.Namespace) -> int:
     f = Path(args.live_file)
     if not f.is_file():
         raise UserError(f"no running bench: {f} not found (start it with --live, or give --port)")
-    return int(json.loads(f.read_text())["param_port"])
+    try:
+        return int(json.loads(f.read_text())["param_port"])
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        raise UserError(f"{f}: not a live.json a running bench wrote (no 'param_port')") from None
 
 
 def main(argv: Sequence[str]) -> int:

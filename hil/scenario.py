@@ -22,6 +22,7 @@ wait         ``seconds``
 stop         —
 inject       ``fault`` (see :mod:`hil.faults`), ``params`` (table)
 reset_fault  —
+set_param    ``name`` (see :mod:`hil.params`), ``value``: applied at the next tick, an event there
 compare      ``metric``, ``baseline`` and ``candidate`` (labels of earlier moves),
              ``min_reduction_pct``
 ============ ===================================================================================

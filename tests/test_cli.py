@@ -142,6 +142,8 @@ MATRIX = [
     (["study", "--bench", "{bench_types}", *_STUDY], "bench_types", "key 'period_s'"),
     (["cabinet", "--bench", "{bench_unknown}"], "bench_unknown", "did you mean 'period_s'"),
     (["cabinet", "--bench", "{non_utf8}"], "non_utf8", "not a UTF-8 text file"),
+    (["param", "--live-file", "{not_toml}", "list"], "not_toml", "not a live.json"),
+    (["replay", "{not_toml}", "--mcap", "{dir}/o.mcap"], "not_toml", "not an MF4 recording"),
     (["plant", "build", "--src", "{dir}/no_such_source", "--out", "{dir}/fmu"], "no_such_source", "does not exist"),
 ]
 

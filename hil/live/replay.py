@@ -63,7 +63,10 @@ def _publish(path: Path, ctx: Any, rate_hz: float | None, pace: Callable[[float]
              on_start: Callable[[dict], None] | None = None) -> int:
     from foxglove import Channel
 
-    msgs = list(signal_messages(path, rate_hz))
+    try:
+        msgs = list(signal_messages(path, rate_hz))
+    except Exception as exc:  # asammdf raises many kinds on a file that is not MF4
+        raise UserError(f"{path}: not an MF4 recording ({type(exc).__name__}: {exc})") from None
     chans = {topic: Channel(topic, context=ctx) for topic in dict.fromkeys(m[0] for m in msgs)}
     if on_start is not None:
         on_start(chans)
