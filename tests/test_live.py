@@ -95,6 +95,7 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
         bench.power_on()
         client = FoxgloveClient(bench.live.url)
         client.subscribe("/signals/joint", 7)
+        client.ws.send(json.dumps({"op": "subscribeParameterUpdates", "parameterNames": [KP]}))
         _wait_for_sink(bench, "joint")
         sent, done = threading.Event(), threading.Event()
 
@@ -103,7 +104,7 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
                 if not sent.is_set() and len(client.messages) >= 30:
                     client.set_param(KP, 120.0, "set1")
                     sent.set()
-                return done.is_set() and bool(client.replies)
+                return done.is_set() and len(client.replies) >= 2
             client.pump(step, timeout_s=30)
 
         th = threading.Thread(target=listen)
@@ -131,9 +132,12 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
             assert msg[f"joint{i}"]["da_code"] == rec.column(f"da_code{i}")[k]
             assert msg[f"joint{i}"]["follow_err_rad"] == rec.column(f"q_set{i}")[k] - rec.column(f"q{i}")[k]
         assert set(msg) == {"t_s"} | {f"joint{i}" for i in range(1, 7)}
-    # the parameter: answered with the new value, applied at one tick, an event there
+    # the parameter: answered with the new value, applied at one tick, an event there; a
+    # client subscribed to it is told once it is in force
     assert client.replies[0]["id"] == "set1"
     assert client.replies[0]["parameters"][0]["value"] == 120.0
+    updates = [r["parameters"] for r in client.replies[1:]]  # the server's echo, then ours when applied
+    assert updates and all(u == [{"name": KP, "type": "float64", "value": 120.0}] for u in updates)
     events = [e for e in rec.events if e.label.startswith(f"param {KP}")]
     assert [e.label for e in events] == [f"param {KP} 40 → 120"]
     t_applied = events[0].tick

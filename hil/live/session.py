@@ -117,6 +117,7 @@ class LiveSession:
         self._pace = (not bench.config.realtime) and cfg.pace == "realtime"
         self._t0: float | None = None
         self._events_seen = 0
+        self._changes_seen = 0
         self._state: tuple | None = None
         self._log_lock = threading.Lock()
 
@@ -221,6 +222,11 @@ class LiveSession:
                 time.sleep(0)
         self._publish_events()
         self._publish_state(rows[-1] if rows.shape[0] else None)
+        changes = self.bench.params.changes
+        if len(changes) > self._changes_seen and self.server is not None:  # parameter panel updates
+            names = list(dict.fromkeys(c[1] for c in changes[self._changes_seen:]))
+            self._changes_seen = len(changes)
+            self.server.publish_parameter_values(self.foxglove_params(names))
 
     def _publish_row(self, row: np.ndarray) -> None:
         t = float(row[self._t_col])
