@@ -17,7 +17,7 @@ from websockets.sync.client import connect  # noqa: E402
 
 from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait, override  # noqa: E402
 from hil.live.config import LiveConfig, LiveConfigError, parse_live  # noqa: E402
-from hil.live.pose import link_transforms, quaternion  # noqa: E402
+from hil.live.pose import link_points, link_transforms, quaternion  # noqa: E402
 from hil.live.ring import LiveRing  # noqa: E402
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -203,6 +203,10 @@ def test_frames_compose_to_the_forward_kinematics(robot):
     for _parent, _child, m in link_transforms(robot, q):
         t = t @ m
     np.testing.assert_allclose(t, fk(robot, q), atol=1e-12)
+    pts = link_points(robot, q)  # the drawn arm ends at the tool
+    assert pts.shape == (9, 3)  # world, base, link1..6, tool
+    np.testing.assert_allclose(pts[-1], fk(robot, q)[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(pts[0], 0.0)
     # quaternion round trip through a rotation matrix
     x, y, z, w = quaternion(t[:3, :3])
     r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -287,4 +291,4 @@ def test_shipped_layout_names_only_what_the_bench_publishes():
 
 
 def client_encoding_is_json(topic: str) -> bool:
-    return topic not in ("/tf", "/events")
+    return topic not in ("/tf", "/events", "/robot/links")

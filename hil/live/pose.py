@@ -48,3 +48,14 @@ def link_transforms(robot: Robot, q: np.ndarray) -> list[tuple[str, str, np.ndar
         parent = child
     out.append((parent, "tool", np.asarray(robot.tool, dtype=float)))
     return out
+
+
+def link_points(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """World positions (m) of the frame origins world, base, link1 … link6, tool at ``q``:
+    the arm drawn as a line through them (its simple link geometry)."""
+    t = np.eye(4)
+    pts = [t[:3, 3].copy()]
+    for _parent, _child, m in link_transforms(robot, q):
+        t = t @ m
+        pts.append(t[:3, 3].copy())
+    return np.array(pts)

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hil.live.config import LiveConfig
-from hil.live.pose import link_transforms, quaternion
+from hil.live.pose import link_points, link_transforms, quaternion
 from hil.live.ring import LiveRing
 from hil.signals import bench_registry
 
@@ -145,7 +145,7 @@ class LiveSession:
     def start(self) -> "LiveSession":
         import foxglove
         from foxglove import Capability, Channel, Context
-        from foxglove.channels import FrameTransformsChannel, LogChannel
+        from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
 
         self.ctx = Context()
         self._chan = {g: Channel(f"/signals/{g}", context=self.ctx) for g in self._groups}
@@ -153,6 +153,7 @@ class LiveSession:
         self._log_chan = LogChannel("/events", context=self.ctx)
         self._spec_chan = Channel("/analysis/accel_spectrum", context=self.ctx)
         self._tf_chan = FrameTransformsChannel("/tf", context=self.ctx)
+        self._arm_chan = SceneUpdateChannel("/robot/links", context=self.ctx)
         self.server = foxglove.start_server(name="robot-hil", host=self.cfg.host, port=self.cfg.port,
                                             capabilities=[Capability.Parameters], server_listener=_Listener(self),
                                             context=self.ctx)
@@ -257,6 +258,18 @@ class LiveSession:
                                       translation=Vector3(x=float(m[0, 3]), y=float(m[1, 3]), z=float(m[2, 3])),
                                       rotation=Quaternion(x=x, y=y, z=z, w=w)))
         self._tf_chan.log(FrameTransforms(transforms=tfs), log_time=int(round(t * 1e9)))
+        self._arm_chan.log(self._arm_scene(row, ts), log_time=int(round(t * 1e9)))
+
+    def _arm_scene(self, row: np.ndarray, ts: Any) -> Any:
+        """The arm as a thick line through the frame origins, in the world frame."""
+        from foxglove.messages import (Color, LinePrimitive, LinePrimitiveLineType, Point3, SceneEntity,
+                                       SceneUpdate)
+
+        pts = [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+               for p in link_points(self.bench.robot, row[self._q_cols])]
+        line = LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=0.05, scale_invariant=False,
+                             points=pts, color=Color(r=1.0, g=0.55, b=0.1, a=0.9))
+        return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id="world", id="arm", lines=[line])])
 
     def _publish_spectrum(self, row: np.ndarray) -> None:
         """The end-acceleration spectrum of the last window (oldest sample first)."""
