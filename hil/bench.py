@@ -3,8 +3,11 @@
 A bench runs a *sequence of steps* inside one continuous loop run (as a real-time target runs
 its sequence): each step starts at a tick and is polled once per tick until it is done, times
 out or a fault stops the run. Each tick: ``backend.advance_to(t) → backend.read →
-Controller.step(t) → backend.write → record``. The recording is written at the end *and* on any
-fault, exception or Ctrl-C.
+Controller.step(t) → backend.write → record``. Recording: the tick's row (the columns of
+:attr:`Bench.registry`, names like ``joint1.q_rad``, see ``robot-hil signals``) is copied into
+the ring of a streaming MF4 recorder (:class:`hil.recorder.BenchRecorder`), written to disk by a
+writer thread while the run goes; :meth:`Bench.write_recording` (and :meth:`Bench.close`)
+finalises the file, at the end *and* on any fault, exception, Ctrl-C, SIGTERM or SIGHUP.
 
 Time: the bench's time is the loop's, ``t = slot * period_s`` where ``slot`` is the loop's slot
 index plus the slots of the bench's earlier runs. In virtual time every slot is executed, so
@@ -17,6 +20,7 @@ which indexes the recording's rows. Step timeouts and :class:`Wait` count time (
 from __future__ import annotations
 
 import math
+import subprocess
 import typing
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -34,9 +38,10 @@ from controller.servo_enable import ServoEnableConfig
 from controller.task import Controller, ControllerConfig, ControllerError
 from hil.backends import UnknownBackend, backend_class
 from hil.io import BackendABC, BackendError
-from hil.loop import FixedStepLoop, LoopConfig, LoopReport
+from hil.loop import FixedStepLoop, LoopConfig, LoopReport, clock_ns
 from hil.progress import Progress
-from hil.recorder import Recorder
+from hil.recorder import BenchRecorder
+from hil.signals import bench_registry
 from controller.errors import RunError, UserError
 
 
@@ -186,6 +191,29 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
     return BenchConfig(robot=robot, period_s=float(period), realtime=rt, backend=name,
                        backend_options=backend, controller=config, loop=loop, record_capacity_s=float(cap),
                        source=source)
+
+
+def _git_revision() -> str:
+    """The source tree's git revision (``"unknown"`` outside a git checkout)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+_GIT_REV: list[str] = []
+
+
+def _run_metadata(config: BenchConfig, robot: Robot) -> dict[str, Any]:
+    """The recording header's run metadata: robot, bench file, backend, git revision, seed."""
+    if not _GIT_REV:
+        _GIT_REV.append(_git_revision())
+    seed = dict(config.backend_options).get("seed", "")
+    return {"robot": robot.name, "robot_file": config.robot or "<default>",
+            "bench_file": config.source, "backend": config.backend,
+            "realtime": str(config.realtime), "git_revision": _GIT_REV[0], "seed": str(seed)}
 
 
 def make_backend(config: BenchConfig, robot: Robot) -> BackendABC:
@@ -349,13 +377,14 @@ class RunResult:
     loop: LoopReport | None
     step_ticks: list[tuple[str, int, int]]  # (label, first tick, last tick)
     fault: str | None = None
+    dropped_rows: int = 0  # recording rows lost to a full ring so far (0: every tick recorded)
 
 
 class Bench:
     """A configured bench (see the module docstring). Use as a context manager."""
 
     def __init__(self, config: BenchConfig = BenchConfig(), *, robot: Robot | None = None,
-                 progress: bool = False) -> None:
+                 progress: bool = False, ring_s: float = 2.0) -> None:
         self.config = config
         try:
             self.robot = robot or config.load_robot()
@@ -375,17 +404,16 @@ class Bench:
         self._run_ticks: list[tuple[int, int]] = []  # (first bench tick, bench ticks) of each run
         self.step_ticks: list[tuple[str, int, int]] = []
         self._opened = False
-        sig = [("t", "s"), ("source", "enum")]
-        for name, unit in (("q_set", "rad"), ("qd_set", "rad/s"), ("q", "rad"), ("da_code", "code"),
-                           ("enable", "bool"), ("status", "code"), ("counts", "count")):
-            sig += [(f"{name}{i}", unit) for i in range(1, 7)]
-        sig += [("accel_x", "m/s^2"), ("accel_y", "m/s^2"), ("accel_z", "m/s^2")]
-        sig += list(self.backend.monitor_signals)
-        self.signals = sig
-        self.recorder = Recorder(sig, int(config.record_capacity_s / self.period_s) + 1,
-                                 period_s=self.period_s)
-        self._row = np.zeros(len(sig))
+        # the row's columns: the registry (names in hil.signals' scheme), 8 bench columns last
+        self.registry = bench_registry(self.backend.monitor_signals, extras=True)
+        self.signals = [(s.name, s.unit) for s in self.registry]
+        self.recorder = BenchRecorder(self.registry, period_s=self.period_s, ring_s=ring_s)
+        self.recorder.metadata.update(_run_metadata(config, self.robot))
+        self._row = np.zeros(len(self.registry))
         self._mon = np.zeros(len(self.backend.monitor_signals))
+        self._mon_end = 47 + self._mon.size
+        self._late_col = self.registry.index("loop.lateness_s")
+        self._k = -1  # the loop's slot of the running tick (-1: outside a loop run)
         self._source_code = {s: float(i) for i, s in enumerate(Source)}
         self.faults: list = []  # armed sensor-level faults (hil.faults)
 
@@ -403,9 +431,15 @@ class Bench:
         return self.controller.power_on(absolute, counts)
 
     def close(self) -> None:
-        if self._opened:
-            self.backend.close()
-            self._opened = False
+        """Close the backend and finalise the recording (kept readable through
+        :attr:`recorder`)."""
+        try:
+            if self._opened:
+                self.backend.close()
+                self._opened = False
+        finally:
+            self._flush_events()
+            self.recorder.finish()
 
     def __enter__(self) -> "Bench":
         return self.open()
@@ -421,6 +455,7 @@ class Bench:
     # ------------------------------------------------------------------ the tick
     def _tick(self) -> None:
         """One tick at slot :attr:`slot` (then the next slot)."""
+        t0_ns = clock_ns()
         be, ctl, s = self.backend, self.controller, self.sensors
         t = self.slot * self.period_s
         be.advance_to(t)
@@ -441,11 +476,17 @@ class Bench:
         row[32:38] = s.status
         row[38:44] = s.counts
         row[44:47] = s.accel_mps2
+        end = self._mon_end
         if self._mon.size:
             be.monitor(self._mon)
-            row[47:] = self._mon
+            row[47:end] = self._mon
+        np.subtract(row[2:8], row[14:20], out=row[end:end + 6])  # following error
         be.write(act)
-        self.recorder.record(row)
+        k = self._k
+        row[end + 6] = ((t0_ns - self.loop.deadline_ns(k)) * 1e-9
+                        if k >= 0 and self.config.realtime else math.nan)
+        row[end + 7] = (clock_ns() - t0_ns) * 1e-9
+        self.recorder.record(self.tick, row)
         self.tick += 1
         self.slot += 1
 
@@ -467,6 +508,7 @@ class Bench:
 
         def tick(k: int, t: float) -> bool:
             self.slot = slot_at_start + k
+            self._k = k
             step = state["step"]
             if step is None:
                 if not pending:
@@ -506,20 +548,24 @@ class Bench:
             return True
 
         progress = (lambda n: bar.update(self.time_s)) if bar else None
+        self.recorder.start()  # the file and its writer thread, before the first tick
         try:
             report = self.loop.run(tick, progress=progress, progress_every=200)
         finally:
+            self._k = -1
             if bar:
                 bar.close(done=state["error"] is None and not pending and state["step"] is None,
                           value=self.time_s)
         self.reports.append(report)
         self._run_ticks.append((tick_at_start, self.tick - tick_at_start))
         if state["error"] is None:
-            return RunResult(True, "ok", report, list(self.step_ticks))
+            return RunResult(True, "ok", report, list(self.step_ticks),
+                             dropped_rows=self.recorder.dropped)
         # fault or refusal: make the plant safe (where it still answers), keep the recording
         if not state["backend_dead"]:
             self._safe_stop()
-        return RunResult(False, state["error"], report, list(self.step_ticks), self.controller.fault)
+        return RunResult(False, state["error"], report, list(self.step_ticks), self.controller.fault,
+                         dropped_rows=self.recorder.dropped)
 
     def _prepare(self, steps: Sequence[Step]) -> None:
         q = self.controller.q_set.copy()
@@ -555,33 +601,33 @@ class Bench:
         else:
             self.faults.append(fault)
 
-    def write_recording(self, out_dir: Path, stem: str, metadata: Mapping[str, Any] | None = None) -> list[Path]:
+    def capture(self, spec: Any) -> None:
+        """Add a triggered capture (:class:`hil.recording.captures.CaptureSpec`) to the
+        recording; before the first run."""
+        self.recorder.capture(spec)
+
+    def record_to(self, out_dir: Path | str, stem: str = "recording", *,
+                  metadata: Mapping[str, Any] | None = None, **kwargs: Any) -> Path:
+        """Stream the recording into ``out_dir/stem.mf4`` (before the first run; otherwise it
+        goes to a private temporary file until :meth:`write_recording`). ``kwargs``: ``select``,
+        ``decimation``, ``captures`` of :meth:`hil.recorder.BenchRecorder.record_to`."""
+        return self.recorder.record_to(Path(out_dir) / f"{stem}.mf4", metadata=metadata, **kwargs)
+
+    def _flush_events(self) -> None:
         for tick, msg in self.controller.events:
             self.recorder.mark(tick, msg)
         self.controller.events.clear()
-        files = self.recorder.write(out_dir, stem, metadata=metadata)
-        timing = self._write_loop_timing(Path(out_dir) / f"{stem}_loop_timing.csv")
-        return files + ([timing] if timing else [])
 
-    def _write_loop_timing(self, path: Path) -> Path | None:
-        """Per tick of every run: its lateness and work (µs), by bench tick — beside, not in,
-        the recording, which stays bit-identical run to run in virtual time."""
-        rows = []
-        for (start, ticks), rep in zip(self._run_ticks, self.reports):
-            if rep.work_ns is None:
-                continue
-            extra = max(rep.ticks - ticks, 0)  # trailing loop calls that stopped the run (no row)
-            work = rep.work_ns[:rep.work_ns.size - extra]
-            lat = None if rep.lateness_ns is None else rep.lateness_ns[:rep.lateness_ns.size - extra]
-            n = min(ticks, work.size)  # the ring keeps the last ticks of a very long run
-            for i in range(work.size - n, work.size):
-                late = "" if lat is None else f"{lat[i] / 1e3:.3f}"
-                rows.append(f"{start + ticks - work.size + i},{late},{work[i] / 1e3:.3f}")
-        if not rows:
-            return None
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("tick,lateness [us],work [us]\n" + "\n".join(rows) + "\n")
-        return path
+    def write_recording(self, out_dir: Path, stem: str, metadata: Mapping[str, Any] | None = None) -> list[Path]:
+        """Finalise the recording as ``out_dir/stem.mf4`` (its captures beside it), with more
+        header ``metadata`` and the loop reports; returns the files. The recording ends here:
+        the bench records no further tick."""
+        self._flush_events()
+        meta = dict(metadata or {})
+        if self.reports:
+            meta["loop_report"] = self.reports[-1].to_dict()
+        rep = self.recorder.finish(Path(out_dir) / f"{stem}.mf4", metadata=meta)
+        return [rep.path, *rep.captures]
 
     def loop_summary(self) -> dict[str, Any]:
         """The loop report of the (last) run as a dict."""

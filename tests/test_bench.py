@@ -10,6 +10,7 @@ import pytest
 from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from controller.task import State
+from hil.recorder import load_recording
 from hil.bench import (Bench, BenchConfig, BenchFileError, Enable, MoveJoint, MoveLinear, Step, Wait,
                        bench_from_dict, load_bench)
 
@@ -102,7 +103,11 @@ def test_virtual_time_runs_bit_identical(tmp_path):
     a = run(tmp_path / "a")
     b = run(tmp_path / "b")
     assert a.shape == b.shape and np.array_equal(a, b)
-    assert (tmp_path / "a" / "rec.csv").read_bytes() == (tmp_path / "b" / "rec.csv").read_bytes()
+    # the data channel group read back from the two files (wall-clock timing is in its own group)
+    ra, rb = load_recording(tmp_path / "a" / "rec.mf4"), load_recording(tmp_path / "b" / "rec.mf4")
+    assert "loop.work_s" not in ra.signals and "loop.work_s" in ra.groups[1]
+    assert ra.signals == rb.signals and ra.data.tobytes() == rb.data.tobytes()
+    assert ra.time_s.tobytes() == rb.time_s.tobytes()
 
 
 def test_unreachable_target_refused_before_motion(bench):
@@ -132,8 +137,8 @@ def test_following_error_faults_and_disables(tmp_path):
         assert b.controller.state is State.FAULT
         assert b.recorder.column("enable2")[-1] == 0
         files = b.write_recording(tmp_path, "fault")
-        meta = json.loads(Path(files[1]).read_text()) if files[1].suffix == ".json" else {}
-        assert any("FAULT" in str(e) for e in meta.get("events", [])), meta.get("events")
+        events = load_recording(files[0]).events
+        assert any("FAULT" in e.label for e in events), events
 
 
 def test_bench_file_errors_name_key(tmp_path):
@@ -172,7 +177,8 @@ def test_demo_cli_plant_error_exit_code_and_message(tmp_path, capsys):
     assert rc == 1
     err = capsys.readouterr().err
     assert "plant FMU error" in err and "recording written" in err
-    assert (tmp_path / "out" / "recording.csv").is_file()
+    assert (tmp_path / "out" / "recording.mf4").is_file()
+    assert load_recording(tmp_path / "out" / "recording.mf4").ticks > 100
 
 
 def test_motion_steps_are_planned_before_the_loop(bench):
@@ -253,7 +259,7 @@ def test_bad_plant_parameters_are_a_backend_error(params, fragment):
 
 
 @pytest.mark.parametrize("realtime", [False, True])
-def test_loop_timing_of_every_tick_beside_the_recording(tmp_path, realtime):
+def test_loop_timing_of_every_tick_in_the_recording(tmp_path, realtime):
     from dataclasses import replace
 
     with Bench(replace(BenchConfig(), realtime=realtime)) as b:
@@ -261,24 +267,22 @@ def test_loop_timing_of_every_tick_beside_the_recording(tmp_path, realtime):
         r1 = b.run([Enable(), Wait(0.05)])
         r2 = b.run([Wait(0.03)])
         files = b.write_recording(tmp_path, "rec")
-        rows = b.recorder.column("q1").size
-    timing = tmp_path / "rec_loop_timing.csv"
-    assert timing in files
-    lines = timing.read_text().splitlines()
-    assert lines[0] == "tick,lateness [us],work [us]"
-    cells = [ln.split(",") for ln in lines[1:]]
-    assert [int(c[0]) for c in cells] == list(range(rows))  # one line per recorded tick
-    work = np.array([float(c[2]) for c in cells])
+    rec = load_recording(files[0])
+    rows = rec.column("joint1.q_rad").size
+    work, late = rec.column("loop.work_s"), rec.column("loop.lateness_s")
+    assert work.size == late.size == rows  # one sample per recorded tick
     assert (work > 0).all()
-    # the file's numbers are the loop's own samples, tick by tick (round trip)
-    n1 = r1.loop.ticks - 1  # the loop's last call ended the run: no tick, no line
-    np.testing.assert_allclose(work[:n1], r1.loop.work_ns[:n1] / 1e3, atol=1e-3)
-    np.testing.assert_allclose(work[n1:], r2.loop.work_ns[:r2.loop.ticks - 1] / 1e3, atol=1e-3)
+    # the bench's own tick work lies inside the loop's measured call of the same tick, and it
+    # starts after the loop's start: work <= the loop's, lateness >= the loop's
+    n1 = r1.loop.ticks - 1  # the loop's last call ended the run: no tick, no row
+    n2 = r2.loop.ticks - 1
+    assert (work[:n1] <= r1.loop.work_ns[:n1] * 1e-9 + 1e-9).all()
+    assert (work[n1:n1 + n2] <= r2.loop.work_ns[:n2] * 1e-9 + 1e-9).all()
     if realtime:
-        late = np.array([float(c[1]) for c in cells])
-        np.testing.assert_allclose(late[:n1], r1.loop.lateness_ns[:n1] / 1e3, atol=1e-3)
+        assert (late[:n1] >= r1.loop.lateness_ns[:n1] * 1e-9 - 1e-9).all()
+        assert (late[:n1] <= r1.loop.lateness_ns[:n1] * 1e-9 + r1.loop.work_ns[:n1] * 1e-9).all()
     else:
-        assert all(c[1] == "" for c in cells)
+        assert np.isnan(late).all()  # no deadline in virtual time
     assert r2.ok
 
 

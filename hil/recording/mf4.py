@@ -123,7 +123,8 @@ class Mf4Stream:
         self._events: list[tuple[int, float, str, int]] = []  # (base, factor, label, type)
         self._closed = False
         self._f = open(self.path, "wb")
-        self._write_head(comment, dict(metadata or {}))
+        self._comment, self._metadata = comment, dict(metadata or {})
+        self._write_head(comment, self._metadata)
 
     # ------------------------------------------------------------------ layout
     def _record_dtype(self, g: ChannelGroup) -> np.dtype:
@@ -256,8 +257,9 @@ class Mf4Stream:
         self._events.append((int(base), float(factor), str(label), int(kind)))
 
     # ------------------------------------------------------------------ end
-    def close(self) -> None:
-        """Finalise the file (see the module doc); idempotent."""
+    def close(self, *, metadata: Mapping[str, object] | None = None) -> None:
+        """Finalise the file (see the module doc); idempotent. ``metadata``: more header
+        metadata, merged over the one given at the start (a new HD comment block)."""
         if self._closed:
             return
         self._closed = True
@@ -266,6 +268,11 @@ class Mf4Stream:
         out = _Out(f, f.tell())
         if out.pos % 8:
             out.put(b"\0" * (8 - out.pos % 8))
+        if metadata:
+            dg_addr, fh, _md, now_ns = self._hd
+            md = out.text(b"##MD", _xml_comment("HDcomment", self._comment,
+                                                {**self._metadata, **metadata}))
+            self._hd = (dg_addr, fh, md, now_ns)
         nxt = 0
         for base, factor, label, kind in reversed(self._events):
             tx = out.text(b"##TX", label)

@@ -54,12 +54,15 @@ class StreamRecorder:
         chunk_s: writer period (s): at most this much data (plus one chunk) is lost on SIGKILL.
         metadata, comment: written into the file header.
         captures: triggered captures fed from the same stream (files beside ``path``).
+        separate: names of selected signals written into channel groups of their own
+            (``"... (wall clock)"``), e.g. the loop's lateness and work, so that the other
+            groups hold only values that repeat bit-identically run to run in virtual time.
     """
 
     def __init__(self, path: Path | str, selection: Selection, *, period_s: float,
                  ring_s: float = 2.0, chunk_s: float = 0.25,
                  metadata: Mapping[str, object] | None = None, comment: str = "",
-                 captures: Sequence[CaptureSpec] = ()) -> None:
+                 captures: Sequence[CaptureSpec] = (), separate: Sequence[str] = ()) -> None:
         if not selection.signals:
             raise ValueError("nothing selected to record")
         self.path = Path(path)
@@ -75,11 +78,21 @@ class StreamRecorder:
         self._cols = selection.columns
         self._ticks = np.zeros(cap, dtype=np.int64)
         self._rows = np.zeros((cap, width), dtype=np.float64)
-        self._rates = selection.by_rate()
-        groups = [ChannelGroup("every tick" if d == 1 else f"every {d} ticks",
-                               tuple(selection.signals[i] for i in pos))
-                  for d, pos in self._rates.items()]
-        self._pos = [np.asarray(pos, dtype=np.intp) for pos in self._rates.values()]
+        sep = set(separate)
+        self._rates: list[int] = []
+        self._pos: list[np.ndarray] = []
+        groups = []
+        for d, pos in selection.by_rate().items():
+            base = "every tick" if d == 1 else f"every {d} ticks"
+            for suffix, part in (("", [i for i in pos if selection.signals[i].name not in sep]),
+                                 (" (wall clock)",
+                                  [i for i in pos if selection.signals[i].name in sep])):
+                if part:
+                    groups.append(ChannelGroup(base + suffix,
+                                               tuple(selection.signals[i] for i in part)))
+                    self._rates.append(d)
+                    self._pos.append(np.asarray(part, dtype=np.intp))
+        self._lock = threading.Lock()   # writer thread vs sync() from another thread
         self._file = Mf4Stream(self.path, groups, comment=comment, metadata=metadata)
         self._marks: collections.deque[tuple[int, str]] = collections.deque()
         self.captures = [Capture(spec, selection, self.period_s, self.path.parent,
@@ -113,8 +126,17 @@ class StreamRecorder:
         except BaseException as exc:  # reported by close(); the loop is never disturbed
             self.error = exc
 
+    def sync(self) -> int:
+        """Write what the ring holds now, from any thread but the loop's (e.g. to read the file
+        back between runs); returns the rows written."""
+        return self.drain()
+
     def drain(self) -> int:
         """Write what the ring holds (called by the writer thread; by hand without one)."""
+        with self._lock:
+            return self._drain()
+
+    def _drain(self) -> int:
         total = 0
         while True:
             n = self.ring.drain(self._ticks, self._rows)
@@ -146,8 +168,9 @@ class StreamRecorder:
             if n < self._ticks.shape[0]:
                 return total
 
-    def close(self) -> StreamReport:
-        """Stop the writer, write the rest, finalise the file(s)."""
+    def close(self, *, metadata: Mapping[str, object] | None = None) -> StreamReport:
+        """Stop the writer, write the rest, finalise the file(s); ``metadata``: more run
+        metadata for the file header (added to the one given at the start)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
@@ -155,7 +178,7 @@ class StreamRecorder:
             self.drain()
         for c in self.captures:
             c.close()
-        self._file.close()
+        self._file.close(metadata=metadata)
         if self.error is not None:
             raise RuntimeError(f"MF4 writer of {self.path} failed: {self.error}") from self.error
         return StreamReport(self.path, self.ring.pushed, self.ring.dropped,
