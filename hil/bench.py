@@ -407,7 +407,8 @@ class Bench:
         # the row's columns: the registry (names in hil.signals' scheme), 8 bench columns last
         self.registry = bench_registry(self.backend.monitor_signals, extras=True)
         self.signals = [(s.name, s.unit) for s in self.registry]
-        self.recorder = BenchRecorder(self.registry, period_s=self.period_s, ring_s=ring_s)
+        self.recorder = BenchRecorder(self.registry, period_s=self.period_s, ring_s=ring_s,
+                                      lossless=not config.realtime)
         self.recorder.metadata.update(_run_metadata(config, self.robot))
         self._row = np.zeros(len(self.registry))
         self._mon = np.zeros(len(self.backend.monitor_signals))

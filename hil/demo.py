@@ -231,6 +231,9 @@ def run_line_move(bench_config: BenchConfig, move: LineMove) -> dict[str, Any]:
     start_pose, goal_pose = move.pose(move.start_xyz_m), move.pose(move.goal_xyz_m)
     wall0 = time.perf_counter()
     with Bench(cfg) as bench:
+        if move.record_dir is not None:  # streamed there from the first tick (crash safe)
+            bench.record_to(Path(move.record_dir), move.record_stem,
+                            metadata={"line_move": asdict(move)})
         bench.power_on()
         q_start = ik(bench.robot, start_pose, bench.robot.home)
         if not q_start.ok:
@@ -247,11 +250,12 @@ def run_line_move(bench_config: BenchConfig, move: LineMove) -> dict[str, Any]:
             if what == "start" and isinstance(step, Mark):
                 marks[step.label] = bench.tick
 
-        result = bench.run(steps, on_step=on_step)
-        files: list[str] = []
-        if move.record_dir is not None:
-            files = [str(p) for p in bench.write_recording(Path(move.record_dir), move.record_stem,
-                                                           metadata={"line_move": asdict(move)})]
+        try:
+            result = bench.run(steps, on_step=on_step)
+        finally:  # the analysis reads the finalised file, written on any way out
+            written = bench.write_recording(Path(move.record_dir or "."), move.record_stem) \
+                if move.record_dir is not None else [bench.recorder.finish().path]
+        files = [str(p) for p in written] if move.record_dir is not None else []
         if not result.ok:
             raise DemoError(result.message)
         first = marks["window"]
@@ -288,6 +292,7 @@ def run_demo(out_dir: Path, bench_config: BenchConfig = BenchConfig(), demo: Dem
     lim = demo.limits()
     wall0 = time.perf_counter()
     with Bench(bench_config, progress=progress) as bench:
+        bench.record_to(out_dir, "recording", metadata={"demo": asdict(demo)})
         log(f"robot-hil demo: {bench.robot.name}, backend '{bench_config.backend}', "
             f"{'real' if bench_config.realtime else 'virtual'} time, period {dt * 1e3:g} ms")
         bench.power_on()
@@ -317,7 +322,7 @@ def run_demo(out_dir: Path, bench_config: BenchConfig = BenchConfig(), demo: Dem
             result = bench.run(steps, on_step=on_step, expected_s=expected)
         finally:
             wall = time.perf_counter() - wall0
-            files = bench.write_recording(out_dir, "recording", metadata={"demo": asdict(demo)})
+            files = bench.write_recording(out_dir, "recording")
         if not result.ok:
             raise DemoError(f"{result.message} (recording written to {files[0]})")
         sig = {}

@@ -28,6 +28,7 @@ import json
 import os
 import shutil
 import tempfile
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -157,11 +158,15 @@ class BenchRecorder:
         selection: what goes into the file (default: every signal of the registry).
         ring_s: ring capacity (s of ticks): how long the writer may fall behind.
         chunk_s: writer period (s).
+        lossless: never drop a row: when the ring is half full, :meth:`record` drains it in the
+            caller's thread. For virtual time, which runs faster than the disk may and has no
+            deadline to keep; a real-time run (False) drops and counts instead of waiting.
     """
 
     def __init__(self, registry: Registry, *, period_s: float, selection: Selection | None = None,
-                 ring_s: float = 2.0, chunk_s: float = 0.25) -> None:
+                 ring_s: float = 2.0, chunk_s: float = 0.25, lossless: bool = False) -> None:
         self.registry = registry
+        self.lossless = bool(lossless)
         self.period_s = float(period_s)
         self.selection = selection if selection is not None else registry.select("*")
         self.ring_s, self.chunk_s = float(ring_s), float(chunk_s)
@@ -206,13 +211,22 @@ class BenchRecorder:
         if self.path is None:
             self._tmp = tempfile.mkdtemp(prefix="robot-hil-rec-")
             self.path = Path(self._tmp) / "recording.mf4"
+            # a private file nobody asked to keep: removed with the recorder
+            weakref.finalize(self, shutil.rmtree, self._tmp, True)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         meta = {k: _meta_value(v) for k, v in self.metadata.items()}
         sep = [n for n in WALL_CLOCK_SIGNALS if n in self.selection.names]
         self._stream = StreamRecorder(self.path, self.selection, period_s=self.period_s,
                                       ring_s=self.ring_s, chunk_s=self.chunk_s, metadata=meta,
                                       captures=self.captures, separate=sep).start()
-        self.record = self._stream.record
+        self.record = self._lossless_record if self.lossless else self._stream.record
+
+    def _lossless_record(self, tick: int, row: np.ndarray) -> bool:
+        stream = self._stream
+        ring = stream.ring
+        if ring._head - ring._tail >= ring.capacity // 2:
+            stream.sync()
+        return ring.push(tick, row)
 
     def _start_and_record(self, tick: int, row: np.ndarray) -> bool:
         if self.report is not None:

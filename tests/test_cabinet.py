@@ -128,7 +128,8 @@ def test_lockstep_bit_identical_to_fmu_backend(cabinet_config):
     a, c = recs["fmu"], recs["cabinet"]
     assert a.ticks == c.ticks
     common = list(c.signals)
-    assert {"q1", "da_code1", "counts6", "accel_z", "status3"} <= set(common)
+    assert {"joint1.q_rad", "joint1.da_code", "joint6.counts", "tool.accel_z_m_s2",
+            "drive3.status"} <= set(common)
     for n in common:
         assert np.array_equal(a.column(n), c.column(n)), n
 

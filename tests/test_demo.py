@@ -5,6 +5,7 @@ import json
 import pytest
 
 from hil.cli import main
+from hil.recorder import load_recording
 from hil.analysis.report import REPORT_KEYS
 
 
@@ -42,13 +43,15 @@ def test_s_curve_lowers_vibration(demo_out):
 
 @pytest.mark.slow
 def test_report_files_and_recording(demo_out):
-    for name in ("report.md", "time_domain.png", "spectrum.png", "recording.csv", "recording.json"):
+    for name in ("report.md", "time_domain.png", "spectrum.png", "recording.mf4"):
         assert (demo_out / name).is_file(), name
     md = (demo_out / "report.md").read_text()
     assert "paper" in md and "spectrum.png" in md
-    meta = json.loads((demo_out / "recording.json").read_text())
-    labels = [e["label"] if isinstance(e, dict) else e[1] for e in meta["events"]]
+    rec = load_recording(demo_out / "recording.mf4")
+    labels = [e.label for e in rec.events]
     assert "T-curve move" in labels and "S-curve move" in labels
+    assert rec.metadata["backend"] == "fmu" and "demo" in rec.metadata
+    assert rec.dropped == 0 and rec.ticks == json.loads((demo_out / "report.json").read_text())["loop"]["ticks"] - 1
 
 
 @pytest.mark.slow

@@ -1,7 +1,6 @@
 """Each fault's reaction on each backend that can produce it: detected within its bound,
 drives stopped, no setpoint jump, the fault marked in the recording, a clear message."""
 
-import json
 import time
 from dataclasses import replace
 
@@ -9,6 +8,7 @@ import numpy as np
 import pytest
 
 from controller.kinematics import fk
+from hil.recorder import load_recording
 from hil.bench import Bench, BenchConfig, Enable, Step, Wait
 from hil.faults import FaultError
 
@@ -81,8 +81,7 @@ def test_fault_reaction(backend, fault, params, bound, fragment, tmp_path, reque
         assert steps[k - 1:k + 1].max() <= steps[:k - 1].max() + 1e-9
         assert steps[k + 1:].max() == 0.0
         files = b.write_recording(tmp_path, "rec")
-        meta = json.loads(files[1].read_text())
-        labels = [e["label"] for e in meta["events"]]
+        labels = [e.label for e in load_recording(files[0]).events]
         assert any(lab.startswith("FAULT INJECTED: " + fault) for lab in labels)
         assert any(lab.startswith("FAULT: ") for lab in labels)
 
@@ -98,7 +97,7 @@ def test_plant_error_injected_into_the_fmu(tmp_path):
         assert "FMU log: [Error] fmi2DoStep: currentCommunicationPoint" in res.message, res.message
         assert "does not match the FMU time" in res.message, res.message
         files = b.write_recording(tmp_path, "rec")
-        assert "FAULT" in files[1].read_text()
+        assert any("FAULT" in e.label for e in load_recording(files[0]).events)
 
 
 @pytest.mark.parametrize("backend", _backend_params("cabinet", "hub"))
