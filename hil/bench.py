@@ -532,6 +532,8 @@ class Bench:
                 self.recorder.mark(self.tick, f"FAULT: {exc}")
                 return False
             ctl = self.controller
+            if ctl.events:  # into the recording now: captures may trigger on them
+                self._flush_events()
             if ctl.fault is not None and ctl.fault_tick != fault_tick_at_start:
                 state["error"] = f"fault during '{step.label}': {ctl.fault}"
                 return False
@@ -540,6 +542,7 @@ class Bench:
                 return False
             if step.poll(self):
                 self.step_ticks.append((step.label, state["first"], self.tick - 1))
+                self.recorder.mark(self.tick, f"done: {step.label}")
                 if on_step:
                     on_step(step, "done")
                 state["step"] = None

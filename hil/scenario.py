@@ -38,7 +38,20 @@ Expectations (``expect`` keys):
 * ``fault_within_ticks`` (+ ``fault_contains``) — a fault must be raised within that many ticks
   of the step's start; ``no_fault`` (default true unless a fault is expected);
 * ``drive_states`` — ``"enabled"``, ``"disabled"`` or ``"fault"`` at the end of the step;
-* scenario-wide ``[expect]``: ``max_overruns``, ``max_skipped`` (loop health).
+* ``signal_max_abs`` — table ``{"signal name or glob" = bound}``: max ``|value|`` over the step
+  of every recorded signal the name/glob selects (``robot-hil signals`` lists the names), e.g.
+  ``{ "joint*.follow_err_rad" = 1e-3 }``;
+* scenario-wide ``[expect]``: ``max_overruns``, ``max_skipped`` (loop health),
+  ``allow_data_loss`` (default false: recording rows lost to a full ring fail the run).
+
+Recording: the run is streamed to ``<out>/recording.mf4`` (signal names of ``robot-hil
+signals``). Triggered captures, each its own MF4 beside it (``recording.<name>.<k>.mf4``):
+``[[capture]]`` tables with ``name``, ``start`` (trigger table: ``kind`` = ``above``/``below``/
+``rising``/``falling`` with ``signal`` and ``level``, or ``event`` with an ``event`` label glob,
+e.g. ``"FAULT: following error*"``; the bench marks ``"done: <step label>"`` at each step's
+end), optional ``stop`` (a trigger), ``pre_s``, ``post_s``, ``signals`` (names/globs),
+``decimation``, ``max_count``; and the step ``do = "capture"`` (``name``, ``pre_s``,
+``post_s``, ``signals``, ``decimation``): a capture triggered where that step runs.
 """
 
 from __future__ import annotations
@@ -59,6 +72,9 @@ from controller.task import State
 from hil.bench import (Bench, BenchConfig, BenchFileError, Home, MoveJoint, MoveLinear, Step, bench_from_dict,
                        load_bench, override)
 from hil.analysis.report import REPORT_KEYS
+from hil.recording.captures import KINDS as TRIGGER_KINDS
+from hil.recording.captures import CaptureSpec, Trigger
+from hil.signals import SignalError
 from controller.errors import UserError
 
 
@@ -83,13 +99,19 @@ ACTIONS: dict[str, dict[str, type | tuple]] = {
     "inject": {"fault": str, "params": dict},
     "reset_fault": {},
     "compare": {"metric": str, "baseline": str, "candidate": str, "min_reduction_pct": float},
+    "capture": {"name": str, "pre_s": float, "post_s": float, "signals": list, "decimation": int},
 }
+CAPTURE_KEYS: dict[str, type | tuple] = {
+    "name": str, "start": dict, "stop": dict, "pre_s": float, "post_s": float, "signals": list,
+    "decimation": int, "max_count": int,
+}
+TRIGGER_KEYS: dict[str, type | tuple] = {"kind": str, "signal": str, "level": float, "event": str}
 EXPECT_KEYS: dict[str, type | tuple] = {
     "tracking_error_max_rad": float, "final_position_tol_m": float, "final_rotation_tol_rad": float,
     "vibration": dict, "fault_within_ticks": int, "fault_contains": str, "no_fault": bool,
-    "drive_states": str,
+    "drive_states": str, "signal_max_abs": dict,
 }
-RUN_EXPECT_KEYS = {"max_overruns": int, "max_skipped": int}
+RUN_EXPECT_KEYS = {"max_overruns": int, "max_skipped": int, "allow_data_loss": bool}
 METRICS = tuple(REPORT_KEYS)
 
 
@@ -149,6 +171,7 @@ class Scenario:
     steps: list[dict[str, Any]]
     expect: dict[str, Any]
     description: str = ""
+    captures: list[CaptureSpec] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------- loading
@@ -180,8 +203,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     for key in data:
-        if key not in ("scenario", "bench", "steps", "expect"):
-            raise ScenarioError(f"{src}: key '{key}': unknown key; known: scenario, bench, steps, expect")
+        if key not in ("scenario", "bench", "steps", "expect", "capture"):
+            raise ScenarioError(f"{src}: key '{key}': unknown key; known: scenario, bench, steps, "
+                                "expect, capture")
     meta = data.get("scenario", {})
     _check_table(meta, {"name": str, "description": str}, "scenario", src)
     bench_tab = dict(data.get("bench", {}))
@@ -205,9 +229,59 @@ def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: P
     labels: set[str] = set()
     for i, st in enumerate(steps):
         validate_step(st, i, src, labels)
+    caps = data.get("capture", [])
+    if not isinstance(caps, list):
+        raise ScenarioError(f"{src}: key 'capture': [[capture]] tables")
+    captures = [_capture_spec(c, f"capture[{i}]", src) for i, c in enumerate(caps)]
+    for i, st in enumerate(steps):
+        if st.get("do") == "capture":
+            captures.append(_capture_spec({**{k: v for k, v in st.items() if k not in ("do", "label", "expect")},
+                                           "start": {"kind": "event", "event": _capture_event(st["name"])}},
+                                          f"steps[{i}]", src))
+    names = [c.name for c in captures]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise ScenarioError(f"{src}: key 'capture': capture name {sorted(dup)[0]!r} used twice")
     name = meta.get("name", Path(src).name.removesuffix(".toml").removesuffix(".scenario")
                     if src != "<dict>" else "scenario")
-    return Scenario(name, src, cfg, [dict(s) for s in steps], dict(expect), meta.get("description", ""))
+    return Scenario(name, src, cfg, [dict(s) for s in steps], dict(expect), meta.get("description", ""),
+                    captures)
+
+
+def _capture_event(name: str) -> str:
+    return f"capture: {name}"
+
+
+def _trigger(table: Any, where: str, src: str) -> Trigger:
+    _check_table(table, TRIGGER_KEYS, where, src)
+    if "kind" not in table:
+        raise ScenarioError(f"{src}: key '{where}.kind': required (one of {', '.join(TRIGGER_KINDS)})")
+    try:
+        return Trigger(table["kind"], table.get("signal", ""), float(table.get("level", 0.0)),
+                       table.get("event", "*"))
+    except SignalError as exc:
+        raise ScenarioError(f"{src}: key '{where}': {exc}") from None
+
+
+def _capture_spec(table: Any, where: str, src: str) -> CaptureSpec:
+    """A ``[[capture]]`` table (or a capture step's keys) as a :class:`CaptureSpec`."""
+    _check_table(table, CAPTURE_KEYS, where, src)
+    for k in ("name", "start"):
+        if k not in table:
+            raise ScenarioError(f"{src}: key '{where}.{k}': required for a capture")
+    sigs = table.get("signals", ["*"])
+    if not all(isinstance(x, str) for x in sigs):
+        raise ScenarioError(f"{src}: key '{where}.signals': signal names or globs")
+    try:
+        from hil.signals import bench_registry
+
+        bench_registry(extras=True).select([x for x in sigs if not x.startswith("plant.")] or "*")
+        return CaptureSpec(table["name"], _trigger(table["start"], f"{where}.start", src),
+                           _trigger(table["stop"], f"{where}.stop", src) if "stop" in table else None,
+                           float(table.get("pre_s", 0.0)), float(table.get("post_s", 0.0)),
+                           tuple(sigs), int(table.get("decimation", 1)), int(table.get("max_count", 1)))
+    except SignalError as exc:
+        raise ScenarioError(f"{src}: key '{where}': {exc}") from None
 
 
 def validate_step(st: Any, i: int, src: str, labels: set[str]) -> None:
@@ -224,6 +298,17 @@ def validate_step(st: Any, i: int, src: str, labels: set[str]) -> None:
         _check_table(st["expect"], EXPECT_KEYS, f"{where}.expect", src)
         vib = st["expect"].get("vibration", {})
         _check_table(vib, {f"{m}_max": float for m in METRICS}, f"{where}.expect.vibration", src)
+        sma = st["expect"].get("signal_max_abs", {})
+        for k, v in sma.items():
+            if not _type_ok(v, float) or v < 0:
+                raise ScenarioError(f"{src}: key '{where}.expect.signal_max_abs.{k}': a bound >= 0")
+            if not k.startswith("plant."):
+                from hil.signals import bench_registry
+
+                try:
+                    bench_registry(extras=True).match(k)
+                except SignalError as exc:
+                    raise ScenarioError(f"{src}: key '{where}.expect.signal_max_abs': {exc}") from None
         ds = st["expect"].get("drive_states")
         if ds is not None and ds not in ("enabled", "disabled", "fault"):
             raise ScenarioError(f"{src}: key '{where}.expect.drive_states': 'enabled', 'disabled' or 'fault'")
@@ -275,6 +360,8 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
             raise ScenarioError(f"{src}: key '{where}.axis': one of {', '.join(JOG_AXES)}, got {st['axis']!r}")
         if st.get("frame", "base") not in ("base", "tool"):
             raise ScenarioError(f"{src}: key '{where}.frame': 'base' or 'tool', got {st['frame']!r}")
+    if act == "capture" and "name" not in st:
+        raise ScenarioError(f"{src}: key '{where}.name': required for capture")
     if act == "wait" and "seconds" not in st:
         raise ScenarioError(f"{src}: key '{where}.seconds': required for wait")
     if act == "inject":
@@ -312,7 +399,7 @@ class _ScenarioStep(Step):
         self.runner = runner
         self.label = spec.get("label", f"{spec['do']}#{index}")
         self.timeout_s = float(spec.get("timeout_s", 60.0))
-        self.keeps_setpoint = spec["do"] in ("enable", "wait")
+        self.keeps_setpoint = spec["do"] in ("enable", "wait", "capture")
         self.goal: np.ndarray | None = None
         self._settle_ticks = 0
         self._end_tick: int | None = None
@@ -368,6 +455,8 @@ class _ScenarioStep(Step):
             bench.inject(sp["fault"], **dict(sp.get("params", {})))
         elif act == "reset_fault":
             ctl.reset_fault()
+        elif act == "capture":
+            bench.recorder.mark(bench.tick, _capture_event(sp["name"]))
 
     def poll(self, bench: Bench) -> bool:
         act = self.spec["do"]
@@ -455,6 +544,12 @@ class ScenarioRunner:
         self._preflight()
         with Bench(self.cfg) as bench:
             self.bench = bench
+            if self.out_dir is not None:  # streamed there from the first tick (crash safe)
+                bench.record_to(self.out_dir, "recording", metadata={"scenario": self.sc.name},
+                                captures=self.sc.captures)
+            else:
+                for c in self.sc.captures:
+                    bench.capture(c)
             pending = [_ScenarioStep(sp, i, self) for i, sp in enumerate(self.sc.steps)]
             # faults at power-on (corrupted RS232 bytes) are armed before the absolute read
             while pending and pending[0].spec["do"] == "inject" and pending[0].spec["fault"] == "serial_checksum":
@@ -481,7 +576,8 @@ class ScenarioRunner:
             self.loop = bench.loop_summary()
             files: list[Path] = []
             if self.out_dir is not None:
-                files = bench.write_recording(self.out_dir, "recording", metadata={"scenario": self.sc.name})
+                files = bench.write_recording(self.out_dir, "recording")
+            self.dropped = (bench.recorder.dropped, bench.recorder.first_drop_tick)
         run_checks = self._run_checks()
         res = ScenarioResult(self.sc.name, self.sc.path, sorted(self.results, key=lambda r: r.index),
                              run_checks, self.loop, time.perf_counter() - t0, files)
@@ -582,9 +678,10 @@ class ScenarioRunner:
         n = st.spec["expect"]["fault_within_ticks"]
         return ctl.fault_tick is not None and r.first_tick <= ctl.fault_tick <= r.first_tick + n
 
-    def _cols(self, prefix: str, a: int, b: int) -> np.ndarray:
+    def _cols(self, quantity: str, a: int, b: int) -> np.ndarray:
+        """``joint1..6.<quantity>`` over ticks a..b, read back from the recording."""
         rec = self.bench.recorder
-        return np.column_stack([rec.column(f"{prefix}{i}")[a:b + 1] for i in range(1, 7)])
+        return np.column_stack([rec.column(f"joint{i}.{quantity}")[a:b + 1] for i in range(1, 7)])
 
     def _evaluate(self, st: _ScenarioStep, r: StepResult, bench: Bench) -> None:
         exp = st.spec.get("expect", {})
@@ -593,17 +690,18 @@ class ScenarioRunner:
         if b < a:
             return
         if "tracking_error_max_rad" in exp:
-            err = np.abs(self._cols("q_set", a, b) - self._cols("q", a, b))
+            err = np.abs(self._cols("follow_err_rad", a, b))
             k, j = np.unravel_index(int(np.argmax(err)), err.shape)
             bound = exp["tracking_error_max_rad"]
             v = float(err[k, j])
             r.checks.append(Check("tracking_error", v <= bound,
-                                  f"tracking error q_set{j + 1} − q{j + 1} = {v:.3g} rad > bound {bound:g} rad "
+                                  f"tracking error joint{j + 1}.follow_err_rad (q_set − q) = {v:.3g} rad "
+                                  f"> bound {bound:g} rad "
                                   f"at tick {a + k}"))
         if st.goal is not None and ("final_position_tol_m" in exp or "final_rotation_tol_rad" in exp):
             from controller.kinematics import pose_error
 
-            q_end = self._cols("q", b, b)[0]
+            q_end = self._cols("q_rad", b, b)[0]
             dp, dr = pose_error(fk(bench.robot, q_end), st.goal)
             if "final_position_tol_m" in exp:
                 tol = exp["final_position_tol_m"]
@@ -632,6 +730,18 @@ class ScenarioRunner:
         elif exp.get("no_fault", True) and ctl.fault is not None and ctl.fault_tick is not None \
                 and a <= ctl.fault_tick <= b and r.error is None:
             r.checks.append(Check("no_fault", False, f"unexpected fault at tick {ctl.fault_tick}: {ctl.fault}"))
+        if "signal_max_abs" in exp:
+            rec = self.bench.recorder.recording()
+            for pattern, bound in exp["signal_max_abs"].items():
+                from hil.signals import Registry
+
+                reg = Registry(tuple(self.bench.registry[n] for n in rec.signals))
+                for n in reg.select(pattern).names:
+                    seg = np.abs(rec.column(n)[a:b + 1])
+                    k = int(np.argmax(seg))
+                    v = float(seg[k])
+                    r.checks.append(Check(f"signal_max_abs.{n}", v <= bound,
+                                          f"|{n}| = {v:.4g} > bound {bound:g} at tick {a + k}"))
         if "drive_states" in exp:
             want = exp["drive_states"]
             state = ctl.state
@@ -671,7 +781,15 @@ class ScenarioRunner:
 
     def _run_checks(self) -> list[Check]:
         out = []
+        dropped, first = getattr(self, "dropped", (0, None))
+        allowed = bool(self.sc.expect.get("allow_data_loss", False))
+        out.append(Check("data_loss", dropped == 0 or allowed,
+                         f"recording: {dropped} rows lost to a full ring (first at tick {first})"
+                         + (" — allowed by allow_data_loss" if allowed and dropped else "")
+                         if dropped else "recording: every tick recorded"))
         for key, bound in self.sc.expect.items():
+            if key == "allow_data_loss":
+                continue
             field_ = {"max_overruns": "overruns", "max_skipped": "skipped"}[key]
             v = int(self.loop.get(field_, 0) or 0)
             out.append(Check(key, v <= bound, f"loop {field_} = {v} > bound {bound}"))

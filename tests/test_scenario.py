@@ -18,7 +18,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "hil" / "scenarios"
 def test_examples_pass_on_fmu_backend(name, tmp_path):
     res = run_file(EXAMPLES / f"{name}.scenario.toml", out_dir=tmp_path, log=None)
     assert res.ok, [s.failure_text() for s in res.steps if not s.ok]
-    assert (tmp_path / "recording.csv").is_file() and (tmp_path / "summary.md").is_file()
+    assert (tmp_path / "recording.mf4").is_file() and (tmp_path / "summary.md").is_file()
 
 
 @pytest.mark.slow
@@ -52,7 +52,7 @@ def test_failing_expectation_message_and_junit(tmp_path, capsys):
     assert rc == 1
     out = capsys.readouterr().out
     assert "big move: FAIL" in out
-    assert "tracking error q_set1 − q1 =" in out and "bound 1e-06 rad at tick" in out
+    assert "tracking error joint1.follow_err_rad (q_set − q) =" in out and "bound 1e-06 rad at tick" in out
     root = ET.parse(junit).getroot()
     cases = {c.get("name"): c for c in root.iter("testcase")}
     fail = cases["01 big move"].find("failure")
@@ -163,7 +163,7 @@ def test_pytest_plugin_fixture_and_scenario_items(tmp_path):
     out = r.stdout + r.stderr
     assert r.returncode == 1, out
     assert "2 failed, 3 passed" in out, out
-    assert "tracking error q_set1 − q1" in out  # the fixture's failure names signal, bound, tick
+    assert "tracking error joint1.follow_err_rad" in out  # the fixture's failure names signal, bound, tick
     root = ET.parse(junit).getroot()
     names = {c.get("name"): c for c in root.iter("testcase")}
     assert names["strict"].find("failure") is not None
