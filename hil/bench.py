@@ -555,6 +555,15 @@ class Bench:
         self.recorder.start()  # the file and its writer thread, before the first tick
         try:
             report = self.loop.run(tick, progress=progress, progress_every=200)
+        except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (hil.cli): stop the motion, disable
+            self._k = -1
+            if not state["backend_dead"]:
+                try:
+                    self._safe_stop()
+                except BackendError:
+                    pass
+            self.recorder.mark(self.tick, "stopped: interrupted")
+            raise
         finally:
             self._k = -1
             if bar:

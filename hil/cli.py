@@ -186,6 +186,53 @@ def cmd_canhub(args: argparse.Namespace) -> int:
     return hub_main(args.rest)
 
 
+def cmd_signals(args: argparse.Namespace) -> int:
+    from hil.bench import Bench, BenchConfig, load_bench, override
+
+    cfg = load_bench(args.bench) if args.bench else BenchConfig()
+    cfg = override(cfg, backend=args.backend)
+    bench = Bench(cfg)  # not opened: the backend only names its monitor signals
+    print(f"# signals of the bench ({cfg.source}, backend '{cfg.backend}'): "
+          f"{len(bench.registry)} columns; recorded by default: all")
+    print(bench.registry.describe())
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from hil.recording.convert import convert
+
+    src = Path(args.recording)
+    if not src.is_file():
+        raise UserError(f"convert: no such recording {src}")
+    for f in convert(src, args.to, args.out):
+        print(f)
+    return 0
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, handled like Ctrl-C (the bench stops the motion, disables the drives
+    and finalises the recording); exit code 128 + the signal number."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
+
+
+def _install_signal_handlers() -> None:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, _raise_terminated)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="robot-hil", description="Open HIL bench for robot motion control")
     p.add_argument("--version", action="version", version=f"robot-hil {_version()}")
@@ -228,6 +275,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--trace", metavar="FILE", help="CAN trace of the run (.blf or .asc; CAN backends)")
     run.set_defaults(func=cmd_run)
 
+    sg = sub.add_parser("signals", help="list the bench's signal names (recordings, captures, "
+                        "scenario expectations)")
+    sg.add_argument("--bench", metavar="FILE", help="bench TOML file (default: the FMU bench)")
+    sg.add_argument("--backend", metavar="NAME", help="backend name (default: the bench file's)")
+    sg.set_defaults(func=cmd_signals)
+
+    cv = sub.add_parser("convert", help="export an MF4 recording: 'robot-hil convert REC.mf4 --to csv|npz'")
+    cv.add_argument("recording", metavar="REC.mf4")
+    cv.add_argument("--to", required=True, choices=("csv", "npz"), help="export format")
+    cv.add_argument("--out", metavar="PATH", help="output path without extension (default: beside the file)")
+    cv.set_defaults(func=cmd_convert)
+
     plant = sub.add_parser("plant", help="the plant FMU: 'robot-hil plant build [--out DIR]'")
     plant.add_argument("rest", nargs=argparse.REMAINDER)
     plant.set_defaults(func=cmd_plant)
@@ -264,8 +323,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 0
+    _install_signal_handlers()
     try:
         return func(args)
+    except Terminated as exc:
+        print(f"robot-hil: stopped by signal {exc.signum} (motion stopped, drives disabled, "
+              "files closed)", file=sys.stderr)
+        return 128 + exc.signum
     except RobotHilError as exc:  # before OSError: a hub error is both
         print(f"robot-hil: error: {exc}", file=sys.stderr)
         return exc.exit_code

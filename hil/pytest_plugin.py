@@ -13,7 +13,11 @@ collection of ``*.scenario.toml`` files as test items.
           q = hil_bench.column("q2", step)
 
   A failing expectation raises :class:`HilExpectationError` naming the signal, the bound and
-  the tick. The recording is written to the test's ``tmp_path`` (or ``--hil-out``).
+  the tick. Column names are the signal names of ``robot-hil signals`` (old names like ``q2``
+  still work, deprecated). The run is streamed to ``<test name>.mf4`` in the test's
+  ``tmp_path`` (or ``--hil-out``) and finalised in a ``finally``, however the test ends.
+  ``hil_bench.capture("name", start={"kind": "event", "event": "FAULT*"}, pre_s=0.2,
+  post_s=2.0)`` (before the first step) adds a triggered capture, its own MF4 beside it.
 * ``pytest scenarios/`` runs every ``*.scenario.toml`` as one item, with pytest's reporting and
   ``--junitxml``.
 """
@@ -65,6 +69,19 @@ class HilBench:
             raise HilExpectationError(res.failure_text())
         return res.metrics["reduction_pct"]
 
+    def capture(self, name: str, start: dict[str, Any], stop: dict[str, Any] | None = None, *,
+                pre_s: float = 0.0, post_s: float = 0.0, signals: Any = ("*",),
+                decimation: int = 1, max_count: int = 1) -> None:
+        """A triggered capture (keys of a scenario's ``[[capture]]`` table); before the first
+        step."""
+        from hil.scenario import _capture_spec
+
+        table = {"name": name, "start": dict(start), "pre_s": float(pre_s), "post_s": float(post_s),
+                 "signals": list(signals), "decimation": int(decimation), "max_count": int(max_count)}
+        if stop is not None:
+            table["stop"] = dict(stop)
+        self.bench.capture(_capture_spec(table, "capture", "<hil_bench>"))
+
     @property
     def controller(self):
         return self.bench.controller
@@ -103,12 +120,14 @@ def hil_bench(request: pytest.FixtureRequest, tmp_path: Path):
     cfg = override(cfg, backend=backend or None)
     out = Path(request.config.getoption("--hil-out") or tmp_path)
     runner = ScenarioRunner(Scenario(request.node.name, "<hil_bench>", cfg, [], {}), log=None)
+    stem = request.node.name.replace("/", "_").replace("[", "_").strip("]")
     with Bench(cfg) as bench:
-        bench.power_on()
+        bench.record_to(out, stem, metadata={"test": request.node.nodeid})
         try:
+            bench.power_on()
             yield HilBench(bench, runner)
         finally:
-            bench.write_recording(out, request.node.name.replace("/", "_").replace("[", "_").strip("]"))
+            bench.write_recording(out, stem)
 
 
 def pytest_collect_file(parent: pytest.Collector, file_path: Path):
