@@ -410,6 +410,7 @@ class Bench:
         self.recorder = BenchRecorder(self.registry, period_s=self.period_s, ring_s=ring_s,
                                       lossless=not config.realtime)
         self.recorder.metadata.update(_run_metadata(config, self.robot))
+        self.recorder.slot_clock = lambda: self.slot
         self._row = np.zeros(len(self.registry))
         self._mon = np.zeros(len(self.backend.monitor_signals))
         self._mon_end = 47 + self._mon.size
@@ -487,7 +488,7 @@ class Bench:
         row[end + 6] = ((t0_ns - self.loop.deadline_ns(k)) * 1e-9
                         if k >= 0 and self.config.realtime else math.nan)
         row[end + 7] = (clock_ns() - t0_ns) * 1e-9
-        self.recorder.record(self.tick, row)
+        self.recorder.record(self.slot, row)  # the file's time is the slot's
         self.tick += 1
         self.slot += 1
 

@@ -31,7 +31,7 @@ import tempfile
 import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -48,8 +48,9 @@ WALL_CLOCK_SIGNALS = ("loop.lateness_s", "loop.work_s")
 
 @dataclass(frozen=True)
 class Event:
-    """An event or fault mark. ``tick``: the row it precedes (bench tick index); ``row``: the
-    same (kept for old callers)."""
+    """An event or fault mark: ``row``, the row it precedes. ``tick``: as marked by the bench
+    (its row) in memory; read back from a file, the slot of its time (``time / period``),
+    which is the row too unless a real-time loop skipped slots before it."""
 
     tick: int | None
     label: str
@@ -70,7 +71,7 @@ class Recording:
         period_s: tick period (s), from the header metadata (None if absent).
         data: ``(rows, n_signals)`` float64 of those channels.
         time_s: the master channel (s) of those rows.
-        events: the file's markers (tick = round(time / period)).
+        events: the file's markers (see :class:`Event`).
         metadata: the header's properties (strings, as MDF stores them).
         groups: every channel group as ``{name: samples}`` (the wall-clock ones too).
     """
@@ -122,8 +123,6 @@ def load_recording(path: Path | str) -> Recording:
         period = float(meta["period_s"])
     except (KeyError, ValueError):
         period = None
-    events = tuple(Event(int(round(t / period)) if period else None, label,
-                         int(round(t / period)) if period else 0) for label, t in raw_events)
     names: list[str] = []
     units: list[str] = []
     cols: list[np.ndarray] = []
@@ -139,6 +138,10 @@ def load_recording(path: Path | str) -> Recording:
             units += gunits
             cols += [c.astype(np.float64) for c in gcols]
     data = np.column_stack(cols) if cols else np.zeros((t.size, 0))
+    # an event's tick is its slot (time / period); its row the first row at or after it
+    events = tuple(Event(int(round(te / period)) if period else None, label,
+                         int(np.searchsorted(t, te - 0.5 * (period or 0.0))))
+                   for label, te in raw_events)
     allg = tuple({n: c for n, c in zip(g[0], g[3])} for g in groups)
     return Recording(p, tuple(names), tuple(units), period, data, t, events, meta, allg)
 
@@ -180,6 +183,9 @@ class BenchRecorder:
         self.report: StreamReport | None = None
         self._cache: tuple[int, Recording] | None = None
         self.record = self._start_and_record   # the loop's call; rebound to the ring's push
+        #: the current slot (the file's time index, ``time = slot * period_s``; rows are
+        #: recorded with their slot, which skips over the slots a real-time loop skipped)
+        self.slot_clock: Callable[[], int] | None = None
 
     # ------------------------------------------------------------------ set-up (before a run)
     def record_to(self, path: Path | str, *, metadata: Mapping[str, Any] | None = None,
@@ -236,14 +242,15 @@ class BenchRecorder:
 
     # ------------------------------------------------------------------ loop side
     def mark(self, tick: int | None, label: str) -> None:
-        """An event (an EV marker in the file; captures may trigger on it)."""
+        """An event before row ``tick`` (an EV marker in the file at the time of the current
+        slot, :attr:`slot_clock`; captures may trigger on it)."""
         t = 0 if tick is None else int(tick)
         self._events.append(Event(tick, str(label), t))
-        if self._stream is not None:
-            self._stream.mark(t, str(label))
-        elif self.report is None:
+        if self.report is not None:
+            return
+        if self._stream is None:
             self.start()
-            self._stream.mark(t, str(label))
+        self._stream.mark(self.slot_clock() if self.slot_clock else t, str(label))
 
     # ------------------------------------------------------------------ state
     @property

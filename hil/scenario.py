@@ -490,8 +490,9 @@ class ScenarioRunner:
 
     def __init__(self, scenario: Scenario, *, out_dir: Path | None = None,
                  log: Callable[[str], None] | None = print, backend: str | None = None,
-                 bench_config: BenchConfig | None = None) -> None:
+                 bench_config: BenchConfig | None = None, ring_s: float = 2.0) -> None:
         self.sc = scenario
+        self.ring_s = ring_s
         self.cfg = override(bench_config or scenario.bench, backend=backend)
         self.out_dir = out_dir
         self.log = log or (lambda s: None)
@@ -542,7 +543,7 @@ class ScenarioRunner:
         t0 = time.perf_counter()
         self.log(f"scenario '{self.sc.name}' on backend '{self.cfg.backend}' ({self.sc.path})")
         self._preflight()
-        with Bench(self.cfg) as bench:
+        with Bench(self.cfg, ring_s=self.ring_s) as bench:
             self.bench = bench
             if self.out_dir is not None:  # streamed there from the first tick (crash safe)
                 bench.record_to(self.out_dir, "recording", metadata={"scenario": self.sc.name},

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from controller.profiles import SCurve, TCurve
+from hil.recorder import load_recording
 from hil.study import StudyConfig, main, measure_mode, run_grid, sinc_law_pct, time_matched_a_max
 
 
@@ -37,9 +38,11 @@ def test_cli_writes_study_json_report_plots_and_recordings(study):
     assert "sinc" in md and "Time-matched" in md and "projected on the fixed direction" in md
     assert {"mode", "sweep", "shapers", "robustness", "checks", "runs", "failures", "signal"} <= set(s)
     assert len(list((out / "runs").glob("*.csv"))) == len(s["runs"])
-    recs = [f for f in (out / "recordings").glob("*.csv") if not f.name.endswith("_loop_timing.csv")]
-    assert len(recs) == 3  # T, paper-like S, S + ZVD, each with its loop timing beside it
-    assert all(f.with_name(f.stem + "_loop_timing.csv").is_file() for f in recs)
+    recs = sorted((out / "recordings").glob("*.mf4"))
+    assert len(recs) == 3  # T, paper-like S, S + ZVD, each with its loop timing inside
+    for f in recs:
+        rec = load_recording(f)
+        assert rec.dropped == 0 and rec.column("loop.work_s").size == rec.ticks > 0
     assert s["failures"] == []
     # every run analysed over the same window length, on the same direction
     windows = {round(r["move"]["window_s"], 9) for r in s["runs"].values()}
