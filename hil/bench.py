@@ -570,6 +570,8 @@ class Bench:
             if bar:
                 bar.close(done=state["error"] is None and not pending and state["step"] is None,
                           value=self.time_s)
+        if self.reports:  # the per-tick samples are in the recording: keep the last run's only
+            self.reports[-1] = replace(self.reports[-1], work_ns=None, lateness_ns=None)
         self.reports.append(report)
         self._run_ticks.append((tick_at_start, self.tick - tick_at_start))
         if state["error"] is None:
