@@ -14,7 +14,7 @@ from hil.scenario import ScenarioError, load_scenario, run_file, scenario_from_d
 EXAMPLES = Path(__file__).resolve().parent.parent / "hil" / "scenarios"
 
 
-@pytest.mark.parametrize("name", ["paper_experiment", "faults"])
+@pytest.mark.parametrize("name", ["paper_experiment", "faults", "captures"])
 def test_examples_pass_on_fmu_backend(name, tmp_path):
     res = run_file(EXAMPLES / f"{name}.scenario.toml", out_dir=tmp_path, log=None)
     assert res.ok, [s.failure_text() for s in res.steps if not s.ok]
