@@ -1,6 +1,5 @@
 """Closed loop on the real plant FMU: the bench's controller against the in-process backend."""
 
-import json
 import math
 from pathlib import Path
 
@@ -195,7 +194,6 @@ def test_motion_steps_are_planned_before_the_loop(bench):
 
 
 def test_shipped_bench_files_load():
-    from pathlib import Path
 
     for f in (Path(__file__).resolve().parent.parent / "hil" / "benches").glob("*.toml"):
         if f.name.endswith(".bus.toml"):  # CANopen bus files (tests/test_canopen_master.py)

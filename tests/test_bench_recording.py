@@ -13,10 +13,8 @@ import numpy as np
 import pytest
 from asammdf import MDF
 
-from controller.kinematics import fk
 from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
 from hil.recorder import load_recording
-from hil.recording.captures import CaptureSpec, Trigger
 from hil.scenario import ScenarioRunner, scenario_from_dict, write_junit
 from hil.signals import LEGACY_NAMES
 

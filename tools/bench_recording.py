@@ -98,7 +98,6 @@ def realtime_stall(seconds: float) -> None:
         b.power_on()
         assert b.run([Enable()]).ok
         lock = b.recorder._stream._lock
-        t0 = b.tick
 
         def hold() -> None:
             time.sleep(seconds / 3)
@@ -117,7 +116,7 @@ def realtime_stall(seconds: float) -> None:
     # the loop's own lateness of every tick (the file lacks the dropped rows), by slot time
     n = res.loop.ticks - 1
     late = res.loop.lateness_ns[:n] / 1e3
-    slot = np.concatenate(([0], np.cumsum(np.ones(n - 1))))  # executed-tick index ~ time
+    slot = np.arange(n)  # executed-tick index ~ time
     third = n / 3
     before, stalled = slot < third, (slot >= third) & (slot < 2 * third)
     print(f"real-time run {seconds:g} s, ring 0.2 s, writer stalled {seconds / 3:.1f} s: "
