@@ -59,7 +59,9 @@ class BenchFileError(UserError):
 # ---------------------------------------------------------------------------- configuration
 @dataclass(frozen=True)
 class BenchConfig:
-    """Everything a bench run needs. ``robot``: robot TOML (None: the default ER3A-C60)."""
+    """Everything a bench run needs. ``robot``: robot TOML (None: the default ER3A-C60).
+    ``record_capacity_s``: accepted for old bench files and ignored (deprecated): the recording
+    streams to disk, its length is not bounded by memory (see :mod:`hil.recorder`)."""
 
     robot: str | None = None
     period_s: float = 1e-3

@@ -225,9 +225,7 @@ def run_line_move(bench_config: BenchConfig, move: LineMove) -> dict[str, Any]:
     if window_s < duration:
         raise DemoError(f"analysis window {window_s:.3f} s is shorter than the move ({duration:.3f} s)")
     n_win = int(round(window_s / dt))
-    expected = move.pre_settle_s + window_s + 8.0  # enable, home, joint move and margin
-    cfg = override(bench_config, record_capacity_s=min(bench_config.record_capacity_s, expected + 20.0))
-    cfg = private_bus(cfg) or cfg  # a real bus stays shared: the caller runs those serially
+    cfg = private_bus(bench_config) or bench_config  # a real bus stays shared: the caller runs those serially
     start_pose, goal_pose = move.pose(move.start_xyz_m), move.pose(move.goal_xyz_m)
     wall0 = time.perf_counter()
     with Bench(cfg) as bench:

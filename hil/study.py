@@ -54,7 +54,7 @@ import numpy as np
 from hil.bench import BenchConfig, override
 from hil.demo import DemoConfig, LineMove, private_bus, run_line_move
 from hil.plain_data import plain
-from hil.sweep import grid_points, load_grid, print_progress, run_many
+from hil.sweep import GridFileError, grid_points, load_grid, print_progress, run_many
 from hil.analysis.report import REPORT_KEYS, reduction_pct
 from hil.analysis.study_model import (StudyError, linear_mode_signal, measure_mode, model_metrics, shaper_gain,
                                sinc_law_pct, time_matched_a_max)
@@ -451,7 +451,7 @@ def _grid_task(point: Mapping[str, Any], bench: BenchConfig, cfg: StudyConfig, r
     unknown = set(point) - GRID_MOVE_KEYS - GRID_BENCH_KEYS - {"direction"}
     unknown = {k for k in unknown if not k.startswith("plant.")}
     if unknown:
-        raise StudyError(f"grid key '{sorted(unknown)[0]}' unknown (known: "
+        raise GridFileError(f"grid key '{sorted(unknown)[0]}' unknown (known: "
                          f"{', '.join(sorted(GRID_MOVE_KEYS | GRID_BENCH_KEYS))}, plant.<FMU parameter>)")
     mv = {k: point[k] for k in GRID_MOVE_KEYS - {"distance_m", "jerk_time_s"} if k in point}
     a_max = float(point.get("a_max", cfg.move.a_max))

@@ -58,7 +58,7 @@ def test_third_party_backend_registered_and_run_through_the_bench(third_party):
         # (2 pi / 10000 counts / reducer ratio >= 50: 1.3e-5 rad)
         np.testing.assert_allclose(b.controller.q, goal, atol=2e-5)
         assert b.backend.writes == b.tick  # one write per executed tick
-        assert [s for s, _ in b.signals][-1] == "accel_z"  # no monitor signals by default
+        assert not any(n.startswith("plant.") for n, _ in b.signals)  # no monitor signals by default
         with pytest.raises(FaultError, match="backend 'ideal' offers none"):
             b.inject("plant_error")
         b.inject("drive_fault", axis=2, ticks=3)  # not its own: acted at the sensor frame

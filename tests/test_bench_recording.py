@@ -286,3 +286,26 @@ def test_sigterm_and_sighup_stop_safely_and_close_the_file(tmp_path, sig):
     qd = np.column_stack([rec.column(f"joint{i}.qd_set_rad_s") for i in range(1, 7)])
     assert np.abs(qd).max() > 0 and not qd[-1].any()   # it was moving, it stopped
     assert any(e.label == "stopped: interrupted" for e in rec.events)
+
+
+def test_cli_signals_lists_the_registry_and_convert_exports_bit_exact(tmp_path, capsys):
+    from hil.cli import main
+
+    assert main(["signals"]) == 0
+    out = capsys.readouterr().out
+    for name in ("joint1.q_rad", "joint6.follow_err_rad", "loop.work_s", "plant.tcp.x_m"):
+        assert f"\n{name} " in out
+    with Bench(BenchConfig()) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.05)]).ok
+        (path,) = b.write_recording(tmp_path, "r")
+    rec = load_recording(path)
+    assert main(["convert", str(path), "--to", "csv"]) == 0
+    csv0 = tmp_path / "r.g0.csv"
+    header = csv0.read_text().splitlines()[0].split(",")
+    assert header[0] == "time [s]" and header[1:] == [f"{n} [{u}]" for n, u in zip(rec.signals, rec.units)]
+    back = np.loadtxt(csv0, delimiter=",", skiprows=1)
+    assert back[:, 1:].tobytes() == rec.data.tobytes()
+    assert main(["convert", str(path), "--to", "npz"]) == 0
+    with np.load(tmp_path / "r.npz") as z:
+        assert z["joint2.q_rad"].tobytes() == rec.column("joint2.q_rad").tobytes()

@@ -143,6 +143,9 @@ MATRIX = [
     (["cabinet", "--bench", "{bench_unknown}"], "bench_unknown", "did you mean 'period_s'"),
     (["cabinet", "--bench", "{non_utf8}"], "non_utf8", "not a UTF-8 text file"),
     (["plant", "build", "--src", "{dir}/no_such_source", "--out", "{dir}/fmu"], "no_such_source", "does not exist"),
+    (["signals", "--bench", "{bench_unknown}"], "bench_unknown", "did you mean 'period_s'"),
+    (["signals", "--bench", "{non_utf8}"], "non_utf8", "not a UTF-8 text file"),
+    (["convert", "{dir}/missing.mf4", "--to", "csv"], "missing", "no such recording"),
 ]
 
 
