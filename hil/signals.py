@@ -211,9 +211,9 @@ def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
 
     Args:
         monitor_signals: the backend's ``(old name, unit)`` pairs (``backend.monitor_signals``).
-        extras: also append the signals the bench does not fill yet, which the bench adds when it
-            wires the registry in: ``joint{i}.follow_err_rad`` (setpoint − measured),
-            ``loop.lateness_s`` and ``loop.work_s``.
+        extras: also append the columns the bench fills last in its row (``hil.bench.Bench``
+            uses them): ``joint{i}.follow_err_rad`` (setpoint − measured), ``loop.lateness_s``
+            (NaN in virtual time and outside a loop run) and ``loop.work_s``.
     """
     sig = [Signal("loop.t_s", "s", "bench time of the tick (tick index x period)"),
            Signal("ctl.source", "", "motion source (index into controller.modes.Source)", "u1")]

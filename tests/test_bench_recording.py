@@ -309,3 +309,27 @@ def test_cli_signals_lists_the_registry_and_convert_exports_bit_exact(tmp_path, 
     assert main(["convert", str(path), "--to", "npz"]) == 0
     with np.load(tmp_path / "r.npz") as z:
         assert z["joint2.q_rad"].tobytes() == rec.column("joint2.q_rad").tobytes()
+
+
+def test_selection_by_glob_and_per_group_decimation(tmp_path):
+    def run(**sel):
+        with Bench(BenchConfig()) as b:
+            b.record_to(tmp_path, "sel" if sel else "all", **sel)
+            b.power_on()
+            assert b.run(_move(b)).ok
+            (path,) = b.write_recording(tmp_path, "sel" if sel else "all")
+            return b, path
+
+    _, full = run()
+    b, part = run(select=["joint*.q_rad", "plant.*"], decimation={"plant": 10})
+    ref = load_recording(full)
+    with MDF(str(part)) as mdf:
+        names = {c.name for g in mdf.groups for c in g.channels} - {"time"}
+        assert names == {f"joint{i}.q_rad" for i in range(1, 7)} | {
+            n for n in b.registry.names if n.startswith("plant.")}
+        q = mdf.get("joint3.q_rad")
+        assert q.samples.tobytes() == ref.column("joint3.q_rad").tobytes()   # every tick
+        tcp = mdf.get("plant.tcp.x_m")
+        ticks = np.rint(tcp.timestamps / 1e-3).astype(int)
+        np.testing.assert_array_equal(ticks, np.arange(0, ref.ticks, 10))
+        assert tcp.samples.tobytes() == ref.column("plant.tcp.x_m")[::10].tobytes()
