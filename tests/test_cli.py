@@ -145,6 +145,9 @@ MATRIX = [
     (["param", "--live-file", "{not_toml}", "list"], "not_toml", "not a live.json"),
     (["replay", "{not_toml}", "--mcap", "{dir}/o.mcap"], "not_toml", "not an MF4 recording"),
     (["plant", "build", "--src", "{dir}/no_such_source", "--out", "{dir}/fmu"], "no_such_source", "does not exist"),
+    (["signals", "--bench", "{bench_unknown}"], "bench_unknown", "did you mean 'period_s'"),
+    (["signals", "--bench", "{non_utf8}"], "non_utf8", "not a UTF-8 text file"),
+    (["convert", "{dir}/missing.mf4", "--to", "csv"], "missing", "no such recording"),
 ]
 
 
