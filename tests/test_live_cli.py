@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import json
 
 import pytest
+
+from hil.recorder import load_recording
 
 pytest.importorskip("foxglove")
 
@@ -32,5 +33,5 @@ def test_run_with_live_serves_on_loopback_and_cleans_up(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "live: Foxglove WebSocket on ws://127.0.0.1:" in err and "parameters on 127.0.0.1:" in err
     assert not (out / "live.json").exists()  # removed when the bench closed
-    events = json.loads((out / "short" / "recording.json").read_text())["events"]
-    assert "param position_loop.kp_1_s.j2 40 → 30" in [e["label"] for e in events]
+    events = load_recording(out / "short" / "recording.mf4").events
+    assert "param position_loop.kp_1_s.j2 40 → 30" in [e.label for e in events]

@@ -3,11 +3,12 @@ JSON-lines server and ``robot-hil param`` against a running bench, the ``set_par
 
 from __future__ import annotations
 
-import json
 import threading
 
 import numpy as np
 import pytest
+
+from hil.recorder import load_recording
 
 from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
 from hil.cli import main
@@ -153,8 +154,7 @@ def test_set_param_scenario_step_is_a_gain_sweep(tmp_path):
     assert res.ok, [s.failure_text() for s in res.steps if not s.ok]
     ch = runner.bench.params.changes
     assert [(n, o, v) for _, n, o, v in ch] == [(KP1, 40.0, 20.0), (KP1, 20.0, 60.0)]
-    side = json.loads((tmp_path / "recording.json").read_text())
-    labels = [e["label"] for e in side["events"]]
+    labels = [e.label for e in load_recording(tmp_path / "recording.mf4").events]
     assert f"param {KP1} 40 → 20" in labels and f"param {KP1} 20 → 60" in labels
     moves = {s.label: s for s in res.steps if s.action == "move_joint"}
     assert ch[1][0] <= moves["kp60"].first_tick + 1

@@ -25,7 +25,6 @@ import numpy as np
 from hil.live.config import LiveConfig
 from hil.live.pose import link_points, link_transforms, quaternion
 from hil.live.ring import LiveRing
-from hil.signals import bench_registry
 
 if TYPE_CHECKING:  # pragma: no cover
     from hil.bench import Bench
@@ -88,7 +87,7 @@ class LiveSession:
 
     def __init__(self, bench: "Bench", cfg: LiveConfig) -> None:
         self.bench, self.cfg = bench, cfg
-        reg = bench_registry(bench.backend.monitor_signals)
+        reg = bench.registry  # the columns of the bench's row, in its order
         sel = reg.select(cfg.signals)
         self._cols = sel.columns
         groups: dict[str, list[int]] = {}
