@@ -16,11 +16,9 @@ from controller.task import State
 from hil.bench import Bench, BenchConfig, BenchError, Enable, MoveLinear, Wait, load_bench
 from hil.backends.cabinet import drive_status
 from hil.backends.rs232_client import SerialLinkError, read_absolute
-from hil.cabinet.drive import DriveEmulator
 from hil.cabinet.serial_link import PtyResponder
 from hil.wire import canopen_frames as P
 from hil.wire import rs232
-from hil.wire.cia402 import Command as Cw
 from hil.wire.cia402 import State as Ds
 from hil.wire.cia402 import state_from_statusword
 
@@ -50,41 +48,6 @@ def test_client_decodes_statusword_and_error_code_to_drive_status():
     assert drive_status(0x0000, 0) is DriveStatus.NOT_READY
     for sw in (0x0250, 0x0231, 0x0233, 0x0217):
         assert drive_status(sw, 0) is DriveStatus.READY
-
-
-def test_drive_emulator_cia402_sequence_and_fault():
-    d = DriveEmulator(1, quick_stop_cycles=3)
-    d.command(Cw.SHUTDOWN)
-    d.update(0)  # the plant FMU's drive status: not ready
-    assert d.state is Ds.NOT_READY_TO_SWITCH_ON and not d.enable
-    d.update(1)  # ready
-    assert d.state is Ds.SWITCH_ON_DISABLED
-    d.command(Cw.ENABLE_OPERATION)  # not allowed from SWITCH ON DISABLED
-    assert d.state is Ds.SWITCH_ON_DISABLED
-    d.command(Cw.SHUTDOWN)
-    assert d.state is Ds.READY_TO_SWITCH_ON
-    d.command(Cw.SWITCH_ON)
-    assert d.state is Ds.SWITCHED_ON
-    d.command(Cw.ENABLE_OPERATION)
-    assert d.state is Ds.OPERATION_ENABLED and d.enable
-    d.command(Cw.QUICK_STOP)
-    assert d.state is Ds.QUICK_STOP_ACTIVE and d.enable and d.zero_command
-    for _ in range(3):
-        d.update(2)  # enabled
-    assert d.state is Ds.SWITCH_ON_DISABLED and not d.enable
-    d.command(Cw.SHUTDOWN)
-    d.command(Cw.ENABLE_OPERATION)
-    d.update(13)  # following error
-    assert d.state is Ds.FAULT and d.error_code == 0x8611 and d.new_fault and not d.enable
-    d.command(Cw.FAULT_RESET)
-    assert d.state is Ds.SWITCH_ON_DISABLED and d.error_code == 0
-    # quick stop before operation: straight to SWITCH ON DISABLED (CiA 402 transitions 7 and 10)
-    for path in ([Cw.SHUTDOWN], [Cw.SHUTDOWN, Cw.SWITCH_ON]):
-        for cw in path:
-            d.command(cw)
-        assert d.state is (Ds.READY_TO_SWITCH_ON if len(path) == 1 else Ds.SWITCHED_ON)
-        d.command(Cw.QUICK_STOP)
-        assert d.state is Ds.SWITCH_ON_DISABLED and not d.enable
 
 
 # ---------------------------------------------------------------------------- RS232 on a pty

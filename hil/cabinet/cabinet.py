@@ -1,24 +1,39 @@
-"""The virtual servo cabinet: the plant FMU and six CiA 402 drive nodes on CAN, plus the RS232
-absolute-position responder on a pty — in its own process (``robot-hil cabinet``) or, on a
-``virtual`` bus, in a thread of the controller's process.
+"""The virtual servo cabinet: the plant FMU, six emulated CiA 301 / CiA 402 servo drives and the
+end accelerometer (its own node) on CAN, plus the RS232 absolute-position responder on a pty —
+in its own process (``robot-hil cabinet``) or, on a ``virtual`` bus, in a thread of the
+controller's process.
 
-CANopen through the ``canopen`` library where it fits: one :class:`canopen.LocalNode` per drive
-with the object dictionary of ``drive.eds`` (SDO server, NMT slave with boot-up and heartbeat,
-EMCY producer). The cyclic path is packed with :mod:`struct` (see :mod:`hil.wire.canopen_frames`):
-on each SYNC the cabinet applies the latest RPDOs, steps the plant one bus cycle and sends the
-six TPDOs — so the plant advances exactly once per SYNC, whatever the wall clock does.
+Each drive is an :class:`hil.cabinet.node.EmulatedNode` (CiA 301: NMT, SDO, heartbeat producer
+and consumer, EMCY, error register and history, PDOs laid out from their mapping at NMT start)
+with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.cabinet.drive.DriveEmulator`
+(CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode). On each SYNC
+the cabinet applies the synchronous RPDOs, steps every drive and the plant one bus cycle and sends
+the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does.
+SYNCs are counted; one that follows the previous by less than a quarter of a bus cycle with no
+RPDO in between is a second SYNC producer's (logged, ``sync_conflicts``, EMCY 0x8100 from every
+drive once per NMT start). 29-bit (extended) frames and remote frames are ignored.
 
-The plant is stepped by the ``fmu`` backend (:class:`hil.backends.fmu.FmuBackend`), whose
-encoders are the device emulations of :mod:`hil.emulation.encoders`: the same DA codes in give
-the same counts out as the in-process bench, bit for bit. Each drive's CiA 402 state machine
-(:mod:`hil.cabinet.drive`) makes its statusword; the configuration is the cabinet's own
-(:mod:`hil.cabinet.config`).
+Units at the drive (the MOTOR shaft): position 0x6064 = the plant's incremental encoder count
+minus its offset (``floor(motor angle × counts_per_rev / 2π)``, wrapped to 32 bits), velocity in
+increments/s; a velocity command of v increments/s is the plant's command voltage for the motor
+speed ``v × 2π / counts_per_rev`` rad/s (``drive.full_scale_V`` = the motor's maximum speed).
+
+``dialect`` (:class:`hil.cabinet.config.CabinetConfig`): ``"cia402"`` the drives boot with the
+CiA 402 default PDO set (see ``drive.eds``) in mode 0; ``"private"`` (the controller-side client
+of today) they boot with RPDO1 = controlword, DA code 0x2001, cycle counter 0x2002, 16 dummy bits
+and TPDO1 = statusword, counter 0x6063, error code 0x603F, the other PDOs disabled, in the
+manufacturer-specific mode −1 (:mod:`hil.wire.canopen_frames`).
+
+Faults (manufacturer object 0x2100, test only): sub 1 drop the drive's next N TPDOs, 2 delay
+the TPDOs by N µs, 3 corrupt the next N RS232 answers, 4 force a drive fault (error code),
+5 fail the plant (EMCY 0x6100 from every node, no more TPDOs).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 import threading
@@ -26,21 +41,64 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import can
+import numpy as np
+
+from controller.errors import RunError
 from controller.frames import Actuators, Sensors
 from controller.robot import Robot
 from hil.backends.fmu import FmuBackend
 from hil.cabinet.config import CabinetConfig, CabinetConfigError, read_bench_file
-from hil.cabinet.drive import DriveEmulator
+from hil.cabinet.drive import MODE_ANALOG_VELOCITY, DriveEmulator, wrap32
+from hil.cabinet.node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
+from hil.cabinet.pdo import COB_INVALID
 from hil.cabinet.serial_link import PtyResponder
-from controller.errors import RunError
 from hil.io import BackendError
 from hil.wire import canopen_frames as P
 
 log = logging.getLogger("robot_hil.cabinet")
 
+HEARTBEAT_CHECK_S = 0.01  # how often the heartbeat consumers are checked (s)
+
 
 class CabinetError(RunError):
     """The cabinet cannot start (its CAN bus, serial port or plant)."""
+
+
+def _private_preload(od: Any) -> dict[tuple[int, int], int]:
+    """The private dialect's PDO set over the EDS defaults (see the module doc)."""
+    out: dict[tuple[int, int], int] = {(0x1600, 0): len(P.PRIVATE_RPDO1_MAP), (0x1A00, 0): len(P.PRIVATE_TPDO1_MAP)}
+    for k, entry in enumerate(P.PRIVATE_RPDO1_MAP, 1):
+        out[(0x1600, k)] = entry
+    for k, entry in enumerate(P.PRIVATE_TPDO1_MAP, 1):
+        out[(0x1A00, k)] = entry
+    for n in (1, 2, 3):
+        out[(0x1400 + n, 1)] = od[0x1400 + n][1].default | COB_INVALID
+        out[(0x1800 + n, 1)] = od[0x1800 + n][1].default | COB_INVALID
+    return out
+
+
+class _Listener(can.Listener):
+    """Feeds the canopen network with standard data frames only (no 29-bit, no remote)."""
+
+    def __init__(self, network: Any) -> None:
+        self.network = network
+        self.ignored = 0
+
+    def on_message_received(self, msg: Any) -> None:
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self.ignored += 1
+            return
+        try:
+            self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+        except Exception as exc:  # a callback's error must not stop the bus
+            log.error("cabinet: %s", exc)
+
+    def on_error(self, exc: Exception) -> None:
+        log.error("cabinet: CAN error %s", exc)
+
+    def stop(self) -> None:
+        pass
 
 
 class Cabinet:
@@ -50,26 +108,36 @@ class Cabinet:
         self.robot = robot
         self.config = config
         self.plant = FmuBackend(robot, config.bus_cycle_s, config.plant_options())
-        self.drives = [DriveEmulator(n, config.quick_stop_cycles) for n in config.node_ids]
         self._index = {n: i for i, n in enumerate(config.node_ids)}
-        self._cw = [0] * 6
-        self._da = [0] * 6
-        self._act = Actuators()
+        self.drives = [DriveEmulator(n, config.quick_stop_cycles) for n in config.node_ids]
+        self._act = Actuators(da_code=np.zeros(6))  # fractional DA codes: exact velocity commands
         self._sensors = Sensors()
+        # increments/s at the motor → DA code (the plant's command voltage / volts per code)
+        volts_per_code = robot.da_full_scale_V / ((1 << (robot.da_bits - 1)) - 1)
+        rad_per_inc = 2 * math.pi / robot.incremental_counts_per_rev
+        self._code_per_inc_s = [rad_per_inc / float(w) * robot.da_full_scale_V / volts_per_code
+                                for w in robot.motor_max_speed_rad_s]
+        self._counter_mod = 1 << robot.incremental_counter_bits
         self._tpdo_drop = [0] * 6
         self._tpdo_delay_s = 0.0
         self.cycles = 0
+        self.syncs = 0
         self.ignored_syncs = 0
-        self.malformed = 0
+        self.sync_conflicts = 0
+        self._last_sync_ts: float | None = None
         self.plant_failed: str | None = None
         self.network = None
+        self.nodes: list[EmulatedNode] = []
+        self.accel: EmulatedNode | None = None
         self.serial: PtyResponder | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._trace = None
+        self._listener: _Listener | None = None
+        self._watch_stop = threading.Event()
+        self._watch: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, trace: str | None = None) -> "Cabinet":
-        import can
         import canopen
 
         self.plant.open()
@@ -80,38 +148,104 @@ class Cabinet:
             self.plant.close()
             raise CabinetError(f"cannot open the CAN bus {dict(self.config.can)}: {exc}") from None
         self.network = canopen.Network(bus)
+        self._listener = _Listener(self.network)
+        self.network.listeners[0] = self._listener
         if trace:
             from hil.transport.trace import TraceLog
 
             self._trace = TraceLog(trace)
             self.network.listeners.append(self._trace)
-        self.nodes = []
-        for i, nid in enumerate(self.config.node_ids):
-            node = canopen.LocalNode(nid, canopen.import_od(str(P.EDS_PATH), node_id=nid))
-            node.add_read_callback(self._make_read_cb(i))
-            node.add_write_callback(self._make_write_cb(i))
-            node.data_store.setdefault(P.OD_HEARTBEAT_TIME, {})[0] = int(self.config.heartbeat_ms).to_bytes(2, "little")
-            self.network.add_node(node)
-            self.nodes.append(node)
+        self.nodes = [self._drive_node(i, nid) for i, nid in enumerate(self.config.node_ids)]
+        s = self._sensors
+        self.accel = EmulatedNode(
+            self.network, self.config.accel_node_id, P.ACCEL_EDS_PATH,
+            getters={(0x2010, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
+            preload={(0x1017, 0): self.config.heartbeat_ms})
         self.network.subscribe(P.SYNC, self._on_sync)
-        for i, nid in enumerate(self.config.node_ids):
-            self.network.subscribe(P.RPDO1_BASE + nid, self._make_rpdo_cb(i))
         self.network.connect()
         self.serial = PtyResponder(self._absolute, link=self.config.serial_link,
                                    baud=self.config.baud, pace=self.config.pace_serial).start()
-        for node in self.nodes:
-            # canopen's LocalNode is walked by hand: reset (boot-up message), then
-            # PRE-OPERATIONAL (heartbeats start); the master's NMT start makes it OPERATIONAL
-            node.nmt.send_command(P.NMT_RESET_NODE)
-            node.nmt.send_command(P.NMT_ENTER_PRE_OPERATIONAL)
-        log.info("cabinet up: nodes %s on %s, RS232 on %s", self.config.node_ids, dict(self.config.can),
-                 self.serial.port)
+        for node in self.nodes + [self.accel]:
+            node.boot()
+        self._watch_stop.clear()
+        self._watch = threading.Thread(target=self._watch_heartbeats, name="cabinet-heartbeat", daemon=True)
+        self._watch.start()
+        log.info("cabinet up (%s dialect): nodes %s + accelerometer %d on %s, RS232 on %s", self.config.dialect,
+                 self.config.node_ids, self.config.accel_node_id, dict(self.config.can), self.serial.port)
         return self
 
-    def stop(self) -> None:
-        if self.network is not None:
+    def _drive_node(self, i: int, nid: int) -> EmulatedNode:
+        d = self.drives[i]
+        s = self._sensors
+
+        def reset_application() -> None:
+            d.reset_application()
+            d.position = self._position(int(s.counts[i]))
+            if self.config.dialect == "private":
+                d.set_mode(MODE_ANALOG_VELOCITY)
+
+        def attr(name: str, cast=int):
+            def set_(v: Any) -> None:
+                setattr(d, name, cast(v))
+            return set_
+
+        getters = {
+            (0x6040, 0): lambda: d.controlword, (0x6041, 0): lambda: d.statusword,
+            (0x6060, 0): lambda: d.mode, (0x6061, 0): lambda: d.mode_display,
+            (0x6064, 0): lambda: d.position, (0x606C, 0): lambda: d.velocity, (0x6077, 0): lambda: d.torque,
+            (0x603F, 0): lambda: d.error_code, (0x60FF, 0): lambda: d.target_velocity,
+            (0x607A, 0): lambda: d.target_position, (0x2001, 0): lambda: d.da_code,
+            (0x2002, 0): lambda: d.cycle_counter, (0x605A, 0): lambda: d.quick_stop_option,
+            (0x6085, 0): lambda: d.quick_stop_decel, (0x6065, 0): lambda: d.following_window,
+            (0x2003, 0): lambda: d.position_gain,
+            (0x6063, 0): lambda: int(s.counts[i]) & 0xFFFF_FFFF,
+            **{(0x2010, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
+        }
+        setters = {
+            (0x6040, 0): d.set_controlword, (0x6060, 0): d.set_mode,
+            (0x60FF, 0): attr("target_velocity"), (0x607A, 0): attr("target_position"),
+            (0x2001, 0): attr("da_code"), (0x2002, 0): attr("cycle_counter"),
+            (0x605A, 0): attr("quick_stop_option"), (0x6085, 0): attr("quick_stop_decel"),
+            (0x6065, 0): attr("following_window"), (0x2003, 0): attr("position_gain", float),
+            **{(P.OD_FAULT_INJECTION, k): self._fault_setter(i, k) for k in range(1, 6)},
+        }
+        node = EmulatedNode(self.network, nid, P.EDS_PATH, getters=getters, setters=setters,
+                            on_reset_application=reset_application,
+                            on_heartbeat_lost=lambda: self._heartbeat_lost(i))
+        node.preload = {(0x1017, 0): self.config.heartbeat_ms, (0x1006, 0): round(self.config.bus_cycle_s * 1e6)}
+        if self.config.dialect == "private":
+            node.preload.update(_private_preload(node.od))
+        d.on_fault = node.raise_error
+        d.on_fault_reset = node.clear_error
+        return node
+
+    @property
+    def malformed(self) -> int:
+        """RPDOs too short for their mapping (each answered with EMCY 0x8210), all nodes."""
+        return sum(node.malformed for node in self.nodes)
+
+    def _position(self, counts: int) -> int:
+        """0x6064 (increments) of a counter value: the count from motor angle 0, 32-bit."""
+        return wrap32((counts - self.plant.options.counter_offset) % self._counter_mod)
+
+    def _heartbeat_lost(self, i: int) -> None:
+        with self._lock:
+            self.drives[i].fault(EMCY_HEARTBEAT_LOST)
+
+    def _watch_heartbeats(self) -> None:
+        while not self._watch_stop.wait(HEARTBEAT_CHECK_S):
+            now = time.monotonic()
             for node in self.nodes:
-                node.nmt.stop_heartbeat()
+                node.check_heartbeat(now)
+
+    def stop(self) -> None:
+        self._watch_stop.set()
+        if self._watch is not None:
+            self._watch.join()
+            self._watch = None
+        if self.network is not None:
+            for node in self.nodes + ([self.accel] if self.accel else []):
+                node.node.nmt.stop_heartbeat()
             self.network.disconnect()
             self.network = None
         if self._trace is not None:
@@ -128,38 +262,23 @@ class Cabinet:
     def __exit__(self, *exc: Any) -> None:
         self.stop()
 
-    # ------------------------------------------------------------------ SDO / RS232
-    def _make_read_cb(self, i: int):
-        def cb(index: int, subindex: int, od: Any):
-            if index == P.OD_STATUSWORD:
-                return self.drives[i].statusword
-            if index == P.OD_POSITION_COUNTER:
-                return int(self._sensors.counts[i])
-            if index == P.OD_ERROR_CODE:
-                return self.drives[i].error_code
-            if index == P.OD_ACCEL and 1 <= subindex <= 3:
-                return float(self._sensors.accel_mps2[subindex - 1])
-            return None
-        return cb
-
-    def _make_write_cb(self, i: int):
-        def cb(index: int, subindex: int, od: Any, data: bytes):
-            if index != P.OD_FAULT_INJECTION:
-                return
-            value = int(od.decode_raw(data))
-            if subindex == 1:
+    # ------------------------------------------------------------------ faults / RS232
+    def _fault_setter(self, i: int, sub: int):
+        def set_(value: Any) -> None:
+            value = int(value)
+            if sub == 1:
                 self._tpdo_drop[i] = value
-            elif subindex == 2:
+            elif sub == 2:
                 self._tpdo_delay_s = value * 1e-6
-            elif subindex == 3 and self.serial is not None:
+            elif sub == 3 and self.serial is not None:
                 self.serial.corrupt_next = value
-            elif subindex == 4:
+            elif sub == 4:
                 self.drives[i].forced_fault = value
-            elif subindex == 5 and value:
+            elif sub == 5 and value:
                 with self._lock:
                     self.plant.inject_fault("plant_error")
-            log.warning("fault injection on node %d: 0x2100:%d = %d", self.config.node_ids[i], subindex, value)
-        return cb
+            log.warning("fault injection on node %d: 0x2100:%d = %d", self.config.node_ids[i], sub, value)
+        return set_
 
     @classmethod
     def from_table(cls, robot: Robot, table: Mapping[str, Any], source: str = "<dict>") -> "Cabinet":
@@ -179,55 +298,61 @@ class Cabinet:
         return absolute[i].multi_turn, absolute[i].single_turn
 
     # ------------------------------------------------------------------ the cyclic path
-    def _make_rpdo_cb(self, i: int):
-        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
-            if len(data) != P.RPDO.size:
-                self.malformed += 1
-                log.warning("RPDO 0x%03X with DLC %d ignored", can_id, len(data))
-                return
-            cw, da, _counter, _ = P.RPDO.unpack(data)
-            self._cw[i] = cw
-            self._da[i] = da
-        return cb
-
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if any(node.nmt.state != "OPERATIONAL" for node in self.nodes):
+        self.syncs += 1
+        last, self._last_sync_ts = self._last_sync_ts, timestamp
+        nodes = self.nodes
+        rpdo = False
+        for node in nodes:
+            rpdo |= node.rpdo_seen
+            node.rpdo_seen = False
+        if any(node.state != "OPERATIONAL" for node in nodes):
             self.ignored_syncs += 1  # PDOs only in OPERATIONAL (CiA 301)
+            return
+        if last is not None and not rpdo and timestamp - last < 0.25 * self.config.bus_cycle_s:
+            self.sync_conflicts += 1
+            log.warning("cabinet: a second SYNC %.6f s after the last one, no RPDO between: "
+                        "two SYNC producers?", timestamp - last)
+            if self.sync_conflicts == 1:
+                for node in nodes:
+                    node.emcy(EMCY_SYNC_CONFLICT, node.error_register)
             return
         if self.plant_failed:
             return  # a failed plant answers no more cycles
+        dt = self.config.bus_cycle_s
         with self._lock:
-            act, s = self._act, self._sensors
+            act, s, k = self._act, self._sensors, self._code_per_inc_s
             for i, d in enumerate(self.drives):
-                d.command(self._cw[i])
+                nodes[i].apply_rpdos()
+                d.step(dt)
                 act.enable[i] = d.enable
-                act.da_code[i] = 0 if d.zero_command else self._da[i]
+                if d.analog:
+                    act.da_code[i] = 0 if d.zero_command else d.da_code
+                else:
+                    act.da_code[i] = d.command_inc_s * k[i]
             try:
                 self.plant.write(act)  # one bus cycle of the plant
             except BackendError as exc:
                 self.plant_failed = str(exc)
                 log.error("the cabinet's plant failed: %s; EMCY 0x%04X from every node, no more TPDOs",
                           exc, P.EMCY_PLANT_FAILED)
-                for node in self.nodes:
-                    node.emcy.send(P.EMCY_PLANT_FAILED, register=0x01)
+                for node in nodes:
+                    node.emcy(P.EMCY_PLANT_FAILED, 0x01)
                 return
             self.plant.read(s)
             for i, d in enumerate(self.drives):
-                d.update(int(s.status[i]))
+                d.update(int(s.status[i]), self._position(int(s.counts[i])), dt)
             self.cycles += 1
         if self._tpdo_delay_s:
             time.sleep(self._tpdo_delay_s)
-        net = self.network
-        for i, d in enumerate(self.drives):
-            nid = self.config.node_ids[i]
-            if d.new_fault:
-                self.nodes[i].emcy.send(d.error_code, register=0x01)
+        for i, node in enumerate(nodes):
             if self._tpdo_drop[i] > 0:
                 self._tpdo_drop[i] -= 1
+                node.syncs += 1
                 continue
-            net.send_message(P.TPDO1_BASE + nid, P.TPDO.pack(d.statusword, int(s.counts[i]), d.error_code))
-        for cob, value in zip(P.ACCEL_COB_IDS, s.accel_mps2):  # the vibration meter's channel
-            net.send_message(cob, P.ACCEL.pack(float(value)))
+            node.send_tpdos()
+        if self.accel.state == "OPERATIONAL":
+            self.accel.send_tpdos()
 
 
 # ---------------------------------------------------------------------------- the process

@@ -31,7 +31,10 @@ class CabinetConfig:
     SYNC (s); ``serial_link``: a stable path to symlink the RS232 pty to (None: the pty path
     only); ``baud`` / ``pace_serial``: the RS232 rate and whether bytes are paced to it;
     ``heartbeat_ms``: the nodes' heartbeat period (ms); ``quick_stop_cycles``: bus cycles a quick
-    stop holds zero speed. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
+    stop holds zero speed (analog velocity mode); ``dialect``: the PDO set and mode the drives boot
+with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configures them) or
+``"private"`` (today's controller-side client: see :mod:`hil.cabinet.cabinet`);
+``accel_node_id``: the end accelerometer's node ID. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
     ``parameters`` as the ``fmu`` backend takes them (:class:`hil.backends.fmu.FmuBackendOptions`)."""
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
@@ -42,6 +45,8 @@ class CabinetConfig:
     pace_serial: bool = True
     heartbeat_ms: int = 100
     quick_stop_cycles: int = 200
+    dialect: str = "private"
+    accel_node_id: int = 7
     fmu: str | None = None
     port_map: str | Mapping[str, str] | None = None
     q0_deg: tuple[float, ...] | None = None
@@ -54,6 +59,10 @@ class CabinetConfig:
         if len(self.node_ids) != 6 or len(set(self.node_ids)) != 6 or not all(1 <= n <= 127 for n in self.node_ids):
             raise ValueError("the cabinet hosts exactly six drives (node_ids: six different "
                              "CANopen node IDs in 1..127)")
+        if self.dialect not in ("cia402", "private"):
+            raise ValueError(f"dialect must be 'cia402' or 'private', got {self.dialect!r}")
+        if not 1 <= self.accel_node_id <= 127 or self.accel_node_id in self.node_ids:
+            raise ValueError("accel_node_id must be a node ID in 1..127 that no drive has")
         if not self.bus_cycle_s > 0:
             raise ValueError(f"bus_cycle_s must be > 0, got {self.bus_cycle_s!r}")
         if self.baud <= 0 or self.heartbeat_ms <= 0 or self.quick_stop_cycles < 1:

@@ -1,5 +1,11 @@
 """CANopen frames between the controller side and a (virtual or real) servo cabinet.
 
+The emulated drives are CiA 301 / CiA 402 servo drives (``drive.eds``: device type 0x00020192,
+the CiA 402 default PDO set, CSV / CSP); a standard master configures their PDOs by SDO (see
+:mod:`hil.canopen_master`). This module also keeps the *private dialect* of today's
+controller-side client (the cabinet's ``dialect = "private"``: the drives boot with the PDO
+mapping below and the manufacturer-specific mode −1 "analog velocity"):
+
 The cyclic PDO layouts are packed with :mod:`struct` (canopen's per-field PDO access is too slow
 for 1 kHz). Cyclic frames (CiA 301 pre-defined connection set, node ``n`` = 1..6, little-endian):
 
@@ -30,6 +36,8 @@ from hil.wire.cia402 import ErrorCode
 
 #: the drive's object dictionary, used by both ends (LocalNode in the cabinet, RemoteNode in the client)
 EDS_PATH = Path(__file__).with_name("drive.eds")
+#: the end accelerometer's (node ACCEL_NODE, CiA 404-style)
+ACCEL_EDS_PATH = Path(__file__).with_name("accelerometer.eds")
 
 # ---------------------------------------------------------------------------- CAN identifiers
 NMT = 0x000
@@ -48,10 +56,33 @@ ACCEL = struct.Struct("<d")
 RPDO = struct.Struct("<HhHH")  # controlword, DA code, cycle counter, reserved
 TPDO = struct.Struct("<HIH")  # statusword, counter, error code
 
+#: CiA 402 default PDO set of the drive (drive.eds): COB-ID bases of RPDO1..4 and TPDO1..4 and
+#: their mapped objects (index, sub-index, bits); all synchronous (transmission type 1)
+RPDO_BASES = (0x200, 0x300, 0x400, 0x500)
+TPDO_BASES = (0x180, 0x280, 0x380, 0x480)
+DEFAULT_RPDO_MAPS = (((0x6040, 0, 16),), ((0x6040, 0, 16), (0x60FF, 0, 32)),
+                     ((0x6040, 0, 16), (0x607A, 0, 32)), ((0x6040, 0, 16), (0x6060, 0, 8)))
+DEFAULT_TPDO_MAPS = (((0x6041, 0, 16),), ((0x6041, 0, 16), (0x6064, 0, 32)),
+                     ((0x6041, 0, 16), (0x606C, 0, 32)), ((0x6041, 0, 16), (0x6061, 0, 8)))
+
+
+def mapping_entry(index: int, sub: int, bits: int) -> int:
+    """A PDO mapping entry (0x1600.. / 0x1A00.. sub 1..8): index << 16 | sub << 8 | bits."""
+    return index << 16 | sub << 8 | bits
+
+
+#: the private dialect's RPDO1 / TPDO1 mappings (the layouts RPDO / TPDO above; 0x0006 = a
+#: 16-bit dummy)
+PRIVATE_RPDO1_MAP = (mapping_entry(0x6040, 0, 16), mapping_entry(0x2001, 0, 16), mapping_entry(0x2002, 0, 16),
+                     mapping_entry(0x0006, 0, 16))
+PRIVATE_TPDO1_MAP = (mapping_entry(0x6041, 0, 16), mapping_entry(0x6063, 0, 32), mapping_entry(0x603F, 0, 16))
+
 # ---------------------------------------------------------------------------- NMT
 NMT_START = 0x01  # command specifier: start remote node (→ OPERATIONAL)
 NMT_ENTER_PRE_OPERATIONAL = 0x80
+NMT_STOP = 0x02
 NMT_RESET_NODE = 0x81
+NMT_RESET_COMMUNICATION = 0x82
 
 # object dictionary indices used by both ends (see drive.eds)
 OD_DEVICE_TYPE = 0x1000  # low 16 bits: the device profile, 402 for a drive
