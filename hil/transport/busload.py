@@ -373,3 +373,25 @@ def cabinet_schedule(n_drives: int = 6, rpdo_dlc: int = 8, tpdo_dlc: int = 8,
     frames += [CanFrameSpec(rpdo_dlc) for _ in range(n_drives)]
     frames += [CanFrameSpec(tpdo_dlc) for _ in range(n_drives)]
     return frames
+
+
+#: payload bytes of the CiA 402 default PDO set of the emulated drive (hil/wire/drive.eds):
+#: RPDO1 0x6040; RPDO2 0x6040 + 0x60FF; RPDO3 0x6040 + 0x607A; RPDO4 0x6040 + 0x6060 — and the
+#: TPDOs 0x6041; 0x6041 + 0x6064; 0x6041 + 0x606C; 0x6041 + 0x6061
+CIA402_DEFAULT_RPDO_DLCS = (2, 6, 6, 3)
+CIA402_DEFAULT_TPDO_DLCS = (2, 6, 6, 3)
+ACCEL_TPDO_DLCS = (8, 8, 8)  # the end accelerometer node: one REAL64 per axis
+
+
+def cia402_default_schedule(n_drives: int = 6, accelerometer: bool = True, sync: bool = True) -> list[CanFrameSpec]:
+    """The cyclic frames per bus cycle when every drive runs its CiA 402 default PDO set (all
+    four RPDOs and TPDOs synchronous, type 1): SYNC + 4 RPDOs + 4 TPDOs per drive, plus the
+    accelerometer node's three TPDOs; classic CAN, 11-bit identifiers."""
+    if n_drives < 0:
+        raise ValueError(f"n_drives must be >= 0, got {n_drives}")
+    frames = [CanFrameSpec(0)] if sync else []
+    for _ in range(n_drives):
+        frames += [CanFrameSpec(n) for n in CIA402_DEFAULT_RPDO_DLCS + CIA402_DEFAULT_TPDO_DLCS]
+    if accelerometer:
+        frames += [CanFrameSpec(n) for n in ACCEL_TPDO_DLCS]
+    return frames

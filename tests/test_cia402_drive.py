@@ -1,0 +1,275 @@
+"""The emulated cabinet's drives as CiA 301 / CiA 402 servo drives, driven by an independent
+master: canopen's BaseNode402 / RemoteNode on a python-can ``virtual`` bus (dialect ``cia402``)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+import warnings
+
+import can
+import canopen
+import pytest
+
+from controller.robot import default_robot
+from hil.cabinet.cabinet import Cabinet
+from hil.cabinet.config import CabinetConfig
+from hil.cabinet.drive import wrap32
+from hil.wire import canopen_frames as P
+
+_channels = itertools.count()
+
+
+def wait_for(pred, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.005)
+    return True
+
+
+@pytest.fixture
+def bench():
+    """(cabinet, master network, channel): a cia402 cabinet and a master on its own virtual bus."""
+    channel = f"cia402-{next(_channels)}-{time.monotonic_ns()}"
+    cab = Cabinet(default_robot(), CabinetConfig(can={"interface": "virtual", "channel": channel},
+                                                 dialect="cia402", pace_serial=False)).start()
+    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    net.connect()
+    try:
+        yield cab, net, channel
+    finally:
+        net.sync.stop()
+        net.disconnect()
+        cab.stop()
+
+
+def frames_on(channel):
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    return bus
+
+
+def test_eds_imports_without_warning_and_names_the_device():
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        od = canopen.import_od(str(P.EDS_PATH), node_id=5)
+        accel = canopen.import_od(str(P.ACCEL_EDS_PATH), node_id=7)
+    assert caught == []
+    assert od[0x1000].default == 0x00020192 and od[0x1018][4].default == 5
+    assert od[0x6502].default & (1 << 7 | 1 << 8) == 1 << 7 | 1 << 8
+    for n, (base_r, base_t) in enumerate(zip(P.RPDO_BASES, P.TPDO_BASES)):
+        assert od[0x1400 + n][1].default == base_r + 5 and od[0x1800 + n][1].default == base_t + 5
+        assert od[0x1400 + n][2].default == 1 and od[0x1800 + n][2].default == 1
+        assert [od[0x1600 + n][k + 1].default for k in range(od[0x1600 + n][0].default)] == \
+            [P.mapping_entry(*e) for e in P.DEFAULT_RPDO_MAPS[n]]
+        assert [od[0x1A00 + n][k + 1].default for k in range(od[0x1A00 + n][0].default)] == \
+            [P.mapping_entry(*e) for e in P.DEFAULT_TPDO_MAPS[n]]
+    assert accel[0x1000].default & 0xFFFF == 404
+
+
+def _configure(node):
+    """In PRE-OPERATIONAL, by SDO (canopen's PDO save: the CiA 301 procedure): RPDO1 = controlword
+    + target velocity, RPDO2 = target position, RPDO3/4 off; TPDO1 = statusword + position,
+    TPDO2 = statusword + velocity, TPDO3 = mode display, TPDO4 off."""
+    node.pdo.read()
+    node.rpdo[1].clear()
+    node.rpdo[1].add_variable(0x6040)
+    node.rpdo[1].add_variable(0x60FF)
+    node.rpdo[2].clear()
+    node.rpdo[2].add_variable(0x607A)
+    for n in (3, 4):
+        node.rpdo[n].enabled = False
+    node.tpdo[1].clear()
+    node.tpdo[1].add_variable(0x6041)
+    node.tpdo[1].add_variable(0x6064)
+    node.tpdo[2].clear()
+    node.tpdo[2].add_variable(0x6041)
+    node.tpdo[2].add_variable(0x606C)
+    node.tpdo[3].clear()
+    node.tpdo[3].add_variable(0x6061)
+    node.tpdo[4].enabled = False
+    for n in (1, 2):
+        node.rpdo[n].enabled = True
+        node.rpdo[n].trans_type = 1
+    for n in (1, 2, 3):
+        node.tpdo[n].enabled = True
+        node.tpdo[n].trans_type = 1
+    node.pdo.save()
+
+
+def _motor_inc(cab, i):
+    y = cab.plant.plant.outputs()
+    return wrap32(math.floor(y[i] * cab.robot.incremental_counts_per_rev / (2 * math.pi)))
+
+
+def test_base_node_402_every_state_both_modes_and_motion(bench):
+    cab, net, _ = bench
+    node = canopen.BaseNode402(1, str(P.EDS_PATH))
+    net.add_node(node)
+    node.nmt.state = "PRE-OPERATIONAL"
+    assert wait_for(lambda: cab.nodes[0].state == "PRE-OPERATIONAL")
+    _configure(node)
+    node.setup_402_state_machine(read_pdos=False)
+    for n in (1, 2, 3):
+        node.tpdo[n].subscribe()
+    net.nmt.state = "OPERATIONAL"
+    assert wait_for(lambda: all(n.state == "OPERATIONAL" for n in cab.nodes))
+    node.rpdo[1].start(0.004)
+    node.rpdo[2].start(0.004)
+    net.sync.start(0.004)
+    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
+    node.op_mode = "CYCLIC SYNCHRONOUS VELOCITY"
+    assert node.op_mode == "CYCLIC SYNCHRONOUS VELOCITY" and node.sdo[0x6060].raw == 9
+    for state in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED"):
+        node.state = state
+        assert node.state == state
+    # CSV: 20 000 increments/s at the motor for a while; the position follows it
+    p0 = node.sdo[0x6064].raw
+    node.rpdo_pointers[0x60FF].raw = 20_000
+    assert wait_for(lambda: node.sdo[0x6064].raw - p0 > 2_000)
+    assert abs(node.sdo[0x606C].raw - 20_000) < 2_000
+    node.rpdo_pointers[0x60FF].raw = 0
+    assert wait_for(lambda: abs(node.sdo[0x606C].raw) < 50)
+    # the position actual value is the plant's motor angle in increments, exactly
+    with cab._lock:
+        assert cab.drives[0].position == _motor_inc(cab, 0)
+    # CSP: a target 3 000 increments ahead is reached by the drive's own position loop
+    here = node.sdo[0x6064].raw
+    node.rpdo_pointers[0x607A].raw = here
+    node.op_mode = "CYCLIC SYNCHRONOUS POSITION"
+    assert node.op_mode == "CYCLIC SYNCHRONOUS POSITION"
+    node.rpdo_pointers[0x607A].raw = here + 3_000
+    assert wait_for(lambda: abs(node.sdo[0x6064].raw - (here + 3_000)) < 30, 10.0)
+    with cab._lock:
+        assert cab.drives[0].position == _motor_inc(cab, 0)
+    # quick stop: ramp to zero, then SWITCH ON DISABLED (0x605A = 2)
+    node.op_mode = "CYCLIC SYNCHRONOUS VELOCITY"
+    node.state = "OPERATION ENABLED"
+    node.controlword = 0x000B  # quick stop (bit 2 low), voltage on
+    assert wait_for(lambda: node.state in ("QUICK STOP ACTIVE", "SWITCH ON DISABLED"))
+    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
+    # fault (injected), fault reaction, fault reset
+    seen = []
+    net.subscribe(0x081, lambda cid, data, ts: seen.append(int.from_bytes(data[:2], "little")))
+    node.sdo[P.OD_FAULT_INJECTION][4].raw = 0x5530
+    assert wait_for(lambda: node.state == "FAULT")
+    assert node.sdo[0x603F].raw == 0x5530 and node.sdo[0x1001].raw & 1
+    node.sdo[P.OD_FAULT_INJECTION][4].raw = 0
+    node.controlword = 0x0080
+    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
+    assert wait_for(lambda: 0x0000 in seen) and seen[0] == 0x5530
+    assert node.sdo[0x1001].raw == 0 and node.sdo[0x1003][1].raw == 0x5530
+
+
+def test_tpdo_remap_changes_the_frames(bench):
+    cab, net, channel = bench
+    node = canopen.RemoteNode(2, str(P.EDS_PATH))
+    net.add_node(node)
+    listen = frames_on(channel)
+    try:
+        net.nmt.state = "OPERATIONAL"
+        assert wait_for(lambda: all(n.state == "OPERATIONAL" for n in cab.nodes))
+        net.sync.transmit()
+        got = {}
+        deadline = time.monotonic() + 2
+        while len(got) < 4 and time.monotonic() < deadline:
+            m = listen.recv(0.5)
+            if m is not None and m.arbitration_id in (0x182, 0x282, 0x382, 0x482):
+                got[m.arbitration_id] = len(m.data)
+        assert got == {0x182: 2, 0x282: 6, 0x382: 6, 0x482: 3}  # the CiA 402 default set
+        # a mapping change is refused while the TPDO is valid
+        with pytest.raises(canopen.SdoAbortedError) as err:
+            node.sdo[0x1A00][1].raw = P.mapping_entry(0x6064, 0, 32)
+        assert err.value.code == 0x08000022
+        net.nmt.state = "PRE-OPERATIONAL"
+        assert wait_for(lambda: cab.nodes[1].state == "PRE-OPERATIONAL")
+        node.sdo[0x1800][1].raw = 0x182 | 0x8000_0000
+        node.sdo[0x1A00][0].raw = 0
+        with pytest.raises(canopen.SdoAbortedError) as err:
+            node.sdo[0x1A00][1].raw = P.mapping_entry(0x6041, 0, 16) ^ 0x10 ^ 0x20  # 32 bits of a 16-bit object
+        assert err.value.code == 0x06040041
+        node.sdo[0x1A00][1].raw = P.mapping_entry(0x6064, 0, 32)
+        node.sdo[0x1A00][2].raw = P.mapping_entry(0x6041, 0, 16)
+        node.sdo[0x1A00][0].raw = 2
+        node.sdo[0x1800][1].raw = 0x182
+        net.nmt.state = "OPERATIONAL"
+        assert wait_for(lambda: cab.nodes[1].state == "OPERATIONAL")
+        while listen.recv(0.05) is not None:
+            pass
+        net.sync.transmit()
+        deadline = time.monotonic() + 2
+        while time.monotonic() < deadline:
+            m = listen.recv(0.5)
+            if m is not None and m.arbitration_id == 0x182:
+                break
+        assert len(m.data) == 6
+        pos, sw = int.from_bytes(m.data[:4], "little", signed=True), int.from_bytes(m.data[4:], "little")
+        assert pos == node.sdo[0x6064].raw and sw == node.sdo[0x6041].raw
+        # a 29-bit frame with an RPDO's number is not that RPDO
+        before = cab.malformed
+        listen.send(can.Message(arbitration_id=0x202, data=b"\x01", is_extended_id=True))
+        listen.send(can.Message(arbitration_id=0x202, is_remote_frame=True, is_extended_id=False))
+        assert wait_for(lambda: cab._listener.ignored >= 2)
+        assert cab.malformed == before
+    finally:
+        listen.shutdown()
+
+
+def test_nmt_resets_boot_up_and_sdo_refused_in_stopped(bench):
+    cab, net, channel = bench
+    node = canopen.RemoteNode(3, str(P.EDS_PATH))
+    net.add_node(node)
+    node.sdo.RESPONSE_TIMEOUT = 0.3
+    listen = frames_on(channel)
+    try:
+        node.sdo[0x6060].raw = 9
+        for cmd in ("RESET", "RESET COMMUNICATION"):
+            node.nmt.state = cmd
+            deadline = time.monotonic() + 2
+            boot = None
+            while time.monotonic() < deadline and boot is None:
+                m = listen.recv(0.5)
+                if m is not None and m.arbitration_id == 0x703 and bytes(m.data) == b"\x00":
+                    boot = m
+            assert boot is not None
+            assert wait_for(lambda: cab.nodes[2].state == "PRE-OPERATIONAL")
+            # reset node resets the application (mode back to 0); reset communication keeps it
+            assert node.sdo[0x6060].raw == (0 if cmd == "RESET" else 9)
+            node.sdo[0x6060].raw = 9
+        node.nmt.state = "STOPPED"
+        assert wait_for(lambda: cab.nodes[2].state == "STOPPED")
+        with pytest.raises(canopen.SdoCommunicationError):
+            node.sdo[0x1000].raw
+        node.nmt.state = "PRE-OPERATIONAL"
+        assert wait_for(lambda: cab.nodes[2].state == "PRE-OPERATIONAL")
+        assert node.sdo[0x1000].raw == 0x00020192
+        with pytest.raises(canopen.SdoAbortedError):
+            node.sdo[0x6060].raw = 3  # profile velocity: not supported
+    finally:
+        listen.shutdown()
+
+
+def test_lost_master_heartbeat_faults_the_drive(bench):
+    cab, net, _ = bench
+    node = canopen.RemoteNode(4, str(P.EDS_PATH))
+    net.add_node(node)
+    seen = []
+    net.subscribe(0x084, lambda cid, data, ts: seen.append(int.from_bytes(data[:2], "little")))
+    net.nmt.state = "OPERATIONAL"
+    net.sync.start(0.005)
+    assert wait_for(lambda: cab.drives[3].statusword & 0x4F == 0x40)
+    node.sdo[0x1016][1].raw = 127 << 16 | 100
+    hb = net.send_periodic(0x77F, [0x05], 0.02)
+    time.sleep(0.3)
+    assert cab.drives[3].statusword & 0x4F == 0x40  # heartbeats on time: no fault
+    hb.stop()
+    assert wait_for(lambda: 0x8130 in seen)
+    assert wait_for(lambda: node.sdo[0x6041].raw & 0x4F == 0x08)
+    assert node.sdo[0x1001].raw & 0x01 and node.sdo[0x1003][0].raw == 1 and node.sdo[0x1003][1].raw == 0x8130
+    node.sdo[0x6040].raw = 0x0080  # fault reset by SDO
+    assert wait_for(lambda: 0x0000 in seen)
+    assert node.sdo[0x6041].raw & 0x4F == 0x40 and node.sdo[0x1001].raw == 0
+    node.sdo[0x1003][0].raw = 0
+    assert node.sdo[0x1003][0].raw == 0
