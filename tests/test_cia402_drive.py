@@ -241,7 +241,7 @@ def test_nmt_resets_boot_up_and_sdo_refused_in_stopped(bench):
         node.nmt.state = "STOPPED"
         assert wait_for(lambda: cab.nodes[2].state == "STOPPED")
         with pytest.raises(canopen.SdoCommunicationError):
-            node.sdo[0x1000].raw
+            node.sdo.upload(0x1000, 0)
         node.nmt.state = "PRE-OPERATIONAL"
         assert wait_for(lambda: cab.nodes[2].state == "PRE-OPERATIONAL")
         assert node.sdo[0x1000].raw == 0x00020192

@@ -184,45 +184,107 @@ def test_command_values_a_master_sends():
     assert cia402.controlword_for(S.FAULT, enable=False, fault_reset=True) == 0x80
 
 
-def test_emulated_drive_statuswords_through_the_state_machine():
+def _analog_drive(quick_stop_cycles=200):
     from hil.cabinet.drive import DriveEmulator
 
-    d = DriveEmulator(1, quick_stop_cycles=2)
+    d = DriveEmulator(1, quick_stop_cycles=quick_stop_cycles)
+    d.set_mode(-1)  # the manufacturer-specific analog velocity mode: the private dialect's
+    return d
+
+
+def test_emulated_drive_statuswords_through_the_state_machine():
+    d = _analog_drive(quick_stop_cycles=2)
     seen = [d.statusword]
-    d.update(1)  # the plant's drive is ready
+    d.update(1, 0, 1e-3)  # the plant's drive is ready
     seen.append(d.statusword)
     for cw in (0x06, 0x07, 0x0F, 0x02):
-        d.command(cw)
+        d.set_controlword(cw)
         seen.append(d.statusword)
     assert seen == [0x0000, 0x0250, 0x0231, 0x0233, 0x0237, 0x0217]
-    d.update(2)
-    d.update(2)  # the quick stop held zero speed for its two cycles
+    assert d.enable and d.zero_command
+    d.update(2, 0, 1e-3)
+    d.update(2, 0, 1e-3)  # the quick stop held zero speed for its two cycles
     assert d.statusword == 0x0250
     for cw, sw in ((0x06, 0x0231), (0x0F, 0x0237), (0x07, 0x0233), (0x0F, 0x0237), (0x00, 0x0250)):
-        d.command(cw)
+        d.set_controlword(cw)
         assert d.statusword == sw, hex(cw)
-    d.command(0x06)
-    d.command(0x0F)
+    d.set_controlword(0x06)
+    d.set_controlword(0x0F)
     d.forced_fault = 0x8400
-    d.update(2)
+    d.update(2, 0, 1e-3)
     assert (d.statusword, d.error_code, d.new_fault) == (0x0218, 0x8400, True)
-    d.command(0x80)  # the fault is still there: stays in FAULT
+    d.set_controlword(0x80)  # the fault is still there: stays in FAULT
     d.forced_fault = 0
-    d.update(2)
-    d.command(0x80)  # bit 7 held, no rising edge
+    d.update(2, 0, 1e-3)
+    d.set_controlword(0x80)  # bit 7 held, no rising edge
     assert d.statusword == 0x0218
-    d.command(0x00)
-    d.command(0x80)  # rising edge
+    d.set_controlword(0x00)
+    d.set_controlword(0x80)  # rising edge
     assert (d.statusword, d.error_code) == (0x0250, 0)
+    # quick stop before operation: straight to SWITCH ON DISABLED (CiA 402 transitions 7 and 10)
+    for path in ([0x06], [0x06, 0x07]):
+        for cw in path:
+            d.set_controlword(cw)
+        d.set_controlword(0x02)
+        assert d.statusword == 0x0250 and not d.enable
 
 
 def test_emulated_drive_error_codes_of_the_plant_fault_codes():
+    for plant_status, code in ((11, 0x8400), (12, 0x2310), (13, 0x8611), (10, 0x1000), (17, 0x1000)):
+        d = _analog_drive()
+        faults = []
+        d.on_fault = faults.append
+        d.update(plant_status, 0, 1e-3)
+        assert (d.statusword & 0x4F, d.error_code, faults) == (0x08, code, [code])
+
+
+def _enabled_drive(mode):
     from hil.cabinet.drive import DriveEmulator
 
-    for plant_status, code in ((11, 0x8400), (12, 0x2310), (13, 0x8611), (10, 0x1000), (17, 0x1000)):
-        d = DriveEmulator(1)
-        d.update(plant_status)
-        assert (d.statusword & 0x4F, d.error_code) == (0x08, code)
+    d = DriveEmulator(1)
+    d.update(1, 0, 1e-3)
+    d.set_mode(mode)
+    for cw in (0x06, 0x07, 0x0F):
+        d.set_controlword(cw)
+    assert d.statusword & 0x6F == 0x27
+    return d
+
+
+def test_csv_quick_stop_ramps_down_then_disables():
+    d = _enabled_drive(9)
+    d.target_velocity = 10_000
+    d.step(1e-3)
+    assert d.command_inc_s == 10_000.0
+    d.quick_stop_decel = 2_000_000  # increments/s²: 2 000 increments/s less per 1 ms cycle
+    d.set_controlword(0x0B)
+    seen = []
+    for _ in range(6):
+        d.step(1e-3)
+        seen.append(d.command_inc_s)
+        d.update(2, 0, 1e-3)
+    assert seen == [8000.0, 6000.0, 4000.0, 2000.0, 0.0, 0.0]
+    assert d.statusword & 0x4F == 0x40 and not d.enable
+
+
+def test_csp_position_loop_and_following_error():
+    d = _enabled_drive(8)
+    d.position_gain = 40.0
+    d.target_position = 0
+    d.step(1e-3)
+    assert d.command_inc_s == 0.0
+    d.target_position = 5  # 5 increments ahead in one 1 ms cycle: feed-forward + P
+    d.step(1e-3)
+    assert d.command_inc_s == pytest.approx(5 / 1e-3 + 40.0 * 5)
+    faults = []
+    d.on_fault = faults.append
+    d.following_window = 100
+    d.target_position = 500
+    d.step(1e-3)
+    assert faults == [0x8611] and d.statusword & 0x4F == 0x0F  # FAULT REACTION ACTIVE for a cycle
+    d.step(1e-3)
+    assert d.statusword & 0x4F == 0x08 and not d.enable
+    with pytest.raises(ValueError):
+        d.set_mode(1)  # profile position: not supported
 
 
 # ---------------------------------------------------------------------------- CANopen frames
@@ -237,21 +299,21 @@ def test_canopen_identifiers_and_pdo_bytes():
     assert F.EMCY_PLANT_FAILED == 0x6100
 
 
-def test_the_eds_maps_the_pdos_as_the_frames_are_packed():
+def test_the_private_pdo_set_maps_the_objects_as_the_frames_are_packed():
     import canopen
     import struct
 
     od = canopen.import_od(str(F.EDS_PATH), node_id=3)
-
-    def mapping(index):
-        return [od[index][s].default for s in range(1, od[index][0].default + 1)]
-
+    sizes = {2: 8, 3: 16, 4: 32, 5: 8, 6: 16, 7: 32}
     # TPDO1: statusword u16, position counter u32, error code u16; RPDO1: controlword u16,
     # DA code i16, cycle counter u16, 16 bits dummy (0x0006 = the UNSIGNED16 dummy entry)
-    assert mapping(0x1A00) == [0x60410010, 0x60630020, 0x603F0010]
-    assert mapping(0x1600) == [0x60400010, 0x20010010, 0x20020010, 0x00060010]
-    assert [struct.calcsize("<" + c) * 8 for c in F.TPDO.format[1:]] == [m & 0xFF for m in mapping(0x1A00)]
-    assert [struct.calcsize("<" + c) * 8 for c in F.RPDO.format[1:]] == [m & 0xFF for m in mapping(0x1600)]
+    assert F.PRIVATE_TPDO1_MAP == (0x60410010, 0x60630020, 0x603F0010)
+    assert F.PRIVATE_RPDO1_MAP == (0x60400010, 0x20010010, 0x20020010, 0x00060010)
+    assert [struct.calcsize("<" + c) * 8 for c in F.TPDO.format[1:]] == [m & 0xFF for m in F.PRIVATE_TPDO1_MAP]
+    assert [struct.calcsize("<" + c) * 8 for c in F.RPDO.format[1:]] == [m & 0xFF for m in F.PRIVATE_RPDO1_MAP]
+    for entry in F.PRIVATE_TPDO1_MAP + F.PRIVATE_RPDO1_MAP[:3]:
+        var = od.get_variable(entry >> 16, (entry >> 8) & 0xFF)
+        assert var.pdo_mappable and sizes[var.data_type] == entry & 0xFF, hex(entry)
     assert (od[0x1800][1].default, od[0x1800][2].default) == (0x183, 1)  # COB-ID 0x180 + node, on every SYNC
     assert (od[0x1400][1].default, od[0x1400][2].default) == (0x203, 1)
     assert od[F.OD_DEVICE_TYPE].default & 0xFFFF == F.CIA402_PROFILE == 402
