@@ -8,6 +8,7 @@ from hil.transport.busload import (
     FrameBits,
     bus_load,
     cabinet_schedule,
+    cia402_default_schedule,
     frame_bits,
     frame_time_s,
 )
@@ -173,3 +174,15 @@ def test_extended_schedule():
     assert bl.busy_s == pytest.approx(1.28e-3)
     assert not bl.fits
     assert "fewer frames" in bl.advice()
+
+
+def test_cia402_default_schedule():
+    s = cia402_default_schedule()
+    # SYNC + per drive RPDO1..4 (2, 3, 6, 6 bytes) and TPDO1..4 (the same) + 3 accelerometer frames
+    assert len(s) == 1 + 6 * 8 + 3
+    assert sorted(f.dlc for f in s).count(6) == 6 * 4 and s[0] == CanFrameSpec(0)
+    # hand values: 47 + 8n + floor((33 + 8n) / 4) bits: DLC 2 = 75, 3 = 85, 6 = 115, 8 = 135, SYNC 55
+    bl = bus_load(s, 4e-3, 1e6)
+    assert bl.bits_per_cycle == 55 + 6 * 2 * (75 + 85 + 115 + 115) + 3 * 135 == 5140
+    assert not bl.fits  # the whole default set does not fit even at 4 ms: a master remaps it
+    assert len(cia402_default_schedule(2, accelerometer=False, sync=False)) == 16

@@ -178,7 +178,7 @@ def test_tpdo_remap_changes_the_frames(bench):
             m = listen.recv(0.5)
             if m is not None and m.arbitration_id in (0x182, 0x282, 0x382, 0x482):
                 got[m.arbitration_id] = len(m.data)
-        assert got == {0x182: 2, 0x282: 6, 0x382: 6, 0x482: 3}  # the CiA 402 default set
+        assert got == {0x182: 2, 0x282: 3, 0x382: 6, 0x482: 6}  # the CiA 402 default set
         # a mapping change is refused while the TPDO is valid
         with pytest.raises(canopen.SdoAbortedError) as err:
             node.sdo[0x1A00][1].raw = P.mapping_entry(0x6064, 0, 32)
@@ -273,3 +273,27 @@ def test_lost_master_heartbeat_faults_the_drive(bench):
     assert node.sdo[0x6041].raw & 0x4F == 0x40 and node.sdo[0x1001].raw == 0
     node.sdo[0x1003][0].raw = 0
     assert node.sdo[0x1003][0].raw == 0
+
+
+def test_a_second_sync_producer_is_seen():
+    channel = f"cia402-sync-{time.monotonic_ns()}"
+    cab = Cabinet(default_robot(), CabinetConfig(can={"interface": "virtual", "channel": channel}, dialect="cia402",
+                                                 pace_serial=False, bus_cycle_s=0.1)).start()
+    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    net.connect()
+    try:
+        seen = []
+        net.subscribe(0x081, lambda cid, data, ts: seen.append(int.from_bytes(data[:2], "little")))
+        net.nmt.state = "OPERATIONAL"
+        assert wait_for(lambda: all(n.state == "OPERATIONAL" for n in cab.nodes))
+        net.sync.transmit()
+        assert wait_for(lambda: cab.cycles == 1)
+        time.sleep(0.1)  # one bus cycle later: the master's next SYNC, then another producer's at once
+        net.sync.transmit()
+        net.sync.transmit()
+        assert wait_for(lambda: cab.syncs == 3)
+        assert cab.sync_conflicts == 1 and cab.cycles == 2  # the extra SYNC does not step the plant
+        assert wait_for(lambda: 0x8100 in seen)
+    finally:
+        net.disconnect()
+        cab.stop()

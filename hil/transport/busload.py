@@ -376,10 +376,10 @@ def cabinet_schedule(n_drives: int = 6, rpdo_dlc: int = 8, tpdo_dlc: int = 8,
 
 
 #: payload bytes of the CiA 402 default PDO set of the emulated drive (hil/wire/drive.eds):
-#: RPDO1 0x6040; RPDO2 0x6040 + 0x60FF; RPDO3 0x6040 + 0x607A; RPDO4 0x6040 + 0x6060 — and the
-#: TPDOs 0x6041; 0x6041 + 0x6064; 0x6041 + 0x606C; 0x6041 + 0x6061
-CIA402_DEFAULT_RPDO_DLCS = (2, 6, 6, 3)
-CIA402_DEFAULT_TPDO_DLCS = (2, 6, 6, 3)
+#: RPDO1 0x6040; RPDO2 0x6040 + 0x6060; RPDO3 0x6040 + 0x607A; RPDO4 0x6040 + 0x60FF — and the
+#: TPDOs 0x6041; 0x6041 + 0x6061; 0x6041 + 0x6064; 0x6041 + 0x606C
+CIA402_DEFAULT_RPDO_DLCS = (2, 3, 6, 6)
+CIA402_DEFAULT_TPDO_DLCS = (2, 3, 6, 6)
 ACCEL_TPDO_DLCS = (8, 8, 8)  # the end accelerometer node: one REAL64 per axis
 
 

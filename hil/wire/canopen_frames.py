@@ -57,13 +57,14 @@ RPDO = struct.Struct("<HhHH")  # controlword, DA code, cycle counter, reserved
 TPDO = struct.Struct("<HIH")  # statusword, counter, error code
 
 #: CiA 402 default PDO set of the drive (drive.eds): COB-ID bases of RPDO1..4 and TPDO1..4 and
-#: their mapped objects (index, sub-index, bits); all synchronous (transmission type 1)
+#: their mapped objects (index, sub-index, bits); all synchronous (transmission type 1). This is the
+#: static standard mapping of CiA 402 (DSP 402) as drives ship it
 RPDO_BASES = (0x200, 0x300, 0x400, 0x500)
 TPDO_BASES = (0x180, 0x280, 0x380, 0x480)
-DEFAULT_RPDO_MAPS = (((0x6040, 0, 16),), ((0x6040, 0, 16), (0x60FF, 0, 32)),
-                     ((0x6040, 0, 16), (0x607A, 0, 32)), ((0x6040, 0, 16), (0x6060, 0, 8)))
-DEFAULT_TPDO_MAPS = (((0x6041, 0, 16),), ((0x6041, 0, 16), (0x6064, 0, 32)),
-                     ((0x6041, 0, 16), (0x606C, 0, 32)), ((0x6041, 0, 16), (0x6061, 0, 8)))
+DEFAULT_RPDO_MAPS = (((0x6040, 0, 16),), ((0x6040, 0, 16), (0x6060, 0, 8)),
+                     ((0x6040, 0, 16), (0x607A, 0, 32)), ((0x6040, 0, 16), (0x60FF, 0, 32)))
+DEFAULT_TPDO_MAPS = (((0x6041, 0, 16),), ((0x6041, 0, 16), (0x6061, 0, 8)),
+                     ((0x6041, 0, 16), (0x6064, 0, 32)), ((0x6041, 0, 16), (0x606C, 0, 32)))
 
 
 def mapping_entry(index: int, sub: int, bits: int) -> int:
