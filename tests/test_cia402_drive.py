@@ -31,24 +31,34 @@ def wait_for(pred, timeout_s=5.0):
 
 
 @pytest.fixture
-def bench():
-    """(cabinet, master network, channel): a cia402 cabinet and a master on its own virtual bus."""
-    channel = f"cia402-{next(_channels)}-{time.monotonic_ns()}"
-    cab = Cabinet(default_robot(), CabinetConfig(can={"interface": "virtual", "channel": channel},
-                                                 dialect="cia402", pace_serial=False)).start()
-    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+def bench(request):
+    """(cabinet, master network, can.Bus kwargs): a cia402 cabinet and a master on a bus of their
+    own: python-can ``virtual`` (default) or, with the parameter ``"hub"``, the socketcand hub."""
+    hub = None
+    if getattr(request, "param", "virtual") == "hub":
+        from hil.transport.canhub import CanHub, bus_config, quiet_socketcand_logger
+
+        quiet_socketcand_logger()
+        hub = CanHub(port=0).start()
+        cfg = bus_config(hub)
+    else:
+        cfg = {"interface": "virtual", "channel": f"cia402-{next(_channels)}-{time.monotonic_ns()}"}
+    cab = Cabinet(default_robot(), CabinetConfig(can=cfg, dialect="cia402", pace_serial=False)).start()
+    net = canopen.Network(can.Bus(**cfg))
     net.connect()
     try:
-        yield cab, net, channel
+        yield cab, net, cfg
     finally:
         net.sync.stop()
         net.disconnect()
         cab.stop()
+        if hub is not None:
+            hub.stop()
 
 
-def frames_on(channel):
-    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    return bus
+def frames_on(cfg):
+    """A plain python-can listener on the bench's bus."""
+    return can.Bus(**cfg)
 
 
 def test_eds_imports_without_warning_and_names_the_device():
@@ -217,6 +227,7 @@ def test_tpdo_remap_changes_the_frames(bench):
         listen.shutdown()
 
 
+@pytest.mark.parametrize("bench", ["virtual", "hub"], indirect=True)
 def test_nmt_resets_boot_up_and_sdo_refused_in_stopped(bench):
     cab, net, channel = bench
     node = canopen.RemoteNode(3, str(P.EDS_PATH))
@@ -251,6 +262,7 @@ def test_nmt_resets_boot_up_and_sdo_refused_in_stopped(bench):
         listen.shutdown()
 
 
+@pytest.mark.parametrize("bench", ["virtual", "hub"], indirect=True)
 def test_lost_master_heartbeat_faults_the_drive(bench):
     cab, net, _ = bench
     node = canopen.RemoteNode(4, str(P.EDS_PATH))
