@@ -309,3 +309,55 @@ def test_a_second_sync_producer_is_seen():
     finally:
         net.disconnect()
         cab.stop()
+
+
+def test_the_bus_file_master_boots_enables_and_moves_the_emulated_drives(tmp_path):
+    """hil.canopen_master (the shipped bus file, pointed at this drive's EDS and identity) against
+    the cabinet: boot with remapping, enable in CSV, move; the master's joint positions are the
+    plant's motor angles in increments over the reducer."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from hil.canopen_master.busfile import load_bus_file
+    from hil.canopen_master.master import CanopenMaster
+    from hil.canopen_master.cia402 import DriveState
+
+    robot = default_robot()
+    example = Path(__file__).resolve().parents[1] / "hil" / "benches" / "drives_cia402.bus.toml"
+    text = example.read_text()
+    text = text.replace('eds = "../../tests/cia402_reference/cia402_servo.eds"', f'eds = "{P.EDS_PATH.as_posix()}"')
+    text = text.replace("vendor_id = 0x000004D2, product_code = 0x00402001", "vendor_id = 0x00000000, product_code = 0x00000402")
+    text = text.replace("increments_per_rev = 1048576", f"increments_per_rev = {robot.incremental_counts_per_rev}")
+    ratios = [float(r) for r in robot.reducer_ratio]
+    text = text.replace("gear_ratio = 101.0             #", f"gear_ratio = {ratios[0]}  #")
+    for name, r in zip(("R", "B", "T"), ratios[3:]):
+        text = text.replace(f'name = "{name}"\ngear_ratio = ', f'name = "{name}"\ngear_ratio = {r}  # ')
+    text = text.replace("polarity = -1", "polarity = 1")
+    path = tmp_path / "bus.toml"
+    path.write_text(text)
+    channel = f"cia402-master-{time.monotonic_ns()}"
+    cab = Cabinet(robot, CabinetConfig(can={"interface": "virtual", "channel": channel}, dialect="cia402",
+                                       pace_serial=False)).start()
+    m = CanopenMaster(replace(load_bus_file(path), can={"interface": "virtual", "channel": channel}), 1e-3)
+    try:
+        m.boot()
+        m.enable = [True] * 6
+        for _ in range(400):
+            m.set_commands([0.0] * 6)
+            m.cycle()
+            assert m.wait_cycle(2.0), "TPDOs of a cycle missing"
+            if all(s is DriveState.OPERATION_ENABLED for s in m.states()):
+                break
+        assert all(s is DriveState.OPERATION_ENABLED for s in m.states()), m.states()
+        q0 = m.positions_rad()
+        for _ in range(100):
+            m.set_commands([0.2] * 6)  # rad/s at the joints
+            m.cycle()
+            assert m.wait_cycle(2.0)
+        q1 = m.positions_rad()
+        for i in range(6):
+            assert 0.1 * 0.2 * 0.3 < q1[i] - q0[i] < 0.1 * 0.2 * 1.5, (i, q1[i] - q0[i])
+            assert m.value(0x6064)[i] == wrap32(cab.drives[i].position) == _motor_inc(cab, i)
+    finally:
+        m.close()
+        cab.stop()
