@@ -11,6 +11,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from controller.errors import RunError
+
 #: CiA 301 data type → (struct code, bits) for the types a PDO can carry
 CODES = {0x01: ("?", 8), 0x02: ("b", 8), 0x03: ("h", 16), 0x04: ("i", 32), 0x05: ("B", 8), 0x06: ("H", 16),
          0x07: ("I", 32), 0x08: ("f", 32), 0x11: ("d", 64), 0x15: ("q", 64), 0x1B: ("Q", 64)}
@@ -25,7 +27,7 @@ ABORT_NO_OBJECT = 0x06020000  # object does not exist in the object dictionary
 COB_INVALID = 0x8000_0000  # bit 31 of a PDO COB-ID: the PDO is not valid (disabled)
 
 
-class PdoRefused(Exception):
+class PdoRefused(RunError):
     """An SDO write to a PDO parameter refused with a CiA 301 abort ``code``."""
 
     def __init__(self, code: int) -> None:
