@@ -9,7 +9,7 @@ with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.cabinet.
 (CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode). On each SYNC
 the cabinet applies the synchronous RPDOs, steps every drive and the plant one bus cycle and sends
 the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does.
-SYNCs are counted; one that follows the previous by less than a quarter of a bus cycle with no
+The cabinet takes the SYNC on 0x080 (0x1005 is stored, not followed). SYNCs are counted; one that follows the previous by less than a quarter of a bus cycle with no
 RPDO in between is a second SYNC producer's (logged, ``sync_conflicts``, EMCY 0x8100 from every
 drive once per NMT start). 29-bit (extended) frames and remote frames are ignored.
 
@@ -393,6 +393,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--host", help="socketcand host (hub)")
     ap.add_argument("--port", type=int, help="socketcand port (hub)")
     ap.add_argument("--serial-link", metavar="PATH", help="symlink the pty to this stable path")
+    ap.add_argument("--dialect", choices=("private", "cia402"),
+                    help="PDO set and mode the drives boot with (default: the bench file's / 'private')")
     ap.add_argument("--trace", metavar="FILE", help="CAN trace (.blf / .asc) of what the cabinet receives")
     ap.add_argument("--ready-file", metavar="FILE", help="write the RS232 port path here when up")
     ap.add_argument("--config-json", metavar="FILE", help=argparse.SUPPRESS)  # from a spawning backend
@@ -406,6 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides["can"] = can_cfg
     if args.serial_link:
         overrides["serial_link"] = args.serial_link
+    if args.dialect:
+        overrides["dialect"] = args.dialect
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     from controller.robot import RobotFileError
