@@ -114,27 +114,82 @@ def _motor_inc(cab, i):
     return wrap32(math.floor(y[i] * cab.robot.incremental_counts_per_rev / (2 * math.pi)))
 
 
-def test_base_node_402_every_state_both_modes_and_motion(bench):
-    cab, net, _ = bench
-    node = canopen.BaseNode402(1, str(P.EDS_PATH))
-    net.add_node(node)
-    node.nmt.state = "PRE-OPERATIONAL"
-    assert wait_for(lambda: cab.nodes[0].state == "PRE-OPERATIONAL")
-    _configure(node)
-    node.setup_402_state_machine(read_pdos=False)
-    for n in (1, 2, 3):
-        node.tpdo[n].subscribe()
+def _operational_402(cab, net, node_ids):
+    """BaseNode402 masters of these drives, configured (:func:`_configure`) and OPERATIONAL, the
+    RPDOs sent and SYNC produced every 4 ms."""
+    nodes = []
+    net.nmt.state = "PRE-OPERATIONAL"
+    assert wait_for(lambda: all(n.state == "PRE-OPERATIONAL" for n in cab.nodes))
+    for nid in node_ids:
+        node = canopen.BaseNode402(nid, str(P.EDS_PATH))
+        net.add_node(node)
+        _configure(node)
+        node.setup_402_state_machine(read_pdos=False)
+        for n in (1, 2, 3):
+            node.tpdo[n].subscribe()
+        nodes.append(node)
     net.nmt.state = "OPERATIONAL"
     assert wait_for(lambda: all(n.state == "OPERATIONAL" for n in cab.nodes))
-    node.rpdo[1].start(0.004)
-    node.rpdo[2].start(0.004)
+    for node in nodes:
+        node.rpdo[1].start(0.004)
+        node.rpdo[2].start(0.004)
     net.sync.start(0.004)
+    return nodes
+
+
+def test_base_node_402_takes_every_drive_through_every_state(bench):
+    cab, net, _ = bench
+    seen: dict[int, list[int]] = {nid: [] for nid in range(1, 7)}
+    for nid in seen:
+        net.subscribe(0x080 + nid, lambda cid, data, ts: seen[cid - 0x80].append(int.from_bytes(data[:2], "little")))
+    for node in _operational_402(cab, net, range(1, 7)):
+        _walk_every_state(node, seen[node.id], cab.drives[node.id - 1])
+
+
+def _walk_every_state(node, emcy: list[int], drive) -> None:
+    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
+    node.op_mode = "CYCLIC SYNCHRONOUS VELOCITY"
+    assert node.op_mode == "CYCLIC SYNCHRONOUS VELOCITY"
+    for state in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED", "SWITCHED ON",
+                  "READY TO SWITCH ON", "OPERATION ENABLED"):
+        node.state = state
+        assert node.state == state, (node.id, state)
+    node.sdo[0x605A].raw = 6  # quick stop option: ramp down, stay in QUICK STOP ACTIVE
+    node.controlword = 0x000B  # quick stop (bit 2 low)
+    assert wait_for(lambda: node.state == "QUICK STOP ACTIVE")
+    node.controlword = 0x000F  # enable operation again (transition 16, options 5..8)
+    assert wait_for(lambda: node.state == "OPERATION ENABLED")
+    node.controlword = 0x000B
+    assert wait_for(lambda: node.state == "QUICK STOP ACTIVE")
+    node.state = "SWITCH ON DISABLED"  # disable voltage (transition 12)
+    assert node.state == "SWITCH ON DISABLED"
+    node.sdo[0x605A].raw = 2  # ramp down, then SWITCH ON DISABLED
+    node.state = "OPERATION ENABLED"
+    node.controlword = 0x000B
+    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
+    # a fault (injected by the test object), the fault reaction, FAULT, fault reset
+    node.sdo[P.OD_FAULT_INJECTION][4].raw = 0x5530
+    assert wait_for(lambda: node.state == "FAULT")
+    assert node.sdo[0x603F].raw == 0x5530 and node.sdo[0x1001].raw & 1
+    node.controlword = 0x0080
+    assert wait_for(lambda: drive.controlword == 0x0080)
+    assert node.state == "FAULT"  # the cause is still there
+    node.sdo[P.OD_FAULT_INJECTION][4].raw = 0
+    node.controlword = 0x0000
+    assert wait_for(lambda: drive.controlword == 0x0000)
+    node.controlword = 0x0080  # rising edge of bit 7
+    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
+    assert node.sdo[0x1001].raw == 0 and node.sdo[0x1003][1].raw == 0x5530 and node.sdo[0x603F].raw == 0
+    assert wait_for(lambda: emcy == [0x5530, 0x0000]), emcy
+
+
+def test_base_node_402_moves_the_axis_in_csv_and_csp(bench):
+    cab, net, _ = bench
+    (node,) = _operational_402(cab, net, [1])
     assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
     node.op_mode = "CYCLIC SYNCHRONOUS VELOCITY"
     assert node.op_mode == "CYCLIC SYNCHRONOUS VELOCITY" and node.sdo[0x6060].raw == 9
-    for state in ("READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED"):
-        node.state = state
-        assert node.state == state
+    node.state = "OPERATION ENABLED"
     # CSV: 20 000 increments/s at the motor for a while; the position follows it
     p0 = node.sdo[0x6064].raw
     node.rpdo_pointers[0x60FF].raw = 20_000
@@ -149,28 +204,16 @@ def test_base_node_402_every_state_both_modes_and_motion(bench):
     here = node.sdo[0x6064].raw
     node.rpdo_pointers[0x607A].raw = here
     node.op_mode = "CYCLIC SYNCHRONOUS POSITION"
-    assert node.op_mode == "CYCLIC SYNCHRONOUS POSITION"
+    assert node.op_mode == "CYCLIC SYNCHRONOUS POSITION" and node.sdo[0x6061].raw == 8
     node.rpdo_pointers[0x607A].raw = here + 3_000
     assert wait_for(lambda: abs(node.sdo[0x6064].raw - (here + 3_000)) < 30, 10.0)
     with cab._lock:
         assert cab.drives[0].position == _motor_inc(cab, 0)
-    # quick stop: ramp to zero, then SWITCH ON DISABLED (0x605A = 2)
-    node.op_mode = "CYCLIC SYNCHRONOUS VELOCITY"
-    node.state = "OPERATION ENABLED"
-    node.controlword = 0x000B  # quick stop (bit 2 low), voltage on
-    assert wait_for(lambda: node.state in ("QUICK STOP ACTIVE", "SWITCH ON DISABLED"))
-    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
-    # fault (injected), fault reaction, fault reset
-    seen = []
-    net.subscribe(0x081, lambda cid, data, ts: seen.append(int.from_bytes(data[:2], "little")))
-    node.sdo[P.OD_FAULT_INJECTION][4].raw = 0x5530
+    # a setpoint beyond the following error window (0x6065) faults the drive
+    node.sdo[0x6065].raw = 1_000
+    node.rpdo_pointers[0x607A].raw = here + 10_000
     assert wait_for(lambda: node.state == "FAULT")
-    assert node.sdo[0x603F].raw == 0x5530 and node.sdo[0x1001].raw & 1
-    node.sdo[P.OD_FAULT_INJECTION][4].raw = 0
-    node.controlword = 0x0080
-    assert wait_for(lambda: node.state == "SWITCH ON DISABLED")
-    assert wait_for(lambda: 0x0000 in seen) and seen[0] == 0x5530
-    assert node.sdo[0x1001].raw == 0 and node.sdo[0x1003][1].raw == 0x5530
+    assert node.sdo[0x603F].raw == 0x8611
 
 
 def test_tpdo_remap_changes_the_frames(bench):
@@ -298,14 +341,22 @@ def test_a_second_sync_producer_is_seen():
         net.subscribe(0x081, lambda cid, data, ts: seen.append(int.from_bytes(data[:2], "little")))
         net.nmt.state = "OPERATIONAL"
         assert wait_for(lambda: all(n.state == "OPERATIONAL" for n in cab.nodes))
-        net.sync.transmit()
-        assert wait_for(lambda: cab.cycles == 1)
-        time.sleep(0.1)  # one bus cycle later: the master's next SYNC, then another producer's at once
-        net.sync.transmit()
-        net.sync.transmit()
-        assert wait_for(lambda: cab.syncs == 3)
-        assert cab.sync_conflicts == 1 and cab.cycles == 2  # the extra SYNC does not step the plant
+        for n in (1, 2, 3):  # the master's SYNCs with a counter (CiA 301, DLC 1)
+            net.send_message(0x080, bytes((n,)))
+            assert wait_for(lambda n=n: cab.cycles == n)
+        net.send_message(0x080, bytes((9,)))  # another producer's counter
+        assert wait_for(lambda: cab.syncs == 4)
+        assert cab.sync_conflicts == 1 and cab.cycles == 3  # that SYNC does not step the plant
         assert wait_for(lambda: 0x8100 in seen)
+        net.send_message(0x080, bytes((10,)))
+        assert wait_for(lambda: cab.cycles == 4)
+        # two SYNCs within a quarter bus cycle, no RPDO between: suspected, logged, both served
+        time.sleep(0.1)
+        before = cab.sync_suspects
+        net.send_message(0x080, bytes((11,)))
+        net.send_message(0x080, bytes((12,)))
+        assert wait_for(lambda: cab.cycles == 6)
+        assert cab.sync_suspects == before + 1 and cab.sync_conflicts == 1
     finally:
         net.disconnect()
         cab.stop()

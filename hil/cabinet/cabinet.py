@@ -9,9 +9,13 @@ with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.cabinet.
 (CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode). On each SYNC
 the cabinet applies the synchronous RPDOs, steps every drive and the plant one bus cycle and sends
 the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does.
-The cabinet takes the SYNC on 0x080 (0x1005 is stored, not followed). SYNCs are counted; one that follows the previous by less than a quarter of a bus cycle with no
-RPDO in between is a second SYNC producer's (logged, ``sync_conflicts``, EMCY 0x8100 from every
-drive once per NMT start). 29-bit (extended) frames and remote frames are ignored.
+The cabinet takes the SYNC on 0x080 (0x1005 is stored, not followed). SYNCs are counted
+(``syncs``). A second SYNC producer is seen where it can be: a SYNC counter (DLC 1) out of
+sequence, or SYNCs with and without a counter, is one (``sync_conflicts``, logged, EMCY 0x8100
+from every drive at the first, the SYNC ignored); a SYNC less than a quarter bus cycle after the
+last with no RPDO between — which in lockstep is another producer's, but in real time may be one
+late producer catching up — is logged and counted only (``sync_suspects``). 29-bit (extended)
+frames and remote frames are ignored.
 
 Units at the drive (the MOTOR shaft): position 0x6064 = the plant's incremental encoder count
 minus its offset (``floor(motor angle × counts_per_rev / 2π)``, wrapped to 32 bits), velocity in
@@ -124,6 +128,8 @@ class Cabinet:
         self.syncs = 0
         self.ignored_syncs = 0
         self.sync_conflicts = 0
+        self.sync_suspects = 0
+        self._last_sync_counter: int | None = None
         self._last_sync_ts: float | None = None
         self.plant_failed: str | None = None
         self.network = None
@@ -300,23 +306,31 @@ class Cabinet:
     # ------------------------------------------------------------------ the cyclic path
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         self.syncs += 1
-        last, self._last_sync_ts = self._last_sync_ts, timestamp
         nodes = self.nodes
         rpdo = False
         for node in nodes:
             rpdo |= node.rpdo_seen
             node.rpdo_seen = False
+        last, self._last_sync_ts = self._last_sync_ts, timestamp
+        counter, last_counter = (data[0] if len(data) == 1 else None), self._last_sync_counter
+        self._last_sync_counter = counter
         if any(node.state != "OPERATIONAL" for node in nodes):
             self.ignored_syncs += 1  # PDOs only in OPERATIONAL (CiA 301)
             return
-        if last is not None and not rpdo and timestamp - last < 0.25 * self.config.bus_cycle_s:
+        if self.syncs > 1 and (counter is None) != (last_counter is None) or (
+                counter is not None and last_counter is not None and counter not in (last_counter + 1, 1)):
+            # the SYNC counter (CiA 301, DLC 1) out of sequence, or SYNCs with and without one
             self.sync_conflicts += 1
-            log.warning("cabinet: a second SYNC %.6f s after the last one, no RPDO between: "
-                        "two SYNC producers?", timestamp - last)
+            log.warning("cabinet: SYNC counter %s after %s: two SYNC producers; this SYNC is ignored",
+                        counter, last_counter)
             if self.sync_conflicts == 1:
                 for node in nodes:
                     node.emcy(EMCY_SYNC_CONFLICT, node.error_register)
             return
+        if last is not None and not rpdo and timestamp - last < 0.25 * self.config.bus_cycle_s:
+            self.sync_suspects += 1  # a single producer catching up looks the same: log only
+            log.warning("cabinet: a SYNC %.6f s after the last one with no RPDO between: two SYNC "
+                        "producers? (a late producer catching up looks the same)", timestamp - last)
         if self.plant_failed:
             return  # a failed plant answers no more cycles
         dt = self.config.bus_cycle_s
