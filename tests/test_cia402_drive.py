@@ -412,3 +412,33 @@ def test_the_bus_file_master_boots_enables_and_moves_the_emulated_drives(tmp_pat
     finally:
         m.close()
         cab.stop()
+
+
+def test_event_driven_tpdo_is_sent_when_its_data_changes(bench):
+    cab, net, cfg = bench
+    node = canopen.RemoteNode(5, str(P.EDS_PATH))
+    net.add_node(node)
+    listen = frames_on(cfg)
+    try:
+        node.sdo[0x1800][2].raw = 255  # TPDO1 (statusword): event-driven
+        net.nmt.state = "OPERATIONAL"
+        assert wait_for(lambda: all(n.state == "OPERATIONAL" for n in cab.nodes))
+        for _ in range(5):
+            net.sync.transmit()
+            assert wait_for(lambda: cab.nodes[4].syncs >= 1)
+        node.sdo[0x6040].raw = 0x0006  # shutdown: the statusword changes once
+        for _ in range(5):
+            net.sync.transmit()
+        assert wait_for(lambda: cab.syncs >= 10)
+        time.sleep(0.05)
+        frames, sync_frames = [], 0
+        while (m := listen.recv(0.05)) is not None:
+            if m.arbitration_id == 0x185:
+                frames.append(int.from_bytes(m.data, "little"))
+            elif m.arbitration_id == 0x285:
+                sync_frames += 1
+        # once at NMT start, once per change (NOT READY → SWITCH ON DISABLED → READY TO SWITCH ON);
+        # TPDO2 (type 1) on each of the ten SYNCs
+        assert frames == [0x0000, 0x0250, 0x0231] and sync_frames == 10
+    finally:
+        listen.shutdown()

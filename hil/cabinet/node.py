@@ -14,7 +14,9 @@ its SDO server), with the rest of CiA 301 done here:
 * PDOs: four RPDOs / TPDOs at most, laid out once at NMT start from their communication and
   mapping parameters (:mod:`hil.cabinet.pdo`); mapping changes are refused while the PDO is
   valid. RPDOs of transmission type 0..240 are applied at the next SYNC, 254/255 at once;
-  TPDOs are sent by :meth:`send_tpdos` (type n: every n-th SYNC; 254/255: when their data changed).
+  TPDOs are sent by :meth:`send_tpdos` (type n: every n-th SYNC; 254/255: when their data
+  changed, looked at on each SYNC and at NMT start). Not emulated: inhibit time (sub 3) and event
+  timer (sub 5) are stored only, RTR-only PDOs, type 0 (acyclic synchronous) TPDOs.
 
 The application (the drive) gives ``getters`` / ``setters`` keyed by (index, sub-index): a
 getter serves SDO reads and TPDOs with a live value, a setter takes SDO writes and RPDO values

@@ -1,7 +1,8 @@
 """What both ends of the cabinet link agree on, and nothing else: CANopen frame layouts
 (:mod:`hil.wire.canopen_frames`), the CiA 402 drive state machine's words
 (:mod:`hil.wire.cia402`), the RS232 absolute-position frames (:mod:`hil.wire.rs232`) and the
-drive's object dictionary (``drive.eds``).
+drive's object dictionary (``drive.eds``: a CiA 402 servo drive) and the end accelerometer's
+(``accelerometer.eds``).
 
 Imported by the controller-side client (:mod:`hil.backends.cabinet`) and by the emulated cabinet
 (:mod:`hil.cabinet`); imports neither of them, nor the controller.
