@@ -48,7 +48,8 @@ frames to them are dropped and counted (``overruns``), as a full SocketCAN recei
 Join hold: python-can's handshake does a single ``recv`` for the ``< ok >`` of ``rawmode``; a
 frame forwarded right behind it could land in the same ``recv`` and break the handshake. So
 frames for a client that just entered raw mode are held (not dropped) until it sends anything
-or ``join_grace_s`` (default 0.1 s) has passed, then delivered in order.
+or ``join_grace_s`` (default 0.5 s: a loaded 2-core machine delayed that ``recv`` past 0.1 s) has
+passed, then delivered in order.
 
 CLI: ``robot-hil canhub [--host 127.0.0.1] [--port 29536] [--allow-remote]`` (``main(argv)``);
 ``python -m hil.transport.canhub --bench`` measures the cross-process 13-frame cycle.
@@ -194,7 +195,7 @@ class CanHub:
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
                  channels: Collection[str] | None = None, max_clients: int = 32,
-                 allow_remote: bool = False, join_grace_s: float = 0.1,
+                 allow_remote: bool = False, join_grace_s: float = 0.5,
                  max_backlog_bytes: int = 1 << 20, sndbuf_bytes: int | None = None) -> None:
         if not 0 <= int(port) <= 65535:
             raise ValueError(f"port must be 0..65535, got {port}")
