@@ -25,9 +25,38 @@ def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, 
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not a UTF-8 text file (byte {exc.start}); a {what} is TOML text") from None
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{path}: arrays or tables nested too deeply (a {what} needs at most {MAX_DEPTH} levels)") from None
+    depth = nesting_depth(data)
+    if depth > MAX_DEPTH:
+        raise error(f"{path}: tables or arrays nested {depth} levels deep, more than the {MAX_DEPTH} a {what} "
+                    "can mean")
+    return data
+
+
+#: the deepest nesting of tables and arrays any of the project's files has a meaning for
+MAX_DEPTH = 16
+
+
+def nesting_depth(value: Any) -> int:
+    """Levels of tables/arrays in ``value`` (a scalar: 0), counted without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict):
+            items = v.values()
+        elif isinstance(v, list):
+            items = v
+        else:
+            continue
+        d += 1
+        deepest = max(deepest, d)
+        if d <= MAX_DEPTH:  # deeper than that is refused anyway: no need to walk on
+            stack.extend((x, d) for x in items)
+    return deepest
 
 
 def did_you_mean(key: str, known: Iterable[str], n: int = 1) -> str:

@@ -23,6 +23,7 @@ from typing import Callable, Literal, Sequence
 
 import numpy as np
 
+from controller.checks import positive
 from controller.kinematics import IkStatus, fk, ik, pose_error
 from controller.profiles import ProfileError, SCurve, SCurveStop, TCurve, s_stop
 from controller.robot import Robot
@@ -30,6 +31,19 @@ from controller.shaping import Shaper, shape_samples
 from controller.errors import UserError
 
 ProfileKind = Literal["T", "S"]
+
+#: the longest move planned ahead (s): beyond it the per-tick plan would take unbounded memory
+MAX_MOVE_S = 300.0
+#: the most ticks one move is planned for (its setpoint arrays: 2 × 6 floats per tick)
+MAX_PLAN_TICKS = 1_000_000
+#: jog speed limits (m/s along an axis, rad/s about one): a faster jog is refused, not clamped
+JOG_MAX_SPEED_M_S = 2.0
+JOG_MAX_SPEED_RAD_S = math.pi
+#: upper bounds of the Cartesian limits (m/s, m/s², m/s³, rad/s, rad/s², rad/s³)
+CARTESIAN_LIMIT_MAX = {"v_max": 10.0, "a_max": 1000.0, "j_max": 1e5, "w_max": 100.0, "alpha_max": 1e5,
+                       "jerk_rot_max": 1e7}
+_LIMIT_UNITS = {"v_max": "m/s", "a_max": "m/s^2", "j_max": "m/s^3", "w_max": "rad/s", "alpha_max": "rad/s^2",
+                "jerk_rot_max": "rad/s^3"}
 
 
 class MotionError(UserError):
@@ -48,10 +62,8 @@ class CartesianLimits:
     jerk_rot_max: float = 120.0
 
     def __post_init__(self) -> None:
-        for name in ("v_max", "a_max", "j_max", "w_max", "alpha_max", "jerk_rot_max"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise MotionError(f"limit '{name}' must be a finite number > 0, got {v!r}")
+        for name, hi in CARTESIAN_LIMIT_MAX.items():
+            positive(getattr(self, name), f"limit '{name}'", hi, _LIMIT_UNITS[name], error=MotionError)
 
 
 def _profile(kind: ProfileKind, v: float, a: float, j: float):
@@ -87,6 +99,11 @@ class PathMove:
         self._path = path
         self._a_s, self._j_s = limits_s
         self._describe = describe
+        total = profile.duration + (shaper.duration_s if shaper is not None else 0.0)
+        if not total <= MAX_MOVE_S or not total / dt <= MAX_PLAN_TICKS:
+            raise MotionError(f"{name}: the move would last {total:.4g} s ({total / dt:.4g} ticks of {dt:g} s), "
+                              f"more than the {MAX_MOVE_S:g} s / {MAX_PLAN_TICKS} ticks a move is planned for "
+                              "(raise the speed, acceleration or jerk limits, or split the move)")
         n = max(1, int(math.ceil(profile.duration / dt - 1e-9)))
         t = np.minimum(np.arange(n + 1) * dt, profile.duration)
         s, sd, sdd, _ = profile.sample(t)
@@ -376,8 +393,11 @@ class CartesianJog:
             raise MotionError(f"jog axis must be one of {list(axes)}, got {axis!r}")
         if frame not in ("base", "tool"):
             raise MotionError(f"jog frame must be 'base' or 'tool', got {frame!r}")
-        if not math.isfinite(speed) or speed == 0:
+        if isinstance(speed, bool) or not isinstance(speed, (int, float)) or not math.isfinite(speed) or speed == 0:
             raise MotionError(f"jog speed must be a non-zero finite number, got {speed!r}")
+        top, unit = ((JOG_MAX_SPEED_RAD_S, "rad/s") if axes[axis] >= 3 else (JOG_MAX_SPEED_M_S, "m/s"))
+        if abs(speed) > top:
+            raise MotionError(f"jog speed {speed!r} {unit} is above the jog limit {top:g} {unit} (refused, not clamped)")
         self.robot = robot
         self.dt = dt
         self.rotational = axes[axis] >= 3

@@ -11,7 +11,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from controller.checks import number, numbers
+from controller.errors import UserError
 from controller.robot import Robot
+
+#: gains above this (1/s) ask more bandwidth than any 1 kHz position loop has
+KP_MAX_1_S = 1000.0
+#: a following-error limit above this (rad, ~29 deg) no longer protects anything
+FOLLOWING_ERROR_MAX_RAD = 0.5
+
+
+class PositionLoopConfigError(UserError):
+    """A position-loop setting outside its range (gain, feed-forward, following-error limit)."""
 
 
 @dataclass(frozen=True)
@@ -21,13 +32,11 @@ class PositionLoopConfig:
     following_error_limit_rad: tuple[float, ...] = (0.05,) * 6
 
     def __post_init__(self) -> None:
-        if len(self.kp_1_s) != 6 or any(not k > 0 for k in self.kp_1_s):
-            raise ValueError("kp_1_s: six gains > 0 required")
-        if not 0.0 <= self.velocity_feedforward <= 1.0:
-            raise ValueError("velocity_feedforward must be within [0, 1]")
-        if len(self.following_error_limit_rad) != 6 or any(
-                not e > 0 for e in self.following_error_limit_rad):
-            raise ValueError("following_error_limit_rad: six limits > 0 required")
+        err = PositionLoopConfigError
+        numbers(self.kp_1_s, "kp_1_s", 6, 0.0, KP_MAX_1_S, "1/s", lo_open=True, error=err)
+        number(self.velocity_feedforward, "velocity_feedforward", 0.0, 1.0, error=err)
+        numbers(self.following_error_limit_rad, "following_error_limit_rad", 6, 0.0, FOLLOWING_ERROR_MAX_RAD,
+                "rad", lo_open=True, error=err)
 
 
 @dataclass(eq=False)

@@ -18,7 +18,16 @@ import enum
 from dataclasses import dataclass
 from typing import Sequence
 
+from controller.checks import integer
+from controller.errors import UserError
 from controller.frames import N_AXES, DriveStatus
+
+#: the longest counted timeout (ticks): 60 s at 1 kHz; a longer one switches the check off
+MAX_TIMEOUT_TICKS = 60_000
+
+
+class ServoEnableConfigError(UserError):
+    """A servo-enable timeout outside its range."""
 
 
 class AxisState(enum.Enum):
@@ -72,8 +81,8 @@ class ServoEnableConfig:
     reset_ticks: int = 100  # a fault reset stays pending this long for the drives to clear
 
     def __post_init__(self) -> None:
-        if self.enable_timeout_ticks < 1 or self.quick_stop_ticks < 1 or self.reset_ticks < 1:
-            raise ValueError("servo enable timeouts must be >= 1 tick")
+        for name in ("enable_timeout_ticks", "quick_stop_ticks", "reset_ticks"):
+            integer(getattr(self, name), name, 1, MAX_TIMEOUT_TICKS, "ticks", error=ServoEnableConfigError)
 
 
 class ServoEnable:

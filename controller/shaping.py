@@ -216,6 +216,14 @@ class Shaper:
         return self.times_s[-1]
 
 
+#: tuning range of a shaper (Hz): a robot's structural modes lie well inside it; 1e-9 Hz would
+#: make a shaper (and its delay line) last for years
+SHAPER_HZ_MIN = 0.1
+SHAPER_HZ_MAX = 1000.0
+#: the longest shaper (s, time of its last impulse), e.g. a ZVDD at 0.1 Hz is 15 s
+SHAPER_MAX_S = 60.0
+
+
 def make_shaper(kind: str, freq_hz: float, zeta: float = 0.0, *,
                 ei_vtol: float = 0.05) -> Shaper:
     """Shaper of ``kind`` ("ZV", "ZVD", "ZVDD", "EI"; case-insensitive) tuned to a mode of
@@ -229,6 +237,9 @@ def make_shaper(kind: str, freq_hz: float, zeta: float = 0.0, *,
     if k not in KINDS:
         raise ShaperError(f"kind must be one of {KINDS} (case-insensitive), got {kind!r}")
     f = _check_freq("freq_hz", freq_hz)
+    if not SHAPER_HZ_MIN <= f <= SHAPER_HZ_MAX:
+        raise ShaperError(f"freq_hz must be in [{SHAPER_HZ_MIN:g}, {SHAPER_HZ_MAX:g}] Hz (a structural mode), "
+                          f"got {f!r}")
     z = _check_zeta("zeta", zeta)
     vtol = _real("ei_vtol", ei_vtol)
     if not 0.0 < vtol < 1.0:
@@ -246,6 +257,9 @@ def make_shaper(kind: str, freq_hz: float, zeta: float = 0.0, *,
     else:
         raw, tau = _ei_design(z, vtol)
     times = tuple(t * td for t in tau)
+    if not times[-1] <= SHAPER_MAX_S:
+        raise ShaperError(f"the {k} shaper at {f:g} Hz, zeta {z:g} would last {times[-1]:.4g} s, more than "
+                          f"the {SHAPER_MAX_S:g} s limit (a damping ratio this close to 1 needs no shaper)")
     return Shaper(kind=k, freq_hz=f, zeta=z, times_s=times,
                   amplitudes=_exact_unit_sum(raw, "amplitudes"),
                   vtol=vtol if k == "EI" else None)

@@ -103,12 +103,15 @@ class Controller:
         self.tick = 0  # executed ticks
         self._t_last: float | None = None  # time of the last step (s)
         self._reset_pulse = False
+        #: a feedback fault was reset: enable only after :meth:`relatch` (the absolute read)
+        self.needs_absolute = False
 
     # ------------------------------------------------------------------ lifecycle
     def power_on(self, absolute: Sequence[AbsolutePosition], counts: Sequence[int]) -> np.ndarray:
         """Latch the RS232 absolute read; the setpoint starts at the measured joints."""
         q = self.feedback.power_on(absolute, counts)
         self.modes.q_set[:] = q
+        self.needs_absolute = False
         self._t_last = None  # the counters were latched now: the next step is one period on
         self.events.append((self.tick, "power on: absolute position read"))
         return q.copy()
@@ -145,9 +148,25 @@ class Controller:
         return self.modes.qd_set
 
     # ------------------------------------------------------------------ commands
+    def relatch(self, absolute: Sequence[AbsolutePosition], counts: Sequence[int]) -> np.ndarray:
+        """Re-latch the joints from a new absolute read (after a feedback fault was reset);
+        the setpoint takes over the re-latched joints. Only while the drives are off."""
+        if self.servo.all_enabled:
+            raise ControllerError("cannot re-latch the joints while the drives are enabled")
+        q = self.feedback.power_on(absolute, counts)
+        self.modes.q_set[:] = q
+        self.modes.qd_set[:] = 0.0
+        self._t_last = None
+        self.needs_absolute = False
+        self.events.append((self.tick, "re-latched from the absolute encoder"))
+        return q.copy()
+
     def enable(self) -> None:
         if not self.feedback.ready:
             raise ControllerError("cannot enable: no absolute position read yet (power on first)")
+        if self.needs_absolute:
+            raise ControllerError("cannot enable: an encoder fault was reset but the joints were not re-latched "
+                                  "from the absolute encoder yet (the incremental reading is not trusted)")
         if self.fault is not None:
             raise ControllerError(f"cannot enable while faulted ({self.fault}); reset first")
         self.servo.request_enable()
@@ -158,7 +177,15 @@ class Controller:
         self.servo.request_disable()
 
     def reset_fault(self) -> None:
-        """Clear the controller's fault and send the drives a fault reset (next tick)."""
+        """Clear the controller's fault and send the drives a fault reset (next tick).
+
+        After a feedback fault (an implausible encoder jump) the incremental reading is no
+        longer trusted: the joints must be re-latched from the absolute encoder
+        (:meth:`relatch`, the RS232 read) before the drives can be enabled again
+        (:attr:`needs_absolute`; :meth:`enable` refuses until then)."""
+        if self.feedback.fault is not None:
+            self.needs_absolute = True
+            self.events.append((self.tick, "fault reset: joints must be re-latched from the absolute encoder"))
         self.fault = None
         self.feedback.fault = None
         self._reset_pulse = True

@@ -24,6 +24,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from controller.checks import number, positive
 from controller.config_file import did_you_mean, read_toml, type_problem
 from controller.frames import Sensors
 from controller.modes import Source
@@ -34,7 +35,7 @@ from controller.servo_enable import ServoEnableConfig
 from controller.task import Controller, ControllerConfig, ControllerError
 from hil.backends import UnknownBackend, backend_class
 from hil.io import BackendABC, BackendError
-from hil.loop import FixedStepLoop, LoopConfig, LoopReport
+from hil.loop import PERIOD_MAX_S, PERIOD_MIN_S, FixedStepLoop, LoopConfig, LoopReport
 from hil.progress import Progress
 from hil.recorder import Recorder
 from controller.errors import RunError, UserError
@@ -68,6 +69,26 @@ class BenchConfig:
 
     def load_robot(self) -> Robot:
         return default_robot() if self.robot is None else Robot.load(self.robot)
+
+
+#: the longest in-memory recording (s) and its memory bound (bytes): the recorder allocates
+#: ``capacity / period`` rows of every signal up front
+RECORD_CAPACITY_MAX_S = 3600.0
+RECORD_MAX_BYTES = 1 << 30
+_RECORD_SIGNALS_BOUND = 128  # the bench's own signals plus a backend's monitor signals, at most
+
+
+def check_record_capacity(capacity_s: float, period_s: float, what: str = "record_capacity_s",
+                          n_signals: int = _RECORD_SIGNALS_BOUND) -> int:
+    """The recorder's row count for ``capacity_s`` (s) at ``period_s`` (s), after checking that
+    its buffer (rows × ``n_signals`` × 8 bytes) fits :data:`RECORD_MAX_BYTES`."""
+    positive(capacity_s, what, RECORD_CAPACITY_MAX_S, "s", error=BenchFileError)
+    rows = int(capacity_s / period_s) + 1
+    if rows * n_signals * 8 > RECORD_MAX_BYTES:
+        raise BenchFileError(f"{what}: {capacity_s:g} s at a period of {period_s:g} s is {rows} rows of "
+                             f"{n_signals} signals, more than the {RECORD_MAX_BYTES >> 20} MiB recording "
+                             "limit (shorten it or record to a file)")
+    return rows
 
 
 _BENCH_KEYS = {"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s"}
@@ -129,7 +150,11 @@ def _dataclass_from(cls: type, table: Mapping[str, Any], where: str, source: str
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
-        raise BenchFileError(f"{source}: table '{where}': {exc}") from None
+        msg = str(exc)
+        head, _, rest = msg.partition(" ")
+        if head.split("[")[0] in known:  # a checks.py message: "<field>[i] must be ..."
+            raise BenchFileError(f"{source}: key '{where}.{head}': {rest}") from None
+        raise BenchFileError(f"{source}: table '{where}': {msg}") from None
 
 
 def load_bench(path: str | Path) -> BenchConfig:
@@ -151,8 +176,7 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
         if base_dir is not None and not Path(robot).is_absolute():
             robot = str(base_dir / robot)
     period = data.get("period_s", 1e-3)
-    if not isinstance(period, (int, float)) or isinstance(period, bool) or not (0 < period <= 0.1):
-        raise BenchFileError(f"{source}: key 'period_s': must be a number in (0, 0.1] s, got {period!r}")
+    number(period, f"{source}: key 'period_s'", PERIOD_MIN_S, PERIOD_MAX_S, "s", error=BenchFileError)
     rt = data.get("realtime", False)
     if not isinstance(rt, bool):
         raise BenchFileError(f"{source}: key 'realtime': must be true or false")
@@ -181,8 +205,8 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
                              "lock_memory, freeze_gc, cpu); period_s and realtime are top-level keys")
     _dataclass_from(LoopConfig, loop, "loop", source)  # validates names and values
     cap = data.get("record_capacity_s", 120.0)
-    if not isinstance(cap, (int, float)) or cap <= 0:
-        raise BenchFileError(f"{source}: key 'record_capacity_s': must be a number > 0")
+    positive(cap, f"{source}: key 'record_capacity_s'", RECORD_CAPACITY_MAX_S, "s", error=BenchFileError)
+    check_record_capacity(float(cap), float(period), f"{source}: key 'record_capacity_s'")
     return BenchConfig(robot=robot, period_s=float(period), realtime=rt, backend=name,
                        backend_options=backend, controller=config, loop=loop, record_capacity_s=float(cap),
                        source=source)
@@ -201,6 +225,16 @@ def make_backend(config: BenchConfig, robot: Robot) -> BackendABC:
 
 
 # ---------------------------------------------------------------------------- steps
+#: the longest step timeout (s): one day; a longer one is no timeout
+STEP_TIMEOUT_MAX_S = 86400.0
+
+
+def step_deadline_slots(timeout_s: float, period_s: float) -> int:
+    """Slots a step may take before it times out (``timeout_s`` checked: finite, in (0, 1 day])."""
+    t = positive(timeout_s, "step timeout_s", STEP_TIMEOUT_MAX_S, "s", error=BenchFileError)
+    return int(math.ceil(t / period_s))
+
+
 class Step:
     """One step of a bench sequence: started once, then polled once per tick until done."""
 
@@ -323,8 +357,9 @@ class Wait(Step):
     keeps_setpoint = True
 
     def start(self, bench: "Bench") -> None:
-        self._end = bench.slot + int(round(self.seconds / bench.period_s))
-        self.timeout_s = self.seconds + 1.0
+        secs = number(self.seconds, "wait seconds", 0.0, STEP_TIMEOUT_MAX_S - 1.0, "s", error=BenchFileError)
+        self._end = bench.slot + int(round(secs / bench.period_s))
+        self.timeout_s = secs + 1.0
 
     def poll(self, bench: "Bench") -> bool:
         return bench.slot >= self._end
@@ -361,7 +396,10 @@ class Bench:
             self.robot = robot or config.load_robot()
         except RobotFileError as exc:
             raise BenchFileError(str(exc)) from None
-        self.period_s = config.period_s
+        self.period_s = number(config.period_s, f"{config.source}: period_s", PERIOD_MIN_S, PERIOD_MAX_S, "s",
+                               error=BenchFileError)
+        check_record_capacity(config.record_capacity_s, self.period_s,  # before the backend opens anything
+                              f"{config.source}: record_capacity_s")
         self.backend: BackendABC = make_backend(config, self.robot)
         self.backend.lockstep = not config.realtime  # virtual time waits for the plant each tick
         self.controller = Controller(self.robot, self.period_s, config.controller)
@@ -382,8 +420,9 @@ class Bench:
         sig += [("accel_x", "m/s^2"), ("accel_y", "m/s^2"), ("accel_z", "m/s^2")]
         sig += list(self.backend.monitor_signals)
         self.signals = sig
-        self.recorder = Recorder(sig, int(config.record_capacity_s / self.period_s) + 1,
-                                 period_s=self.period_s)
+        rows = check_record_capacity(config.record_capacity_s, self.period_s,
+                                     f"{config.source}: record_capacity_s", len(sig))
+        self.recorder = Recorder(sig, rows, period_s=self.period_s)
         self._row = np.zeros(len(sig))
         self._mon = np.zeros(len(self.backend.monitor_signals))
         self._source_code = {s: float(i) for i, s in enumerate(Source)}
@@ -401,6 +440,17 @@ class Bench:
     def power_on(self) -> np.ndarray:
         absolute, counts = self.backend.power_on()
         return self.controller.power_on(absolute, counts)
+
+    def reset_fault(self) -> None:
+        """Reset the controller's and the drives' faults; after a feedback (encoder) fault the
+        joints are re-latched from the absolute encoder (the backend's power-on read), since the
+        incremental reading is no longer trusted."""
+        self.controller.reset_fault()
+        if self.controller.needs_absolute:
+            absolute, counts = self.backend.power_on()
+            if self.tick:  # latch the counters as the controller reads them (the last tick's read:
+                counts = self.sensors.counts.copy()  # the same plant instant, sensor faults included)
+            self.controller.relatch(absolute, counts)
 
     def close(self) -> None:
         if self._opened:
@@ -473,7 +523,6 @@ class Bench:
                     return False
                 step = pending.pop(0)
                 state["step"], state["first"] = step, self.tick
-                state["deadline"] = self.slot + int(math.ceil(step.timeout_s / self.period_s))
                 if on_step:
                     on_step(step, "start")
                 try:
@@ -481,6 +530,8 @@ class Bench:
                 except (MotionError, ControllerError, ValueError) as exc:
                     state["error"] = f"step '{step.label}' refused: {exc}"
                     return False
+                # after start: a step may set its own timeout there (a wait: its length + 1 s)
+                state["deadline"] = self.slot + step_deadline_slots(step.timeout_s, self.period_s)
             try:
                 self._tick()
             except BackendError as exc:

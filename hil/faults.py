@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from controller.checks import integer, positive
 from controller.frames import DriveStatus, Sensors
 from controller.errors import UserError
 from hil.io import BackendABC
@@ -61,11 +62,10 @@ def _axis(key: str, v: Any) -> int:
     return v
 
 
-def _int_from(lo: int) -> Callable[[str, Any], int]:
+def _int_in(lo: int, hi: int, unit: str = "") -> Callable[[str, Any], int]:
+    """An integer parameter in [lo, hi] (checked by :func:`controller.checks.integer`)."""
     def check(key: str, v: Any) -> int:
-        if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-            raise FaultError(f"parameter '{key}' must be an integer >= {lo}, got {v!r}")
-        return v
+        return integer(v, f"parameter '{key}'", lo, hi, unit, error=FaultError)
     return check
 
 
@@ -82,9 +82,7 @@ def _code(key: str, code: Any) -> DriveStatus:
 
 
 def _ms(key: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1e4:
-        raise FaultError(f"parameter '{key}' must be a number of milliseconds in (0, 10000), got {v!r}")
-    return float(v)
+    return positive(v, f"parameter '{key}'", 1000.0, "ms", error=FaultError)
 
 
 REQUIRED = object()  # a parameter without a default
@@ -92,14 +90,16 @@ REQUIRED = object()  # a parameter without a default
 # every fault's parameters: name -> {key: (default, check)}; the one place of their defaults
 # and checks (an unknown key is refused); axes are 1..6 as the user writes them
 PARAMETERS: dict[str, dict[str, tuple[Any, Callable[[str, Any], Any]]]] = {
-    "encoder_glitch": {"axis": (REQUIRED, _axis), "counts": (5000, _int_from(-(1 << 31)))},
-    "encoder_freeze": {"axis": (REQUIRED, _axis), "ticks": (10**9, _int_from(1))},
-    "drive_fault": {"axis": (REQUIRED, _axis), "code": ("FAULT_OVERSPEED", _code), "ticks": (50, _int_from(1))},
-    "overrun_burst": {"ticks": (5, _int_from(1)), "stall_ms": (3.0, _ms)},
-    "can_drop": {"axis": (1, _axis), "frames": (10, _int_from(1))},
-    "can_delay": {"us": (500, _int_from(0))},
+    "encoder_glitch": {"axis": (REQUIRED, _axis), "counts": (5000, _int_in(-(1 << 31), (1 << 31) - 1, "counts"))},
+    "encoder_freeze": {"axis": (REQUIRED, _axis), "ticks": (10**9, _int_in(1, 10**9, "ticks"))},
+    "drive_fault": {"axis": (REQUIRED, _axis), "code": ("FAULT_OVERSPEED", _code),
+                    "ticks": (50, _int_in(1, 10**7, "ticks"))},
+    # at most 100 stalled ticks of at most 1 s: a burst cannot hang a run
+    "overrun_burst": {"ticks": (5, _int_in(1, 100, "ticks")), "stall_ms": (3.0, _ms)},
+    "can_drop": {"axis": (1, _axis), "frames": (10, _int_in(1, 10**6, "frames"))},
+    "can_delay": {"us": (500, _int_in(0, 10**6, "us"))},
     "cabinet_kill": {},
-    "serial_checksum": {"count": (1, _int_from(1))},
+    "serial_checksum": {"count": (1, _int_in(1, 100))},
     "plant_error": {},
 }
 

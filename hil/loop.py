@@ -67,6 +67,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from controller.checks import integer, number
+from controller.errors import UserError
 from hil.plain_data import plain
 from hil.stats import format_summary, summary
 
@@ -82,6 +84,18 @@ _PR_GET_TIMERSLACK = 30
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
 _STAT_KEYS = ("p50", "p99", "p99_9", "max")  # the report's keys of hil.stats.summary
+
+
+class LoopConfigError(UserError):
+    """A loop setting outside its range (period, spin time, priority, CPU)."""
+
+
+#: the loop's period range (s): 20 µs is the shortest a Python loop can tick at; above 0.1 s no
+#: motion controller runs (the bench file's period_s is checked against the same range)
+PERIOD_MIN_S = 20e-6
+PERIOD_MAX_S = 0.1
+#: the busy-wait before a deadline is at most one second
+SPIN_MAX_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -108,12 +122,15 @@ class LoopConfig:
     cpu: int | None = None
 
     def __post_init__(self) -> None:
-        if not (self.period_s > 0 and math.isfinite(self.period_s)):
-            raise ValueError(f"period_s must be a positive finite number, got {self.period_s!r}")
-        if not (self.spin_s >= 0 and math.isfinite(self.spin_s)):
-            raise ValueError(f"spin_s must be >= 0, got {self.spin_s!r}")
-        if self.sched_fifo_priority is not None and not 1 <= self.sched_fifo_priority <= 99:
-            raise ValueError(f"sched_fifo_priority must be 1..99 or None, got {self.sched_fifo_priority!r}")
+        number(self.period_s, "period_s", PERIOD_MIN_S, PERIOD_MAX_S, "s", error=LoopConfigError)
+        number(self.spin_s, "spin_s", 0.0, SPIN_MAX_S, "s", error=LoopConfigError)
+        if self.sched_fifo_priority is not None:
+            integer(self.sched_fifo_priority, "sched_fifo_priority", 1, 99, error=LoopConfigError)
+        if self.cpu is not None:
+            integer(self.cpu, "cpu", 0, 4095, error=LoopConfigError)
+        for name in ("realtime", "lock_memory", "freeze_gc"):
+            if not isinstance(getattr(self, name), bool):
+                raise LoopConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from controller.checks import number, numbers, positive
 from controller.config_file import did_you_mean, read_toml
 from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
@@ -172,6 +173,42 @@ def _check_table(table: Any, schema: Mapping[str, Any], where: str, src: str) ->
             raise ScenarioError(f"{src}: key '{where}.{key}': expected {tname}, got {value!r}")
 
 
+_NAME_OK = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
+
+
+def safe_name(name: str) -> str:
+    """``name`` as one file-name component (the scenario's output directory under ``--out``):
+    characters other than letters, digits, ``.``, ``_`` and ``-`` become ``_``, leading dots are
+    dropped (no ``..``, no hidden directory), at most 100 characters; never empty."""
+    out = "".join(c if c in _NAME_OK else "_" for c in name).lstrip(".")[:100]
+    return out or "scenario"
+
+
+#: bounds of the step keys that are numbers: key -> (low, high, unit, low excluded)
+STEP_BOUNDS: dict[str, tuple[float, float, str, bool]] = {
+    "settle_s": (0.0, 3600.0, "s", False),
+    "timeout_s": (0.0, 86400.0, "s", True),
+    "speed_scale": (0.0, 1.0, "", True),
+    "seconds": (0.0, 86400.0, "s", False),
+    "min_reduction_pct": (-1000.0, 100.0, "%", False),
+}
+EXPECT_BOUNDS: dict[str, tuple[float, float, str, bool]] = {
+    "tracking_error_max_rad": (0.0, 10.0, "rad", False),
+    "final_position_tol_m": (0.0, 10.0, "m", False),
+    "final_rotation_tol_rad": (0.0, 10.0, "rad", False),
+    "fault_within_ticks": (0, 10**7, "ticks", False),
+    "max_overruns": (0, 10**9, "", False),
+    "max_skipped": (0, 10**9, "", False),
+}
+
+
+def _bounded(table: Mapping[str, Any], bounds: Mapping[str, tuple[float, float, str, bool]], where: str,
+             src: str) -> None:
+    for key, (lo, hi, unit, lo_open) in bounds.items():
+        if key in table:
+            number(table[key], f"{src}: key '{where}.{key}'", lo, hi, unit, lo_open=lo_open, error=ScenarioError)
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file (before any bench starts)."""
     path = Path(path)
@@ -202,11 +239,12 @@ def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: P
         raise ScenarioError(f"{src}: key 'steps': at least one [[steps]] table is required")
     expect = data.get("expect", {})
     _check_table(expect, RUN_EXPECT_KEYS, "expect", src)
+    _bounded(expect, EXPECT_BOUNDS, "expect", src)
     labels: set[str] = set()
     for i, st in enumerate(steps):
         validate_step(st, i, src, labels)
-    name = meta.get("name", Path(src).name.removesuffix(".toml").removesuffix(".scenario")
-                    if src != "<dict>" else "scenario")
+    name = safe_name(meta.get("name", Path(src).name.removesuffix(".toml").removesuffix(".scenario")
+                              if src != "<dict>" else "scenario"))
     return Scenario(name, src, cfg, [dict(s) for s in steps], dict(expect), meta.get("description", ""))
 
 
@@ -220,8 +258,10 @@ def validate_step(st: Any, i: int, src: str, labels: set[str]) -> None:
         raise ScenarioError(f"{src}: key '{where}.do': must be one of {', '.join(ACTIONS)}, got {act!r}")
     schema = {"do": str, "label": str, "expect": dict, **ACTIONS[act]}
     _check_table(st, schema, where, src)
+    _bounded(st, STEP_BOUNDS, where, src)
     if "expect" in st:
         _check_table(st["expect"], EXPECT_KEYS, f"{where}.expect", src)
+        _bounded(st["expect"], EXPECT_BOUNDS, f"{where}.expect", src)
         vib = st["expect"].get("vibration", {})
         _check_table(vib, {f"{m}_max": float for m in METRICS}, f"{where}.expect.vibration", src)
         ds = st["expect"].get("drive_states")
@@ -247,14 +287,23 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
         n = 6 if act == "move_joint" else 3
         if (a in st) == (b in st):
             raise ScenarioError(f"{src}: key '{where}': give exactly one of '{a}' or '{b}'")
-        _vec(st, a, n, where, src)
-        _vec(st, b, n, where, src)
-        _vec(st, "rpy_deg", 3, where, src)
+        for key, m in ((a, n), (b, n), ("rpy_deg", 3)):
+            v = _vec(st, key, m, where, src)
+            span = 720.0 if key.endswith("deg") else 10.0  # deg / m: beyond any joint range or reach
+            if v is not None:
+                numbers(v, f"{src}: key '{where}.{key}'", m, -span, span, "deg" if key.endswith("deg") else "m",
+                        error=ScenarioError)
         if "profile" in st and st["profile"] not in ("T", "S"):
             raise ScenarioError(f"{src}: key '{where}.profile': 'T' or 'S', got {st['profile']!r}")
-        for k in ("v_max", "a_max", "j_max", "shaper_hz"):
-            if k in st and not st[k] > 0:
-                raise ScenarioError(f"{src}: key '{where}.{k}': must be > 0")
+        from controller.motion import CARTESIAN_LIMIT_MAX
+        from controller.shaping import SHAPER_HZ_MAX, SHAPER_HZ_MIN
+
+        for k, unit in (("v_max", "m/s"), ("a_max", "m/s^2"), ("j_max", "m/s^3")):
+            if k in st:
+                positive(st[k], f"{src}: key '{where}.{k}'", CARTESIAN_LIMIT_MAX[k], unit, error=ScenarioError)
+        if "shaper_hz" in st:
+            number(st["shaper_hz"], f"{src}: key '{where}.shaper_hz'", SHAPER_HZ_MIN, SHAPER_HZ_MAX, "Hz",
+                   error=ScenarioError)
         if "shaper" in st:
             from controller.shaping import KINDS
 
@@ -275,6 +324,13 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
             raise ScenarioError(f"{src}: key '{where}.axis': one of {', '.join(JOG_AXES)}, got {st['axis']!r}")
         if st.get("frame", "base") not in ("base", "tool"):
             raise ScenarioError(f"{src}: key '{where}.frame': 'base' or 'tool', got {st['frame']!r}")
+        from controller.motion import JOG_MAX_SPEED_M_S, JOG_MAX_SPEED_RAD_S
+
+        top, unit = ((JOG_MAX_SPEED_RAD_S, "rad/s") if st["axis"].startswith("r") else (JOG_MAX_SPEED_M_S, "m/s"))
+        v = number(st["speed"], f"{src}: key '{where}.speed'", -top, top, unit, error=ScenarioError)
+        if v == 0:
+            raise ScenarioError(f"{src}: key '{where}.speed': a jog needs a non-zero speed")
+        positive(st["seconds"], f"{src}: key '{where}.seconds'", 3600.0, "s", error=ScenarioError)
     if act == "wait" and "seconds" not in st:
         raise ScenarioError(f"{src}: key '{where}.seconds': required for wait")
     if act == "inject":
@@ -367,7 +423,7 @@ class _ScenarioStep(Step):
         elif act == "inject":
             bench.inject(sp["fault"], **dict(sp.get("params", {})))
         elif act == "reset_fault":
-            ctl.reset_fault()
+            bench.reset_fault()  # after an encoder fault: re-latched from the absolute encoder
 
     def poll(self, bench: Bench) -> bool:
         act = self.spec["do"]

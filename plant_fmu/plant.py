@@ -85,6 +85,9 @@ class PortMap:
     input_ports: tuple[str, ...] = ()
     output_ports: tuple[str, ...] = ()
     source: str = "<dict>"
+    #: the tables the map has (``"inputs"``, ``"outputs"``): an empty ``[inputs]`` table means
+    #: "no inputs" (an autonomous model), a missing one "not listed here"
+    tables: frozenset[str] = frozenset()
 
     def variable(self, port: str) -> str:
         """FMU variable name of ``port`` (the port name itself when it is not mapped)."""
@@ -114,8 +117,10 @@ def load_port_map(port_map: str | Path | Mapping[str, Any] | PortMap | None = No
 
     names: dict[str, str] = {}
     sections: dict[str, list[str]] = {"inputs": [], "outputs": []}
+    tables: set[str] = set()
     for key, value in data.items():
         if key in sections and isinstance(value, Mapping):
+            tables.add(key)
             for port, var in value.items():
                 if not isinstance(var, str):
                     raise PortMapError(f"port map {source}: [{key}] '{port}' must map to a variable name (string), got {var!r}")
@@ -128,7 +133,7 @@ def load_port_map(port_map: str | Path | Mapping[str, Any] | PortMap | None = No
         else:
             raise PortMapError(f"port map {source}: '{key}' must map to a variable name (string) or be an "
                              f"[inputs]/[outputs] table, got {value!r}")
-    return PortMap(names, tuple(sections["inputs"]), tuple(sections["outputs"]), source)
+    return PortMap(names, tuple(sections["inputs"]), tuple(sections["outputs"]), source, frozenset(tables))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -257,7 +262,7 @@ class FmuPlant:
         self.port_map = load_port_map(port_map)
         for kind, given, listed in (("inputs", inputs, self.port_map.input_ports),
                                     ("outputs", outputs, self.port_map.output_ports)):
-            if given is None and not listed:
+            if given is None and not listed and kind not in self.port_map.tables:
                 raise PlantError(f"no {kind} given and the port map {self.port_map.source} has no "
                                  f"[{kind}] table to take them from")
         self.input_names: tuple[str, ...] = tuple(self.port_map.input_ports if inputs is None else inputs)

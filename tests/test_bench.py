@@ -160,7 +160,14 @@ def test_plant_error_stops_with_clear_message(tmp_path):
         assert not res.ok and "plant FMU error" in res.message, res.message
         files = b.write_recording(tmp_path, "err")
         assert files[0].is_file()
-        assert b.recorder.ticks == 50  # every tick up to the failing step was kept
+        # every tick up to the failing step was kept, the fault is detected the tick after the
+        # plant failed, and the safe stop's rows (quick stop, then the enables dropped) follow
+        k = b.controller.fault_tick
+        assert 0.05 <= b.recorder.column("t")[k] <= 0.05 + 2e-3  # the failing step's time (fail_at_s)
+        stop_ticks = b.controller.config.servo_enable.quick_stop_ticks + 5
+        assert b.recorder.ticks == k + 1 + stop_ticks
+        enables = np.column_stack([b.recorder.column(f"enable{i}") for i in range(1, 7)])
+        assert enables[49].all() and not enables[-1].any()
 
 
 def test_demo_cli_plant_error_exit_code_and_message(tmp_path, capsys):

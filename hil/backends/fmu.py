@@ -62,6 +62,10 @@ class FmuBackend(BackendABC):
 
     name = "fmu"
     options_class = FmuBackendOptions
+    #: False (the bench): a plant error is reported as a lost link by the next :meth:`read`
+    #: (the controller faults with the plant's message, the bench safe-stops and records);
+    #: True (the cabinet emulator): :meth:`write` raises :class:`BackendError`
+    plant_error_raises = False
     monitor_signals = MONITOR_SIGNALS
     supported_faults = ("plant_error",)
 
@@ -82,6 +86,8 @@ class FmuBackend(BackendABC):
         self._volts_per_code = robot.da_full_scale_V / ((1 << (robot.da_bits - 1)) - 1)
         self._y: np.ndarray | None = None
         self.plant = None
+        #: the plant's error message once a step failed (the link is then lost), else None
+        self.plant_failure: str | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -113,7 +119,11 @@ class FmuBackend(BackendABC):
                                   step_s=self.period_s, start_values=start)
         except PlantError as exc:
             raise BackendError(f"cannot start the plant FMU {fmu_path}: {exc}") from None
+        except OSError as exc:  # extracting or loading the FMU: the plant's I/O, not an output file
+            where = f" ({exc.filename})" if exc.filename else ""
+            raise BackendError(f"cannot start the plant FMU {fmu_path}: {exc.strerror or exc}{where}") from None
         self._y = self.plant.outputs()
+        self.plant_failure = None
 
     def power_on(self) -> tuple[list[AbsolutePosition], np.ndarray]:
         """The absolute encoder read (what RS232 would deliver) and the counters latched with it."""
@@ -134,22 +144,35 @@ class FmuBackend(BackendABC):
             out[i] = count(y[i])
 
     def read(self, sensors: Sensors) -> None:
+        """The sensors from the plant's last outputs; after a plant error the link is reported
+        lost with the plant's own message (the controller faults, the bench safe-stops)."""
         y = self._outputs()
         self._counts(y, sensors.counts)
         for i in range(N):
             sensors.status[i] = int(round(y[N + i]))
         sensors.accel_mps2[:] = y[2 * N:2 * N + 3]
-        sensors.link_ok = True
+        sensors.link_ok = self.plant_failure is None
+        sensors.link_why = self.plant_failure or ""
 
     def write(self, actuators: Actuators) -> None:
-        """Apply DA codes and enables, then advance the plant one period."""
+        """Apply DA codes and enables, then advance the plant one period (not after it failed:
+        its outputs are held, as a dead cabinet's last values)."""
+        if self.plant_failure is not None:
+            return
         np.multiply(actuators.da_code, self._volts_per_code, out=self._u[:N])  # = code_to_volts
         self._u[N:] = actuators.enable
         self.plant.set_inputs(self._u)
+        self._step_plant(1)
+
+    def _step_plant(self, n: int) -> None:
         try:
-            self.plant.step()
+            for _ in range(n):
+                self.plant.step()
         except self._plant_error as exc:
-            raise BackendError(f"plant FMU error at t = {self.plant.time_s:.3f} s: {exc}") from None
+            self.plant_failure = f"plant FMU error at t = {self.plant.time_s:.3f} s: {exc}"
+            if self.plant_error_raises:
+                raise BackendError(self.plant_failure) from None
+            return
         self._y = self.plant.outputs()
 
     def advance_to(self, t_s: float) -> None:
@@ -157,14 +180,9 @@ class FmuBackend(BackendABC):
         if self.lockstep or self.plant is None:
             return
         behind = round(t_s / self.period_s) - round(self.plant.time_s / self.period_s)
-        if behind <= 0:
+        if behind <= 0 or self.plant_failure is not None:
             return
-        try:
-            for _ in range(behind):
-                self.plant.step()
-        except self._plant_error as exc:
-            raise BackendError(f"plant FMU error at t = {self.plant.time_s:.3f} s: {exc}") from None
-        self._y = self.plant.outputs()
+        self._step_plant(behind)
 
     def inject_fault(self, name: str, **params: object) -> None:
         """``plant_error``: the next step is called at a communication point the FMU did not

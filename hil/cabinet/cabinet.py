@@ -50,6 +50,7 @@ class Cabinet:
         self.robot = robot
         self.config = config
         self.plant = FmuBackend(robot, config.bus_cycle_s, config.plant_options())
+        self.plant.plant_error_raises = True  # the cabinet answers a plant failure with EMCY 0x6100
         self.drives = [DriveEmulator(n, config.quick_stop_cycles) for n in config.node_ids]
         self._index = {n: i for i, n in enumerate(config.node_ids)}
         self._cw = [0] * 6
