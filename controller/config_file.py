@@ -32,8 +32,8 @@ def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, 
         raise error(f"{path}: arrays or tables nested too deeply (a {what} needs at most {MAX_DEPTH} levels)") from None
     depth = nesting_depth(data)
     if depth > MAX_DEPTH:
-        raise error(f"{path}: tables or arrays nested {depth} levels deep, more than the {MAX_DEPTH} a {what} "
-                    "can mean")
+        raise error(f"{path}: tables or arrays nested more than {MAX_DEPTH} levels deep (more than a {what} "
+                    "can mean)")
     return data
 
 

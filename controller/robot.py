@@ -88,6 +88,21 @@ _SCHEMA: dict[str, dict[str, tuple[int, ...]]] = {
 _INTEGER_RANGES = {"abs_single_turn_bits": (1, 32), "abs_multi_turn_bits": (1, 32),
                    "incremental_counts_per_rev": (4, 2**31), "incremental_counter_bits": (16, 64), "da_bits": (8, 24)}
 _INTEGER_KEYS = set(_INTEGER_RANGES)
+#: the largest magnitude each real-valued key may have (unit in the key's name): beyond it the
+#: number describes no industrial robot (and would overflow the FMU's integration or the plans)
+MAGNITUDE_MAX: dict[str, float] = {
+    "kinematics.a_m": 20.0, "kinematics.d_m": 20.0, "kinematics.alpha_deg": 360.0,
+    "kinematics.theta_offset_deg": 360.0, "base.translation_m": 100.0, "tool.translation_m": 10.0,
+    "base.rotation": 1.0, "tool.rotation": 1.0,
+    "joints.lower_deg": 720.0, "joints.upper_deg": 720.0, "joints.home_deg": 720.0,
+    "joints.max_speed_deg_s": 3600.0, "drives.reducer_ratio": 10_000.0, "drives.motor_max_speed_rpm": 100_000.0,
+    "drives.da_full_scale_V": 100.0,
+    "dynamics.link_mass_kg": 10_000.0, "dynamics.link_com_m": 20.0, "dynamics.link_inertia_kgm2": 10_000.0,
+    "dynamics.payload_kg": 10_000.0, "dynamics.payload_com_m": 20.0, "dynamics.motor_inertia_kgm2": 10.0,
+    "dynamics.joint_stiffness_Nm_rad": 1e9, "dynamics.joint_damping_Nms_rad": 1e7,
+    "dynamics.motor_viscous_Nms_rad": 1e4, "dynamics.motor_coulomb_Nm": 1e4, "dynamics.motor_torque_limit_Nm": 1e5,
+    "dynamics.gravity_mps2": 100.0,
+}
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -250,6 +265,7 @@ class _Parser:
             if key not in table:
                 self.fail(dotted, "missing key")
             value = self.array(table[key], shape, dotted)
+            self.magnitude(value, dotted)
             if key in _INTEGER_KEYS and float(value) != int(value):
                 self.fail(dotted, "must be an integer")
             out[key] = float(value) if shape == () else value
@@ -274,6 +290,13 @@ class _Parser:
         walk(value, 0)
         return np.array(value, dtype=float)
 
+    def magnitude(self, value: np.ndarray, key: str) -> None:
+        """Every entry of ``value`` within ±:data:`MAGNITUDE_MAX` of ``key`` (if it has one)."""
+        top = MAGNITUDE_MAX.get(key)
+        if top is not None and value.size and float(np.abs(value).max()) > top:
+            self.fail(key, f"|value| must be at most {top:g} (the unit in the key's name), "
+                      f"got {float(value.flat[int(np.argmax(np.abs(value)))]):g}")
+
     def transform(self, table: dict[str, Any], name: str) -> np.ndarray:
         rot = table["rotation"]
         err = np.abs(rot @ rot.T - np.eye(3)).max()
@@ -295,6 +318,7 @@ class _Parser:
             if key not in table:
                 self.fail(dotted, "missing key")
             arr = self.array(table[key], shape, dotted)
+            self.magnitude(arr, dotted)
             if key in _DYNAMICS_POSITIVE and np.any(arr <= 0):
                 self.fail(dotted, "every value must be > 0")
             if key in _DYNAMICS_NONNEGATIVE and np.any(arr < 0):

@@ -187,6 +187,12 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
         raise BenchFileError(f"{source}: key 'backend': must be a table with a 'name'")
     backend = dict(backend)
     name = backend.pop("name", "fmu")
+    try:  # the options are checked with the file (a misspelt backend is named when it is made)
+        opts_cls = backend_class(name).options_class
+    except UnknownBackend:
+        opts_cls = None
+    if opts_cls is not None:
+        _dataclass_from(opts_cls, backend, "backend", source)
     ctl = data.get("controller", {})
     if not isinstance(ctl, dict):
         raise BenchFileError(f"{source}: key 'controller': must be a table")
@@ -221,7 +227,12 @@ def make_backend(config: BenchConfig, robot: Robot) -> BackendABC:
     opts_cls = cls.options_class  # a frozen dataclass, or None: a plain dict
     options = (_dataclass_from(opts_cls, config.backend_options, "backend", config.source)
                if opts_cls is not None else dict(config.backend_options))
-    return cls(robot, config.period_s, options)
+    try:
+        return cls(robot, config.period_s, options)
+    except UserError as exc:
+        raise BenchFileError(f"{config.source}: key 'backend': {exc}") from None
+    except BackendError as exc:  # the backend refused its options (named by the backend)
+        raise BenchError(f"{config.source}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------- steps

@@ -100,6 +100,8 @@ def fmu_start_values(robot: Any, **overrides: Any) -> dict[str, float | bool | i
         numbers = isinstance(value, (list, tuple)) and all(isinstance(v, (int, float, bool)) for v in value)
         if not (number or numbers):
             raise ValueError(f"override '{key}' must be a number or boolean (or a list of them), got {value!r}")
+        if not np.isfinite(np.asarray(value, dtype=float)).all():
+            raise ValueError(f"override '{key}' must be finite, got {value!r}")
         if key in fmu_vars:
             raw[key] = value
         elif key in SHORT_OVERRIDES:
@@ -109,6 +111,12 @@ def fmu_start_values(robot: Any, **overrides: Any) -> dict[str, float | bool | i
         else:
             known = sorted(set(fmu_vars) | set(SHORT_OVERRIDES) | set(dyn_fields))
             raise ValueError(f"unknown override '{key}'{did_you_mean(key, known, n=5)}")
+
+    changed = {k: v for k, v in overrides.items() if k in dyn_fields}
+    if changed and hasattr(robot, "replace_dynamics"):  # the robot file's own checks (sign, magnitude)
+        dyn = robot.replace_dynamics(**{k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                                        for k, v in changed.items()}).dynamics
+        dyn_values.update({k: getattr(dyn, k) for k in changed})
 
     out: dict[str, float | bool | int] = {}
 

@@ -16,6 +16,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from controller.checks import integer, numbers
+from controller.errors import UserError
 from controller.frames import AbsolutePosition, Actuators, Sensors
 from controller.robot import Robot
 from hil.emulation.encoders import AbsoluteEncoder, IncrementalEncoder
@@ -50,6 +52,19 @@ class FmuBackendOptions:
     q0_deg: tuple[float, ...] | None = None
     counter_offset: int = 2**32 - 40_000
     parameters: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.q0_deg is not None:
+            numbers(self.q0_deg, "q0_deg", N, -720.0, 720.0, "deg", error=FmuOptionsError)
+        integer(self.counter_offset, "counter_offset", 0, 2**64 - 1, "counts", error=FmuOptionsError)
+        for name in ("fmu", "port_map"):
+            v = getattr(self, name)
+            if isinstance(v, str) and (not v or "\0" in v):
+                raise FmuOptionsError(f"{name} must be a file path, got {v!r}")
+
+
+class FmuOptionsError(UserError):
+    """A bad ``[backend]`` option of the ``fmu`` backend."""
 
 
 class FmuBackend(BackendABC):
