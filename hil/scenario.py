@@ -415,6 +415,7 @@ class _ScenarioStep(Step):
         elif act == "jog":
             ctl.jog(sp["axis"], float(sp["speed"]), sp.get("frame", "base"))
             self._jog_end = bench.tick + int(round(float(sp["seconds"]) / bench.period_s))
+            self._jog_stopped = False
         elif act == "wait":
             self._end_tick = bench.tick + int(round(float(sp["seconds"]) / bench.period_s))
             self.timeout_s = float(sp["seconds"]) + 1.0
@@ -435,8 +436,9 @@ class _ScenarioStep(Step):
         if act == "wait":
             return bench.tick >= self._end_tick
         if act == "jog":
-            if bench.tick == self._jog_end:
+            if bench.tick >= self._jog_end and not self._jog_stopped:  # once, also for a jog shorter than a tick
                 ctl.stop()
+                self._jog_stopped = True
             if bench.tick < self._jog_end or not ctl.idle:
                 return False
         if act == "inject":
@@ -669,13 +671,21 @@ class ScenarioRunner:
                 tol = exp["final_rotation_tol_rad"]
                 r.checks.append(Check("final_rotation", dr <= tol,
                                       f"final orientation off the goal by {dr:.3g} rad > tolerance {tol:g} rad at tick {b}"))
-        if st.spec["do"] in ("move_linear", "move_joint", "home", "jog") or "vibration" in exp:
-            r.metrics, r.direction = self._vibration(a, b)
+        short = None
+        if (st.spec["do"] in ("move_linear", "move_joint", "home", "jog") or "vibration" in exp) and b > a:
+            try:
+                r.metrics, r.direction = self._vibration(a, b)
+            except ValueError as exc:  # a window too short for the metrics' frequency band
+                short = str(exc)
+        if r.metrics is not None:
             for key, bound in exp.get("vibration", {}).items():
                 metric = key[:-4]
                 v = r.metrics[metric]
                 r.checks.append(Check(f"vibration.{metric}", v <= bound,
                                       f"vibration {metric} = {v:.4g} > bound {bound:g} over ticks {a}..{b}"))
+        elif exp.get("vibration"):
+            r.checks.append(Check("vibration", False, f"vibration bounds over ticks {a}..{b}: "
+                                                      f"{short or 'a single tick has no vibration to measure'}"))
         if "fault_within_ticks" in exp:
             n = exp["fault_within_ticks"]
             ok = ctl.fault_tick is not None and a <= ctl.fault_tick <= a + n
