@@ -1,0 +1,101 @@
+"""Soak test (slow): a long seeded random sequence of valid steps and injected faults on the FMU
+backend, one bench. Every fault must be detected within its bound and leave the drives
+stopped; memory (tracemalloc) and open file descriptors must stay flat. On a failure the seed
+and the step list so far are printed, so that the sequence can be replayed
+(``SOAK_SEED=<seed> python -m pytest tests/test_soak.py``)."""
+
+from __future__ import annotations
+
+import os
+import random
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from hil.bench import Bench, BenchConfig, override
+from hil.scenario import Scenario, ScenarioRunner
+
+pytestmark = pytest.mark.slow
+
+SEED = int(os.environ.get("SOAK_SEED", "20261215"))
+ROUNDS = int(os.environ.get("SOAK_ROUNDS", "30"))
+
+#: fault -> (parameters, detection bound in ticks, what the fault message names)
+FAULTS = {
+    "encoder_glitch": (lambda r: {"axis": r.randint(1, 6), "counts": r.choice([-1, 1]) * r.randint(4000, 10**6)},
+                       2, "encoder of axis"),
+    "drive_fault": (lambda r: {"axis": r.randint(1, 6), "code": r.choice(["FAULT_OVERSPEED", "FAULT_TORQUE"]),
+                               "ticks": r.randint(1, 40)}, 3, "axis"),
+}
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def _random_steps(r: random.Random, robot) -> list[dict]:
+    """One round: small moves and waits, maybe a fault (expected within its bound) and a reset."""
+    steps: list[dict] = [{"do": "enable"}]
+    for _ in range(r.randint(1, 3)):
+        kind = r.choice(["move_joint", "wait", "jog", "move_linear"])
+        if kind == "move_joint":
+            steps.append({"do": "move_joint", "by_deg": [r.uniform(-2, 2) for _ in range(6)],
+                          "profile": r.choice(["T", "S"]), "speed_scale": r.uniform(0.2, 1.0)})
+        elif kind == "wait":
+            steps.append({"do": "wait", "seconds": r.uniform(0.0, 0.05)})
+        elif kind == "jog":
+            steps.append({"do": "jog", "axis": r.choice(["x", "y", "z"]), "speed": r.uniform(-0.03, 0.03) or 0.01,
+                          "seconds": r.uniform(0.01, 0.05)})
+        else:
+            steps.append({"do": "move_linear", "by_xyz_m": [r.uniform(-0.01, 0.01) for _ in range(3)],
+                          "profile": r.choice(["T", "S"])})
+    if r.random() < 0.6:
+        name = r.choice(sorted(FAULTS))
+        params, bound, text = FAULTS[name]
+        steps.append({"do": "inject", "fault": name, "params": params(r),
+                      "expect": {"fault_within_ticks": bound, "fault_contains": text}})
+    steps += [{"do": "wait", "seconds": 0.02}, {"do": "reset_fault"}, {"do": "wait", "seconds": 0.06}]
+    return steps
+
+
+def test_soak_random_steps_and_faults_on_the_fmu_backend():
+    r = random.Random(SEED)
+    cfg = override(BenchConfig(), record_capacity_s=5.0)  # a ring: the recording must not grow
+    done: list[dict] = []
+    fds0 = mem0 = None
+    with Bench(cfg) as bench:
+        bench.power_on()
+        runner = ScenarioRunner(Scenario("soak", "<soak>", cfg, [], {}), log=None)
+        tracemalloc.start()
+        try:
+            for k in range(ROUNDS):
+                steps = _random_steps(r, bench.robot)
+                try:
+                    results = runner.execute(bench, steps)
+                    bad = [x.failure_text() for x in results if not x.ok]
+                    assert not bad, bad
+                    assert bench.controller.fault is None and bench.controller.state.value != "fault"
+                    assert np.isfinite(bench.controller.q).all()
+                    # the re-latch: the joints are the plant's (within the absolute encoder's step)
+                    q_plant = np.array(bench.backend._y[:6]) / np.asarray(bench.robot.reducer_ratio)
+                    assert np.abs(bench.controller.q - q_plant).max() < 1e-3
+                except Exception:
+                    print(f"\nsoak reproducer: SOAK_SEED={SEED} SOAK_ROUNDS={k + 1}; failing round {k}: {steps}\n"
+                          f"earlier rounds: {len(done)} steps")
+                    raise
+                done += steps
+                runner.results.clear()  # the runner's result list is the test's, not the bench's
+                runner._by_label.clear()
+                if k == 4:  # after warm-up (caches, first plans)
+                    fds0, mem0 = _open_fds(), tracemalloc.get_traced_memory()[0]
+            fds1, mem1 = _open_fds(), tracemalloc.get_traced_memory()[0]
+        finally:
+            tracemalloc.stop()
+    injected = sum(1 for s in done if s["do"] == "inject")
+    print(f"soak: seed {SEED}, {ROUNDS} rounds, {len(done)} steps, {injected} faults, "
+          f"memory {mem0 / 1e6:.2f} -> {mem1 / 1e6:.2f} MB, fds {fds0} -> {fds1}")
+    assert injected >= ROUNDS // 3
+    assert fds1 <= fds0, (fds0, fds1)
+    # flat: the only growth is the bench's per-step log (step ticks, events, marks: < 1 kB a step)
+    assert mem1 - mem0 < 1000 * len(done), (mem0, mem1)
