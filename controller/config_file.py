@@ -24,6 +24,8 @@ def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, 
         raise error(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
     except UnicodeDecodeError as exc:
         raise error(f"{path}: not a UTF-8 text file (byte {exc.start}); a {what} is TOML text") from None
+    except ValueError as exc:  # e.g. a NUL byte in the path
+        raise error(f"{str(path)!r}: not a usable path for a {what} ({exc})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

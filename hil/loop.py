@@ -57,7 +57,6 @@ import ctypes
 import ctypes.util
 import errno as _errno
 import gc
-import math
 import os
 import sys
 import threading

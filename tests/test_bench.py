@@ -139,9 +139,8 @@ def test_following_error_faults_and_disables(tmp_path):
 def test_bench_file_errors_name_key(tmp_path):
     p = tmp_path / "b.toml"
     p.write_text("period_s = 0.001\nbackend = { name = 'fmu', q0_degs = [0,0,0,0,0,0] }\n")
-    cfg = load_bench(p)
-    with pytest.raises(BenchFileError, match="backend.q0_degs"):
-        Bench(cfg)
+    with pytest.raises(BenchFileError, match="backend.q0_degs"):  # checked with the file, before a bench
+        load_bench(p)
     with pytest.raises(BenchFileError, match="period_s"):
         bench_from_dict({"period_s": -1})
     with pytest.raises(BenchFileError, match="controller.position_loop"):

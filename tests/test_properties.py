@@ -7,6 +7,7 @@ The runs are kept short (validate + open + a few ticks) and the example counts m
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,9 @@ from controller.robot import Robot, RobotFileError, default_robot_path
 from hil.bench import Bench, Wait, load_bench, override
 from hil.scenario import ACTIONS, ScenarioError, ScenarioRunner, Scenario, load_scenario
 
-SETTINGS = settings(max_examples=30, deadline=None, derandomize=True,
+#: examples per property (PROPERTY_EXAMPLES=500 for a deeper search; the suite keeps it short)
+EXAMPLES = int(os.environ.get("PROPERTY_EXAMPLES", "30"))
+SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
@@ -209,7 +212,7 @@ def jog_bench():
         yield b
 
 
-@settings(max_examples=12, deadline=None, derandomize=True,
+@settings(max_examples=max(12, EXAMPLES // 3), deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(axis=st.sampled_from(["x", "y", "z"]), speed=st.one_of(st.floats(-0.05, 0.05), WILD_FLOAT),
        seconds=st.one_of(st.floats(0.0, 0.1), WILD_FLOAT))

@@ -97,5 +97,7 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
           f"memory {mem0 / 1e6:.2f} -> {mem1 / 1e6:.2f} MB, fds {fds0} -> {fds1}")
     assert injected >= ROUNDS // 3
     assert fds1 <= fds0, (fds0, fds1)
-    # flat: the only growth is the bench's per-step log (step ticks, events, marks: < 1 kB a step)
-    assert mem1 - mem0 < 1000 * len(done), (mem0, mem1)
+    # flat: the only growth is the bench's per-run log (a loop report per run, the step ticks,
+    # events and marks: about 1 kB a step, measured with tracemalloc snapshots), not the plant's,
+    # the plans' or the recording's memory (a ring of 5 s)
+    assert mem1 - mem0 < 2000 * len(done), (mem0, mem1)

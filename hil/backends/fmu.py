@@ -120,7 +120,11 @@ class FmuBackend(BackendABC):
                     "FMU takes its masses, inertias and stiffnesses from (copy and adapt the table of "
                     "controller/robots/er3a_c60.toml), or give your own plant FMU (backend fmu = ...)")
 
-            fmu_path = build_fmu()
+            try:
+                fmu_path = build_fmu()
+            except OSError as exc:  # the build cache: the plant's files, not an output of the run
+                raise BackendError(f"cannot build the robot plant FMU: {exc.strerror or exc}"
+                                   + (f" ({exc.filename})" if exc.filename else "")) from None
         else:
             fmu_path = Path(fmu)
             if not fmu_path.is_file():
