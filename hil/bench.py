@@ -443,8 +443,8 @@ class Bench:
     def open(self) -> "Bench":
         try:
             self.backend.open()
-        except BackendError as exc:
-            raise BenchError(str(exc)) from None
+        except BackendError as exc:  # named after the bench whose backend did not start
+            raise BenchError(f"{self.config.source}: {exc}") from None
         self._opened = True
         return self
 

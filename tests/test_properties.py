@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from controller.errors import UserError
+from controller.errors import RunError, UserError
 from controller.kinematics import fk
 from controller.robot import Robot, RobotFileError, default_robot_path
 from hil.bench import Bench, Wait, load_bench, override
@@ -142,12 +142,20 @@ def test_generated_bench_files(tmp_path_factory, data):
     except UserError as exc:  # a combination only the whole bench can judge (e.g. capacity x period)
         _check_error(exc, path)
         return
-    with bench as b:
-        q0 = b.power_on()
-        res = b.run([Wait(3 * cfg.period_s)])
+    try:
+        bench.open()
+    except RunError as exc:  # the plant refused the combination (e.g. a period not a multiple of its step)
+        msg = str(exc)
+        assert "\n" not in msg and msg.startswith(f"{path}: "), msg
+        return
+    try:
+        q0 = bench.power_on()
+        res = bench.run([Wait(3 * cfg.period_s)])
         assert res.ok, res.message
-        assert b.tick <= 5
-        assert np.abs(b.controller.q - q0).max() < 1e-3
+        assert bench.tick <= 5
+        assert np.abs(bench.controller.q - q0).max() < 1e-3
+    finally:
+        bench.close()
 
 
 # ------------------------------------------------------------------ scenario files
