@@ -28,6 +28,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from controller.checks import number, positive
 from controller.config_file import did_you_mean, read_toml, type_problem
 from controller.frames import Sensors
 from controller.modes import Source
@@ -38,7 +39,7 @@ from controller.servo_enable import ServoEnableConfig
 from controller.task import Controller, ControllerConfig, ControllerError
 from hil.backends import UnknownBackend, backend_class
 from hil.io import BackendABC, BackendError
-from hil.loop import FixedStepLoop, LoopConfig, LoopReport, clock_ns
+from hil.loop import PERIOD_MAX_S, PERIOD_MIN_S, FixedStepLoop, LoopConfig, LoopReport, clock_ns
 from hil.progress import Progress
 from hil.live.config import LiveConfig
 from hil.params import bench_params
@@ -79,6 +80,10 @@ class BenchConfig:
     def load_robot(self) -> Robot:
         return default_robot() if self.robot is None else Robot.load(self.robot)
 
+
+#: the longest recording a bench file may ask for (s); the recording streams to disk, so this
+#: bounds nothing in memory any more (``record_capacity_s`` is deprecated)
+RECORD_CAPACITY_MAX_S = 3600.0
 
 _BENCH_KEYS = {"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s", "live"}
 
@@ -143,7 +148,11 @@ def _dataclass_from(cls: type, table: Mapping[str, Any], where: str, source: str
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
-        raise BenchFileError(f"{source}: table '{where}': {exc}") from None
+        msg = str(exc)
+        head, _, rest = msg.partition(" ")
+        if head.split("[")[0] in known:  # a checks.py message: "<field>[i] must be ..."
+            raise BenchFileError(f"{source}: key '{where}.{head}': {rest}") from None
+        raise BenchFileError(f"{source}: table '{where}': {msg}") from None
 
 
 def load_bench(path: str | Path) -> BenchConfig:
@@ -165,8 +174,7 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
         if base_dir is not None and not Path(robot).is_absolute():
             robot = str(base_dir / robot)
     period = data.get("period_s", 1e-3)
-    if not isinstance(period, (int, float)) or isinstance(period, bool) or not (0 < period <= 0.1):
-        raise BenchFileError(f"{source}: key 'period_s': must be a number in (0, 0.1] s, got {period!r}")
+    number(period, f"{source}: key 'period_s'", PERIOD_MIN_S, PERIOD_MAX_S, "s", error=BenchFileError)
     rt = data.get("realtime", False)
     if not isinstance(rt, bool):
         raise BenchFileError(f"{source}: key 'realtime': must be true or false")
@@ -177,6 +185,12 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
         raise BenchFileError(f"{source}: key 'backend': must be a table with a 'name'")
     backend = dict(backend)
     name = backend.pop("name", "fmu")
+    try:  # the options are checked with the file (a misspelt backend is named when it is made)
+        opts_cls = backend_class(name).options_class
+    except UnknownBackend:
+        opts_cls = None
+    if opts_cls is not None:
+        _dataclass_from(opts_cls, backend, "backend", source)
     ctl = data.get("controller", {})
     if not isinstance(ctl, dict):
         raise BenchFileError(f"{source}: key 'controller': must be a table")
@@ -195,8 +209,7 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
                              "lock_memory, freeze_gc, cpu); period_s and realtime are top-level keys")
     _dataclass_from(LoopConfig, loop, "loop", source)  # validates names and values
     cap = data.get("record_capacity_s", 120.0)
-    if not isinstance(cap, (int, float)) or cap <= 0:
-        raise BenchFileError(f"{source}: key 'record_capacity_s': must be a number > 0")
+    positive(cap, f"{source}: key 'record_capacity_s'", RECORD_CAPACITY_MAX_S, "s", error=BenchFileError)
     live = data.get("live")
     if live is not None:
         if not isinstance(live, dict):
@@ -239,10 +252,25 @@ def make_backend(config: BenchConfig, robot: Robot) -> BackendABC:
     opts_cls = cls.options_class  # a frozen dataclass, or None: a plain dict
     options = (_dataclass_from(opts_cls, config.backend_options, "backend", config.source)
                if opts_cls is not None else dict(config.backend_options))
-    return cls(robot, config.period_s, options)
+    try:
+        return cls(robot, config.period_s, options)
+    except UserError as exc:
+        raise BenchFileError(f"{config.source}: key 'backend': {exc}") from None
+    except BackendError as exc:  # the backend refused its options (named by the backend)
+        raise BenchError(f"{config.source}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------- steps
+#: the longest step timeout (s): one day; a longer one is no timeout
+STEP_TIMEOUT_MAX_S = 86400.0
+
+
+def step_deadline_slots(timeout_s: float, period_s: float) -> int:
+    """Slots a step may take before it times out (``timeout_s`` checked: finite, in (0, 1 day])."""
+    t = positive(timeout_s, "step timeout_s", STEP_TIMEOUT_MAX_S, "s", error=BenchFileError)
+    return int(math.ceil(t / period_s))
+
+
 class Step:
     """One step of a bench sequence: started once, then polled once per tick until done."""
 
@@ -365,8 +393,9 @@ class Wait(Step):
     keeps_setpoint = True
 
     def start(self, bench: "Bench") -> None:
-        self._end = bench.slot + int(round(self.seconds / bench.period_s))
-        self.timeout_s = self.seconds + 1.0
+        secs = number(self.seconds, "wait seconds", 0.0, STEP_TIMEOUT_MAX_S - 1.0, "s", error=BenchFileError)
+        self._end = bench.slot + int(round(secs / bench.period_s))
+        self.timeout_s = secs + 1.0
 
     def poll(self, bench: "Bench") -> bool:
         return bench.slot >= self._end
@@ -404,7 +433,8 @@ class Bench:
             self.robot = robot or config.load_robot()
         except RobotFileError as exc:
             raise BenchFileError(str(exc)) from None
-        self.period_s = config.period_s
+        self.period_s = number(config.period_s, f"{config.source}: period_s", PERIOD_MIN_S, PERIOD_MAX_S, "s",
+                               error=BenchFileError)
         self.backend: BackendABC = make_backend(config, self.robot)
         self.backend.lockstep = not config.realtime  # virtual time waits for the plant each tick
         self.controller = Controller(self.robot, self.period_s, config.controller)
@@ -439,8 +469,8 @@ class Bench:
     def open(self) -> "Bench":
         try:
             self.backend.open()
-        except BackendError as exc:
-            raise BenchError(str(exc)) from None
+        except BackendError as exc:  # named after the bench whose backend did not start
+            raise BenchError(f"{self.config.source}: {exc}") from None
         self._opened = True
         if self.config.live is not None:
             from hil.live.session import LiveSession
@@ -451,6 +481,17 @@ class Bench:
     def power_on(self) -> np.ndarray:
         absolute, counts = self.backend.power_on()
         return self.controller.power_on(absolute, counts)
+
+    def reset_fault(self) -> None:
+        """Reset the controller's and the drives' faults; after a feedback (encoder) fault the
+        joints are re-latched from the absolute encoder (the backend's power-on read), since the
+        incremental reading is no longer trusted."""
+        self.controller.reset_fault()
+        if self.controller.needs_absolute:
+            absolute, counts = self.backend.power_on()
+            if self.tick:  # latch the counters as the controller reads them (the last tick's read:
+                counts = self.sensors.counts.copy()  # the same plant instant, sensor faults included)
+            self.controller.relatch(absolute, counts)
 
     def close(self) -> None:
         """Stop the live view, close the backend and finalise the recording (kept readable
@@ -543,7 +584,6 @@ class Bench:
                     return False
                 step = pending.pop(0)
                 state["step"], state["first"] = step, self.tick
-                state["deadline"] = self.slot + int(math.ceil(step.timeout_s / self.period_s))
                 if on_step:
                     on_step(step, "start")
                 try:
@@ -551,6 +591,8 @@ class Bench:
                 except (MotionError, ControllerError, ValueError) as exc:
                     state["error"] = f"step '{step.label}' refused: {exc}"
                     return False
+                # after start: a step may set its own timeout there (a wait: its length + 1 s)
+                state["deadline"] = self.slot + step_deadline_slots(step.timeout_s, self.period_s)
             try:
                 self._tick()
             except BackendError as exc:

@@ -66,6 +66,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from controller.checks import number, numbers, positive
 from controller.config_file import did_you_mean, read_toml
 from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
@@ -197,6 +198,42 @@ def _check_table(table: Any, schema: Mapping[str, Any], where: str, src: str) ->
             raise ScenarioError(f"{src}: key '{where}.{key}': expected {tname}, got {value!r}")
 
 
+_NAME_OK = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
+
+
+def safe_name(name: str) -> str:
+    """``name`` as one file-name component (the scenario's output directory under ``--out``):
+    characters other than letters, digits, ``.``, ``_`` and ``-`` become ``_``, leading dots are
+    dropped (no ``..``, no hidden directory), at most 100 characters; never empty."""
+    out = "".join(c if c in _NAME_OK else "_" for c in name).lstrip(".")[:100]
+    return out or "scenario"
+
+
+#: bounds of the step keys that are numbers: key -> (low, high, unit, low excluded)
+STEP_BOUNDS: dict[str, tuple[float, float, str, bool]] = {
+    "settle_s": (0.0, 3600.0, "s", False),
+    "timeout_s": (0.0, 86400.0, "s", True),
+    "speed_scale": (0.0, 1.0, "", True),
+    "seconds": (0.0, 86400.0, "s", False),
+    "min_reduction_pct": (-1000.0, 100.0, "%", False),
+}
+EXPECT_BOUNDS: dict[str, tuple[float, float, str, bool]] = {
+    "tracking_error_max_rad": (0.0, 10.0, "rad", False),
+    "final_position_tol_m": (0.0, 10.0, "m", False),
+    "final_rotation_tol_rad": (0.0, 10.0, "rad", False),
+    "fault_within_ticks": (0, 10**7, "ticks", False),
+    "max_overruns": (0, 10**9, "", False),
+    "max_skipped": (0, 10**9, "", False),
+}
+
+
+def _bounded(table: Mapping[str, Any], bounds: Mapping[str, tuple[float, float, str, bool]], where: str,
+             src: str) -> None:
+    for key, (lo, hi, unit, lo_open) in bounds.items():
+        if key in table:
+            number(table[key], f"{src}: key '{where}.{key}'", lo, hi, unit, lo_open=lo_open, error=ScenarioError)
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file (before any bench starts)."""
     path = Path(path)
@@ -228,6 +265,7 @@ def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: P
         raise ScenarioError(f"{src}: key 'steps': at least one [[steps]] table is required")
     expect = data.get("expect", {})
     _check_table(expect, RUN_EXPECT_KEYS, "expect", src)
+    _bounded(expect, EXPECT_BOUNDS, "expect", src)
     labels: set[str] = set()
     for i, st in enumerate(steps):
         validate_step(st, i, src, labels)
@@ -244,8 +282,8 @@ def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: P
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise ScenarioError(f"{src}: key 'capture': capture name {sorted(dup)[0]!r} used twice")
-    name = meta.get("name", Path(src).name.removesuffix(".toml").removesuffix(".scenario")
-                    if src != "<dict>" else "scenario")
+    name = safe_name(meta.get("name", Path(src).name.removesuffix(".toml").removesuffix(".scenario")
+                              if src != "<dict>" else "scenario"))
     return Scenario(name, src, cfg, [dict(s) for s in steps], dict(expect), meta.get("description", ""),
                     captures)
 
@@ -296,8 +334,10 @@ def validate_step(st: Any, i: int, src: str, labels: set[str]) -> None:
         raise ScenarioError(f"{src}: key '{where}.do': must be one of {', '.join(ACTIONS)}, got {act!r}")
     schema = {"do": str, "label": str, "expect": dict, **ACTIONS[act]}
     _check_table(st, schema, where, src)
+    _bounded(st, STEP_BOUNDS, where, src)
     if "expect" in st:
         _check_table(st["expect"], EXPECT_KEYS, f"{where}.expect", src)
+        _bounded(st["expect"], EXPECT_BOUNDS, f"{where}.expect", src)
         vib = st["expect"].get("vibration", {})
         _check_table(vib, {f"{m}_max": float for m in METRICS}, f"{where}.expect.vibration", src)
         sma = st["expect"].get("signal_max_abs", {})
@@ -334,14 +374,23 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
         n = 6 if act == "move_joint" else 3
         if (a in st) == (b in st):
             raise ScenarioError(f"{src}: key '{where}': give exactly one of '{a}' or '{b}'")
-        _vec(st, a, n, where, src)
-        _vec(st, b, n, where, src)
-        _vec(st, "rpy_deg", 3, where, src)
+        for key, m in ((a, n), (b, n), ("rpy_deg", 3)):
+            v = _vec(st, key, m, where, src)
+            span = 720.0 if key.endswith("deg") else 10.0  # deg / m: beyond any joint range or reach
+            if v is not None:
+                numbers(v, f"{src}: key '{where}.{key}'", m, -span, span, "deg" if key.endswith("deg") else "m",
+                        error=ScenarioError)
         if "profile" in st and st["profile"] not in ("T", "S"):
             raise ScenarioError(f"{src}: key '{where}.profile': 'T' or 'S', got {st['profile']!r}")
-        for k in ("v_max", "a_max", "j_max", "shaper_hz"):
-            if k in st and not st[k] > 0:
-                raise ScenarioError(f"{src}: key '{where}.{k}': must be > 0")
+        from controller.motion import CARTESIAN_LIMIT_MAX
+        from controller.shaping import SHAPER_HZ_MAX, SHAPER_HZ_MIN
+
+        for k, unit in (("v_max", "m/s"), ("a_max", "m/s^2"), ("j_max", "m/s^3")):
+            if k in st:
+                positive(st[k], f"{src}: key '{where}.{k}'", CARTESIAN_LIMIT_MAX[k], unit, error=ScenarioError)
+        if "shaper_hz" in st:
+            number(st["shaper_hz"], f"{src}: key '{where}.shaper_hz'", SHAPER_HZ_MIN, SHAPER_HZ_MAX, "Hz",
+                   error=ScenarioError)
         if "shaper" in st:
             from controller.shaping import KINDS
 
@@ -362,6 +411,13 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
             raise ScenarioError(f"{src}: key '{where}.axis': one of {', '.join(JOG_AXES)}, got {st['axis']!r}")
         if st.get("frame", "base") not in ("base", "tool"):
             raise ScenarioError(f"{src}: key '{where}.frame': 'base' or 'tool', got {st['frame']!r}")
+        from controller.motion import JOG_MAX_SPEED_M_S, JOG_MAX_SPEED_RAD_S
+
+        top, unit = ((JOG_MAX_SPEED_RAD_S, "rad/s") if st["axis"].startswith("r") else (JOG_MAX_SPEED_M_S, "m/s"))
+        v = number(st["speed"], f"{src}: key '{where}.speed'", -top, top, unit, error=ScenarioError)
+        if v == 0:
+            raise ScenarioError(f"{src}: key '{where}.speed': a jog needs a non-zero speed")
+        positive(st["seconds"], f"{src}: key '{where}.seconds'", 3600.0, "s", error=ScenarioError)
     if act == "set_param":
         from hil.params import PARAM_NAMES
 
@@ -457,6 +513,7 @@ class _ScenarioStep(Step):
         elif act == "jog":
             ctl.jog(sp["axis"], float(sp["speed"]), sp.get("frame", "base"))
             self._jog_end = bench.tick + int(round(float(sp["seconds"]) / bench.period_s))
+            self._jog_stopped = False
         elif act == "wait":
             self._end_tick = bench.tick + int(round(float(sp["seconds"]) / bench.period_s))
             self.timeout_s = float(sp["seconds"]) + 1.0
@@ -465,7 +522,7 @@ class _ScenarioStep(Step):
         elif act == "inject":
             bench.inject(sp["fault"], **dict(sp.get("params", {})))
         elif act == "reset_fault":
-            ctl.reset_fault()
+            bench.reset_fault()  # after an encoder fault: re-latched from the absolute encoder
         elif act == "set_param":  # validated now, applied at the next tick (an event there)
             bench.params.request(sp["name"], sp["value"])
         elif act == "capture":
@@ -481,8 +538,9 @@ class _ScenarioStep(Step):
         if act == "wait":
             return bench.tick >= self._end_tick
         if act == "jog":
-            if bench.tick == self._jog_end:
+            if bench.tick >= self._jog_end and not self._jog_stopped:  # once, also for a jog shorter than a tick
                 ctl.stop()
+                self._jog_stopped = True
             if bench.tick < self._jog_end or not ctl.idle:
                 return False
         if act == "inject":
@@ -725,13 +783,21 @@ class ScenarioRunner:
                 tol = exp["final_rotation_tol_rad"]
                 r.checks.append(Check("final_rotation", dr <= tol,
                                       f"final orientation off the goal by {dr:.3g} rad > tolerance {tol:g} rad at tick {b}"))
-        if st.spec["do"] in ("move_linear", "move_joint", "home", "jog") or "vibration" in exp:
-            r.metrics, r.direction = self._vibration(a, b)
+        short = None
+        if (st.spec["do"] in ("move_linear", "move_joint", "home", "jog") or "vibration" in exp) and b > a:
+            try:
+                r.metrics, r.direction = self._vibration(a, b)
+            except ValueError as exc:  # a window too short for the metrics' frequency band
+                short = str(exc)
+        if r.metrics is not None:
             for key, bound in exp.get("vibration", {}).items():
                 metric = key[:-4]
                 v = r.metrics[metric]
                 r.checks.append(Check(f"vibration.{metric}", v <= bound,
                                       f"vibration {metric} = {v:.4g} > bound {bound:g} over ticks {a}..{b}"))
+        elif exp.get("vibration"):
+            r.checks.append(Check("vibration", False, f"vibration bounds over ticks {a}..{b}: "
+                                                      f"{short or 'a single tick has no vibration to measure'}"))
         if "fault_within_ticks" in exp:
             n = exp["fault_within_ticks"]
             ok = ctl.fault_tick is not None and a <= ctl.fault_tick <= a + n
