@@ -74,9 +74,9 @@ class DemoConfig:
 
 def _vibration_signal(bench: Bench, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(accelerometer xyz, gravity reading at the measured pose) over ticks first..first+n."""
-    rec = bench.recorder
-    acc = np.column_stack([rec.column(c)[first:first + n] for c in ("accel_x", "accel_y", "accel_z")])
-    q = np.column_stack([rec.column(f"q{i}")[first:first + n] for i in range(1, 7)])
+    rec = bench.recorder.window(first, first + n - 1)  # read from the file, that window only
+    acc = np.column_stack([rec.column(c) for c in ("accel_x", "accel_y", "accel_z")])
+    q = np.column_stack([rec.column(f"q{i}") for i in range(1, 7)])
     rot = np.array([fk(bench.robot, qq)[:3, :3] for qq in q])
     return acc, gravity_in_tool(rot)
 
@@ -114,9 +114,9 @@ def commanded_acceleration(bench: Bench, first: int, n: int) -> np.ndarray:
     tool point over ticks first..first+n: second difference of the setpoint pose's position,
     rotated into the setpoint's tool frame (what an accelerometer on a rigid arm would read,
     gravity apart)."""
-    rec = bench.recorder
-    lo, hi = max(first - 1, 0), min(first + n + 1, len(rec.column("q_set1")))
-    q = np.column_stack([rec.column(f"q_set{i}")[lo:hi] for i in range(1, 7)])
+    lo = max(first - 1, 0)
+    rec = bench.recorder.window(lo, first + n)  # the file's rows lo .. first+n (fewer at its end)
+    q = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
     poses = [fk(bench.robot, qq) for qq in q]
     p = np.array([t[:3, 3] for t in poses])
     a = np.zeros_like(p)

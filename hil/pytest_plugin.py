@@ -92,8 +92,8 @@ class HilBench:
 
     def column(self, name: str, step=None) -> np.ndarray:
         """A recorded signal, whole or over one step's ticks."""
-        col = self.bench.recorder.column(name)
-        return col if step is None else col[step.first_tick:step.last_tick + 1]
+        rec = self.bench.recorder
+        return rec.column(name) if step is None else rec.window(step.first_tick, step.last_tick).column(name)
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

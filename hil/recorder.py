@@ -108,14 +108,16 @@ class Recording:
         raise SignalError(f"{self.path.name}: no signal {name!r}{did_you_mean(n, self.signals)}")
 
 
-def load_recording(path: Path | str) -> Recording:
-    """Read an MF4 recording (finalised or not) through asammdf."""
+def load_recording(path: Path | str, rows: tuple[int, int] | None = None) -> Recording:
+    """Read an MF4 recording (finalised or not) through asammdf; ``rows`` (first, last): only that
+    window of the every-tick groups (:func:`hil.recording.convert.read_groups`), its row 0 being
+    ``first``."""
     from asammdf import MDF
 
     from hil.recording.convert import read_groups
 
     p = Path(path)
-    groups = read_groups(p)
+    groups = read_groups(p, rows)
     with MDF(str(p)) as mdf:
         meta = dict(getattr(mdf.header, "_common_properties", {}) or {})
         raw_events = [(str(e.name), float(e.value)) for e in mdf.events]
@@ -295,6 +297,14 @@ class BenchRecorder:
         if self._cache is None or self._cache[0] != key:
             self._cache = (key, load_recording(self.path))
         return self._cache[1]
+
+    def window(self, first: int, last: int) -> Recording:
+        """Rows ``first..last`` (included) read back from the file (synced first), not cached:
+        what a step's checks read, in memory that does not grow with the run."""
+        if self._stream is None and self.report is None:
+            self.start()
+        self.sync()
+        return load_recording(self.path, (first, last))
 
     @property
     def data(self) -> np.ndarray:

@@ -752,8 +752,8 @@ class ScenarioRunner:
 
     def _cols(self, quantity: str, a: int, b: int) -> np.ndarray:
         """``joint1..6.<quantity>`` over ticks a..b, read back from the recording."""
-        rec = self.bench.recorder
-        return np.column_stack([rec.column(f"joint{i}.{quantity}")[a:b + 1] for i in range(1, 7)])
+        rec = self.bench.recorder.window(a, b)
+        return np.column_stack([rec.column(f"joint{i}.{quantity}") for i in range(1, 7)])
 
     def _evaluate(self, st: _ScenarioStep, r: StepResult, bench: Bench) -> None:
         exp = st.spec.get("expect", {})
@@ -811,13 +811,13 @@ class ScenarioRunner:
                 and a <= ctl.fault_tick <= b and r.error is None:
             r.checks.append(Check("no_fault", False, f"unexpected fault at tick {ctl.fault_tick}: {ctl.fault}"))
         if "signal_max_abs" in exp:
-            rec = self.bench.recorder.recording()
+            rec = self.bench.recorder.window(a, b)
             for pattern, bound in exp["signal_max_abs"].items():
                 from hil.signals import Registry
 
                 reg = Registry(tuple(self.bench.registry[n] for n in rec.signals))
                 for n in reg.select(pattern).names:
-                    seg = np.abs(rec.column(n)[a:b + 1])
+                    seg = np.abs(rec.column(n))
                     k = int(np.argmax(seg))
                     v = float(seg[k])
                     r.checks.append(Check(f"signal_max_abs.{n}", v <= bound,

@@ -134,7 +134,7 @@ def test_lost_rows_fail_a_scenario_unless_allowed(tmp_path):
 
 def test_scenario_captures_fault_window_and_ring_down(tmp_path):
     data = {
-        "bench": {"controller": {"position_loop": {"following_error_limit_rad": [1.25e-4] + [1.0] * 5}}},
+        "bench": {"controller": {"position_loop": {"following_error_limit_rad": [1.25e-4] + [0.5] * 5}}},
         "capture": [
             {"name": "ferr", "start": {"kind": "event", "event": "FAULT: following error*"},
              "pre_s": 0.1, "post_s": 0.1, "signals": ["joint*.follow_err_rad", "joint*.enable"]},

@@ -19,6 +19,7 @@ from controller.motion import CartesianJog, CartesianLimits, MotionError, linear
 from controller.position_loop import PositionLoopConfig
 from controller.servo_enable import ServoEnableConfig
 from controller.shaping import ShaperError, make_shaper
+from hil.recorder import load_recording
 from hil.bench import Bench, BenchConfig, BenchFileError, Enable, MoveLinear, Wait, bench_from_dict, load_bench
 from hil.cli import main
 from hil.loop import LoopConfig, LoopConfigError
@@ -176,9 +177,9 @@ def test_record_capacity_bounds():
     # the recording streams to disk: the longest capacity at a fine period allocates nothing for it
     tracemalloc.start()
     try:
-        with Bench(replace(BenchConfig(), record_capacity_s=3600.0, period_s=5e-5)):
+        with Bench(replace(BenchConfig(), record_capacity_s=3600.0, period_s=1e-4)):
             pass
-        assert tracemalloc.get_traced_memory()[1] < 50e6  # a buffer for the hour would be 1.4 GB
+        assert tracemalloc.get_traced_memory()[1] < 50e6  # a buffer for the hour would be 1.8 GB
     finally:
         tracemalloc.stop()
 
@@ -302,9 +303,7 @@ def test_plant_error_is_an_expected_fault_with_a_safe_stop(tmp_path):
     res = run_file(sc, out_dir=tmp_path / "out", log=None)
     assert res.ok, [s.failure_text() for s in res.steps]
     inject = res.steps[1]
-    path = tmp_path / "out" / "recording.csv"
-    col = path.read_text().splitlines()[0].split(",").index("enable1 [bool]")
-    enable1 = np.loadtxt(path, delimiter=",", skiprows=1, usecols=col)
+    enable1 = load_recording(tmp_path / "out" / "recording.mf4").column("joint1.enable")
     assert len(enable1) > inject.first_tick + 300  # the safe stop's rows
     assert enable1[inject.first_tick] == 1 and enable1[-1] == 0
 

@@ -16,19 +16,29 @@ import numpy as np
 __all__ = ["read_groups", "to_csv", "to_npz", "convert"]
 
 
-def read_groups(path: Path | str) -> list[tuple[list[str], list[str], np.ndarray, list[np.ndarray]]]:
-    """Per channel group: names, units, timestamps, sample arrays (master excluded)."""
+def read_groups(path: Path | str, rows: tuple[int, int] | None = None
+                ) -> list[tuple[list[str], list[str], np.ndarray, list[np.ndarray]]]:
+    """Per channel group: names, units, timestamps, sample arrays (master excluded).
+
+    ``rows`` (first, last), both included: only those records of the groups that hold a record
+    every tick (the most records), read from the file as a window, so that memory does not grow
+    with the run; decimated groups are read whole."""
     from asammdf import MDF
 
     out = []
     with MDF(str(path)) as mdf:
+        most = max((g.channel_group.cycles_nr for g in mdf.groups), default=0)
         for gi, grp in enumerate(mdf.groups):
             names, units, cols = [], [], []
             t = None
+            offset, count = 0, None
+            if rows is not None and grp.channel_group.cycles_nr == most:
+                offset = max(int(rows[0]), 0)
+                count = max(min(int(rows[1]), most - 1) - offset + 1, 0)
             for ci, ch in enumerate(grp.channels):
                 if ch.channel_type == 2:   # master
                     continue
-                s = mdf.get(ch.name, group=gi, index=ci, raw=True)
+                s = mdf.get(ch.name, group=gi, index=ci, raw=True, record_offset=offset, record_count=count)
                 t = s.timestamps if t is None else t
                 names.append(ch.name)
                 units.append(s.unit)
