@@ -56,9 +56,14 @@ class Sensors:
 
 @dataclass(eq=False)
 class Actuators:
-    """What the controller commands each tick: DA converter codes (signed), drive enables, and
-    a one-tick fault-reset pulse per drive (CiA 402 controlword bit 7)."""
+    """What the controller commands each tick: DA converter codes (signed), drive enables, a
+    one-tick fault-reset pulse per drive (CiA 402 controlword bit 7), and the same command for
+    digital drives: ``qd_cmd_rad_s`` the speed command at the joint (rad/s, the DA code's speed
+    divided by the reducer ratio; CSV → 0x60FF) and ``q_set_rad`` the joint position setpoint
+    (rad; CSP → 0x607A)."""
 
     da_code: np.ndarray = field(default_factory=lambda: np.zeros(N_AXES, dtype=np.int64))
     enable: np.ndarray = field(default_factory=lambda: np.zeros(N_AXES, dtype=bool))
     fault_reset: np.ndarray = field(default_factory=lambda: np.zeros(N_AXES, dtype=bool))
+    qd_cmd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(N_AXES))
+    q_set_rad: np.ndarray = field(default_factory=lambda: np.zeros(N_AXES))

@@ -96,6 +96,7 @@ class Controller:
         self.da = DaOutput(robot)
         self.modes = ModeSwitch(np.zeros(6), dt, robot.joint_limits, robot.max_joint_speed)
         self.actuators = Actuators()
+        self._reducer = np.asarray(robot.reducer_ratio, dtype=float)  # motor rad per joint rad
         self.q = self.feedback.q  # measured joint angles (rad), updated in place
         self.fault: str | None = None
         self.fault_tick: int | None = None
@@ -247,6 +248,7 @@ class Controller:
         if not self.feedback.ready:
             act.enable[:] = False
             act.da_code[:] = 0
+            act.qd_cmd_rad_s[:] = 0.0
             self.tick += 1
             return act
         q = self.feedback.step(sensors.counts, periods)
@@ -282,6 +284,8 @@ class Controller:
                 self.modes.abort()  # a motion cannot go on with a drive off
             speed = self.loop.zero()
         self.da.step(speed, act.da_code)
+        np.divide(speed, self._reducer, out=act.qd_cmd_rad_s)
+        act.q_set_rad[:] = self.modes.q_set
         self.tick += 1
         return act
 
