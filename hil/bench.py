@@ -163,6 +163,8 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
         raise BenchFileError(f"{source}: key 'backend': must be a table with a 'name'")
     backend = dict(backend)
     name = backend.pop("name", "fmu")
+    if base_dir is not None and isinstance(backend.get("bus"), str) and not Path(backend["bus"]).is_absolute():
+        backend["bus"] = str(base_dir / backend["bus"])  # a bus file, relative to the bench file
     ctl = data.get("controller", {})
     if not isinstance(ctl, dict):
         raise BenchFileError(f"{source}: key 'controller': must be a table")
@@ -559,6 +561,9 @@ class Bench:
         for tick, msg in self.controller.events:
             self.recorder.mark(tick, msg)
         self.controller.events.clear()
+        for tick, msg in getattr(self.backend, "events", ()):  # e.g. EMCY texts of CiA 402 drives
+            self.recorder.mark(tick, msg)
+        getattr(self.backend, "events", []).clear()
         files = self.recorder.write(out_dir, stem, metadata=metadata)
         timing = self._write_loop_timing(Path(out_dir) / f"{stem}_loop_timing.csv")
         return files + ([timing] if timing else [])

@@ -23,8 +23,13 @@ turn ``Sensors.link_ok`` false (the controller quick-stops and faults).
 
 from __future__ import annotations
 
+import atexit
 import json
 import logging
+import math
+import os
+import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -104,6 +109,8 @@ class CabinetBackendOptions:
     q0_deg: tuple[float, ...] | None = None
     counter_offset: int = FmuBackendOptions.counter_offset
     parameters: Mapping[str, Any] = field(default_factory=dict)
+    bus: str | None = None
+    mode: str | None = None
 
     def __post_init__(self) -> None:
         if self.cabinet not in ("thread", "process", "external"):
@@ -117,6 +124,20 @@ class CabinetBackendOptions:
             raise ValueError("node_ids: six CANopen node IDs required")
         if self.bus_cycle_ticks < 1:
             raise ValueError("bus_cycle_ticks must be >= 1")
+        bad = [n for n in self.node_ids if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 127]
+        if bad or len(set(self.node_ids)) != len(self.node_ids):
+            raise ValueError(f"node_ids: six different CANopen node IDs in 1..127, got {list(self.node_ids)}")
+        for name in ("lockstep_timeout_s", "heartbeat_timeout_s", "bringup_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: a finite time > 0 s, got {v!r}")
+        if isinstance(self.tpdo_timeout_cycles, bool) or not isinstance(self.tpdo_timeout_cycles, int) \
+                or self.tpdo_timeout_cycles < 1:
+            raise ValueError(f"tpdo_timeout_cycles: an integer >= 1, got {self.tpdo_timeout_cycles!r}")
+        if self.mode is not None and self.mode not in ("csv", "csp"):
+            raise ValueError(f"mode: 'csv' or 'csp' (overrides every node of the bus file), got {self.mode!r}")
+        if self.mode is not None and self.bus is None:
+            raise ValueError("mode: needs a bus file (bus = \"...\")")
 
     def cabinet_table(self, period_s: float) -> dict[str, Any]:
         """The configuration table of a virtual cabinet this backend starts (the cabinet's own
@@ -180,6 +201,8 @@ class CabinetBackend(BackendABC):
         # SYNC → last TPDO of the cycle, ns (a ring of the last 2**16 cycles, for benchmarks)
         self.cycle_ns = np.zeros(1 << 16, dtype=np.int64)
         self._t_sync = 0
+        self.client = None  # the bus-file CiA 402 client (hil.backends.cia402_client), with ``bus``
+        self.events: list[tuple[int, str]] = []  # (tick, text) for the recording's marks
 
     # ------------------------------------------------------------------ bring-up
     def open(self) -> None:
@@ -196,24 +219,53 @@ class CabinetBackend(BackendABC):
             self.serial_port = self.cabinet.serial.port
         elif o.cabinet == "process":
             self.serial_port = self._spawn()
+        elif o.bus is not None and not self._rs232_nodes():
+            self.serial_port = None  # every absolute position comes through 0x6064
         else:
             if not o.serial_port:
                 raise BackendError("backend serial_port: required with cabinet = 'external' (the RS232 "
                                    "device of the absolute encoders, e.g. /dev/ttyUSB0)")
             self.serial_port = o.serial_port
         try:
-            self._connect()
+            self._connect_bus() if o.bus is not None else self._connect()
         except BaseException:
             self.close()
             raise
+
+    def _bus_file(self):
+        if getattr(self, "_bf", None) is None:
+            from hil.backends.cia402_client import load_for_bench
+
+            self._bf = load_for_bench(self.options.bus, self.options.mode, self.robot)
+        return self._bf
+
+    def _rs232_nodes(self) -> list[int]:
+        """Positions (0-based) of the bus file's nodes whose absolute position comes over RS232."""
+        return [i for i, nd in enumerate(self._bus_file().nodes) if nd.absolute_source == "rs232"]
+
+    def _connect_bus(self) -> None:
+        from hil.backends.cia402_client import Cia402Client
+
+        o = self.options
+        self.client = Cia402Client(self.robot, self.period_s, self._bus_file(), o.can,
+                                   tpdo_timeout_cycles=o.tpdo_timeout_cycles,
+                                   lockstep_timeout_s=o.lockstep_timeout_s,
+                                   heartbeat_timeout_s=o.heartbeat_timeout_s)
+        self.client.lockstep = self.lockstep
+        self.client.boot()
+        self.events = self.client.events
 
     def _check_bus_load(self) -> None:
         from hil.transport.busload import CanFrameSpec, bus_load, cabinet_schedule
 
         o = self.options
         fd = o.data_bitrate is not None
-        frames = cabinet_schedule(n_drives=6, rpdo_dlc=P.RPDO.size, tpdo_dlc=P.TPDO.size)
-        frames += [CanFrameSpec(P.ACCEL.size)] * len(P.ACCEL_COB_IDS)
+        if o.bus is not None:  # SYNC + the bus file's every-SYNC PDOs
+            ps = [p for nd in self._bus_file().nodes for p in nd.rpdo + nd.tpdo if p.synchronous]
+            frames = [CanFrameSpec(0)] + [CanFrameSpec(p.layout.size) for p in ps]
+        else:
+            frames = cabinet_schedule(n_drives=6, rpdo_dlc=P.RPDO.size, tpdo_dlc=P.TPDO.size)
+            frames += [CanFrameSpec(P.ACCEL.size)] * len(P.ACCEL_COB_IDS)
         if fd:
             frames = [CanFrameSpec(f.dlc, fd=True) for f in frames]
         cycle = self.period_s * o.bus_cycle_ticks
@@ -344,6 +396,8 @@ class CabinetBackend(BackendABC):
         from hil.backends.rs232_client import SerialLinkError, read_absolute
 
         o = self.options
+        if self.client is not None:
+            return self._power_on_bus()
         try:
             absolute, self.serial_retries_used = read_absolute(
                 self.serial_port, list(self.nodes), baud=o.baud, retries=o.serial_retries)
@@ -362,6 +416,23 @@ class CabinetBackend(BackendABC):
         except Exception as exc:
             log.warning("no power-on accelerometer reading over SDO: %s", exc)
         return absolute, self._counts.copy()
+
+    def _power_on_bus(self) -> tuple[list[AbsolutePosition], np.ndarray]:
+        from hil.backends.rs232_client import SerialLinkError, read_absolute
+
+        c, o = self.client, self.options
+        rs = self._rs232_nodes()
+        absolute = c.absolute_from_feedback([i for i in range(6) if i not in rs])
+        self.serial_retries_used = 0
+        if rs:
+            ids = [c.file.nodes[i].node_id for i in rs]
+            try:
+                got, self.serial_retries_used = read_absolute(self.serial_port, ids, baud=o.baud,
+                                                              retries=o.serial_retries)
+            except SerialLinkError as exc:
+                raise BackendError(str(exc)) from None
+            absolute.update(zip(rs, got))
+        return [absolute[i] for i in range(6)], c.counts()
 
     # ------------------------------------------------------------------ callbacks (notifier thread)
     def _make_tpdo_cb(self, i: int):
@@ -405,6 +476,8 @@ class CabinetBackend(BackendABC):
 
     # ------------------------------------------------------------------ per tick
     def read(self, sensors: Sensors) -> None:
+        if self.client is not None:
+            return self.client.read(sensors)
         for i in range(6):
             sensors.counts[i] = self._counts[i]
             sensors.status[i] = drive_status(int(self._status[i]), int(self._error[i]))
@@ -425,6 +498,9 @@ class CabinetBackend(BackendABC):
 
     def write(self, actuators: Actuators) -> None:
         self.tick += 1
+        if self.client is not None:
+            self.client.lockstep = self.lockstep
+            return self.client.write(actuators)
         if self._clear_fault_at is not None and self.tick >= self._clear_fault_at[0] and self._link_ok:
             node = self._clear_fault_at[1]
             self._clear_fault_at = None
@@ -476,6 +552,9 @@ class CabinetBackend(BackendABC):
     def inject_fault(self, name: str, **params: Any) -> None:
         """The bench's named faults through object 0x2100 or the process; ``params`` as
         :func:`hil.faults.make_fault` hands them on (checked, defaults filled in)."""
+        if self.client is not None and name != "cabinet_kill":
+            raise BackendError(f"fault {name!r}: not available on a bus-file CiA 402 bus (needs the "
+                               "emulator's fault-injection object)")
         if name == "can_drop":
             self.inject(self.nodes[params["axis"] - 1], "drop_tpdo", params["frames"])
         elif name == "can_delay":
@@ -522,6 +601,9 @@ class CabinetBackend(BackendABC):
                 self._proc.wait()
 
     def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
         if self.network is not None:
             try:
                 for nid in self.nodes:  # leave the drives disabled

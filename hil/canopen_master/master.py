@@ -101,10 +101,18 @@ class CanopenMaster:
         self._tpdo_slot: dict[int, int] = {}
         sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
-        for k, p in enumerate(sync_tpdos):
-            self._tpdo_slot[p.cob_id] = k
-        self._got = [False] * self._expected
-        self._n_got = 0
+        self._slot_node: list[int] = []  # node position of each every-SYNC TPDO
+        for i, node in enumerate(self.nodes):
+            for p in node.tpdo:
+                if p.transmission_type == 1:
+                    self._tpdo_slot[p.cob_id] = len(self._slot_node)
+                    self._slot_node.append(i)
+        # freshness: SYNCs sent, and per every-SYNC TPDO the SYNCs it has answered (CAN keeps the
+        # order of one sender's frames, so the n-th TPDO of a node answers the n-th SYNC)
+        self.syncs = 0
+        self._answers = [0] * self._expected
+        self._n_fresh = 0
+        self._lock = threading.Lock()
         self._cycle_done = threading.Event()
         self._heartbeat_task = None
         self._target_keys = [B.TARGET_VELOCITY if nd.mode == "csv" else B.TARGET_POSITION for nd in self.nodes]
@@ -274,11 +282,16 @@ class CanopenMaster:
                 return
             for dest, v in zip(dests, unpack(data)):
                 dest[i] = v
-            if slot is not None and not self._got[slot]:
-                self._got[slot] = True
-                self._n_got += 1
-                if self._n_got == self._expected:
-                    self._cycle_done.set()
+            if slot is None:
+                return
+            with self._lock:
+                answers = self._answers
+                if answers[slot] < self.syncs:  # a node cannot answer a SYNC not sent yet
+                    answers[slot] += 1
+                    if answers[slot] == self.syncs:
+                        self._n_fresh += 1
+                        if self._n_fresh == self._expected:
+                            self._cycle_done.set()
         return cb
 
     # ------------------------------------------------------------------ per tick
@@ -312,15 +325,29 @@ class CanopenMaster:
         send = self._bus.send
         for msg in self.pack():
             send(msg)
-        self._got = [False] * self._expected
-        self._n_got = 0
-        self._cycle_done.clear()
+        with self._lock:
+            self.syncs += 1
+            self._n_fresh = 0
+            self._cycle_done.clear()
         send(self._sync)
         return True
 
     def wait_cycle(self, timeout_s: float) -> bool:
-        """Wait for every every-SYNC TPDO of the last cycle; False on timeout."""
+        """Wait for every every-SYNC TPDO answering the last SYNC; False on timeout (a TPDO
+        answering an earlier SYNC, late, does not count)."""
         return self._expected == 0 or self._cycle_done.wait(timeout_s)
+
+    def stale_nodes(self, cycles: int) -> list[int]:
+        """Node IDs with an every-SYNC TPDO whose latest frame answers a SYNC at least
+        ``cycles`` SYNCs older than the last one sent (0: fresh)."""
+        with self._lock:
+            late = {self._slot_node[k] for k, a in enumerate(self._answers) if self.syncs - a >= cycles}
+        return [nd.node_id for i, nd in enumerate(self.nodes) if i in late]
+
+    def staleness(self) -> int:
+        """SYNCs the oldest every-SYNC TPDO lags behind the last SYNC sent (0: all fresh)."""
+        with self._lock:
+            return self.syncs - min(self._answers, default=self.syncs)
 
     # ------------------------------------------------------------------ feedback
     def value(self, index: int, sub: int = 0) -> list[int]:

@@ -1,0 +1,222 @@
+"""The bench's end of a CiA 402 bus described by a bus file: :class:`hil.canopen_master.CanopenMaster`
+turned into the backend's per-tick exchange (sensors in, actuators out).
+
+Nothing here assumes which drive is on the other end. Per tick: the controller's enables and
+fault-reset pulses go to the master's enable sequencers; the command is the joint speed
+(rad/s → 0x60FF, CSV) or the joint position setpoint (rad → 0x607A, CSP), each node in the mode
+its bus file names; then RPDOs + SYNC. Feedback: 0x6064 (drive increments) through the bus
+file's units to the joint angle, then to the robot's motor-encoder counts (what the
+controller's feedback integrates); the statusword (+ 0x603F when mapped) to a
+:class:`DriveStatus`.
+
+Link supervision: feedback carries the SYNC it answers (the n-th every-SYNC TPDO of a node
+answers the n-th SYNC: CAN keeps one sender's order); in lockstep a cycle whose answers do not
+all come within ``lockstep_timeout_s`` is missed, ``tpdo_timeout_cycles`` misses in a row lose
+the link; in real time feedback ``tpdo_timeout_cycles`` SYNCs old is stale and loses the link.
+A SYNC frame this master did not send (a second SYNC producer) loses the link; heartbeats older
+than ``heartbeat_timeout_s`` too. Only 11-bit frames are taken (a 29-bit frame with the same
+number is another frame). EMCY frames are decoded to text (:attr:`events`, the fault message).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Mapping
+
+import can
+import numpy as np
+
+from controller.frames import AbsolutePosition, Actuators, DriveStatus, Sensors
+from controller.robot import Robot
+from hil.canopen_master import busfile as B
+from hil.canopen_master.busfile import BusFile, load_bus_file
+from hil.canopen_master.cia402 import DriveState
+from hil.canopen_master.emcy import EmcyEvent
+from hil.canopen_master.master import CanopenMaster, MasterError
+from hil.io import BackendError
+
+log = logging.getLogger("robot_hil.backend.cia402")
+
+#: 0x603F / EMCY error code → the bench's fault status (CiA 402 codes; others: FAULT)
+FAULT_OF_CODE = {0x8400: DriveStatus.FAULT_OVERSPEED, 0x2310: DriveStatus.FAULT_TORQUE,
+                 0x8611: DriveStatus.FAULT_FOLLOWING}
+
+#: python-can filter that passes 11-bit frames only
+STANDARD_ONLY = [{"can_id": 0, "can_mask": 0, "extended": False}]
+
+
+def standard_frames_only(can_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """``can.Bus`` kwargs that take 11-bit frames only (the user's own filters are kept)."""
+    out = dict(can_kwargs)
+    filters = out.get("can_filters")
+    out["can_filters"] = [dict(f, extended=False) for f in filters] if filters else STANDARD_ONLY
+    return out
+
+
+def load_for_bench(path: str | Path, mode: str | None, robot: Robot) -> BusFile:
+    """The bus file with an optional ``mode`` for every node; refused (BackendError) when a
+    node's mapping lacks that mode's target or its gear ratio is not the robot's reducer ratio."""
+    try:
+        bf = load_bus_file(path)
+    except B.BusFileError as exc:
+        raise BackendError(str(exc)) from None
+    nodes = list(bf.nodes)
+    if len(nodes) != len(robot.reducer_ratio):
+        raise BackendError(f"{path}: {len(nodes)} nodes, the robot has {len(robot.reducer_ratio)} axes")
+    for i, nd in enumerate(nodes):
+        if mode is not None and mode != nd.mode:
+            if mode not in B.MODES:
+                raise BackendError(f"backend mode: 'csv' or 'csp', got {mode!r}")
+            target = B.TARGET_VELOCITY if mode == "csv" else B.TARGET_POSITION
+            if target not in {o.key for p in nd.rpdo for o in p.objects}:
+                raise BackendError(f"{path}: node {nd.node_id} maps no 0x{target[0]:04X} in an RPDO: "
+                                   f"it cannot run in mode {mode!r}")
+            nodes[i] = nd = replace(nd, mode=mode)
+        if not math.isclose(nd.units.gear_ratio, float(robot.reducer_ratio[i]), rel_tol=1e-9):
+            raise BackendError(f"{path}: node {nd.node_id} gear_ratio = {nd.units.gear_ratio:g}, the robot's "
+                               f"reducer ratio of axis {i + 1} is {float(robot.reducer_ratio[i]):g}")
+    return replace(bf, nodes=tuple(nodes))
+
+
+class Cia402Client:
+    """One bus file's drives as the backend's sensors / actuators (see the module docstring)."""
+
+    def __init__(self, robot: Robot, period_s: float, bus_file: BusFile, can_kwargs: Mapping[str, Any],
+                 *, tpdo_timeout_cycles: int, lockstep_timeout_s: float, heartbeat_timeout_s: float) -> None:
+        self.robot = robot
+        self.file = bus_file
+        self.period_s = period_s
+        self.can_kwargs = standard_frames_only(can_kwargs)
+        self.tpdo_timeout_cycles = tpdo_timeout_cycles
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.lockstep = True
+        self.bus: can.BusABC | None = None
+        self.master: CanopenMaster | None = None
+        self.events: list[tuple[int, str]] = []  # (master tick, text): EMCY, link lost
+        self.link_ok = True
+        self.link_message = ""
+        self.missed_cycles = 0
+        self._missing = 0
+        self._emcy_text: dict[int, str] = {}  # node position → last EMCY text (fault message)
+        n = len(bus_file.nodes)
+        self._motor_counts_per_rad = np.asarray(robot.reducer_ratio, dtype=float) * (
+            robot.incremental_counts_per_rev / (2 * math.pi))
+        self._mod = 1 << robot.incremental_counter_bits
+        self._csv = [nd.mode == "csv" for nd in bus_file.nodes]
+        self._cmd = [0.0] * n
+        self._error = bus_file.nodes and B.ERROR_CODE in {o.key for p in bus_file.nodes[0].tpdo for o in p.objects}
+
+    # ------------------------------------------------------------------ bring-up
+    def boot(self) -> None:
+        try:
+            self.bus = can.Bus(**self.can_kwargs)
+        except Exception as exc:  # python-can raises several types for a bad config
+            raise BackendError(f"cannot open the CAN bus {dict(self.can_kwargs)}: {exc}") from None
+        self.master = m = CanopenMaster(self.file, self.period_s, bus=self.bus)
+        m.on_emcy.append(self._on_emcy)
+        try:
+            m.boot()
+        except MasterError as exc:
+            self.close()
+            raise BackendError(str(exc)) from None
+        m.network.subscribe(self.file.master.sync_cob_id, self._foreign_sync)
+
+    def absolute_from_feedback(self, nodes: list[int]) -> dict[int, AbsolutePosition]:
+        """Node position → the absolute reading 0x6064 gives (read at boot), in the robot's
+        absolute-encoder terms, for the nodes listed."""
+        r = self.robot
+        st_range = 1 << r.abs_single_turn_bits
+        out = {}
+        for i in nodes:
+            nd = self.file.nodes[i]
+            q = nd.units.position_from_drive(self.master.inputs[B.POSITION_ACTUAL][i])
+            turns = q * float(r.reducer_ratio[i]) / (2 * math.pi)
+            whole = math.floor(turns)
+            st = min(int(round((turns - whole) * st_range)), st_range - 1)
+            out[i] = AbsolutePosition(multi_turn=whole, single_turn=st)
+        return out
+
+    def counts(self) -> np.ndarray:
+        """The robot's motor-encoder counts from 0x6064 (wrapping like the robot's counter)."""
+        q = np.asarray(self.master.positions_rad())
+        return np.round(q * self._motor_counts_per_rad).astype(np.int64) % self._mod
+
+    # ------------------------------------------------------------------ bus-thread callbacks
+    def _on_emcy(self, ev: EmcyEvent) -> None:
+        self.events.append((self.master.tick if self.master else 0, ev.message))
+        if ev.code:
+            for i, nd in enumerate(self.file.nodes):
+                if nd.node_id == ev.node_id:
+                    self._emcy_text[i] = ev.message
+
+    def _foreign_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        # this master's own SYNCs are not received back (python-can, SocketCAN, socketcand)
+        self.lose_link(f"a second SYNC producer on 0x{can_id:03X} (a SYNC this master did not send)")
+
+    # ------------------------------------------------------------------ per tick
+    def read(self, sensors: Sensors) -> None:
+        m = self.master
+        sensors.counts[:] = self.counts()
+        errors = m.inputs.get(B.ERROR_CODE)
+        for i, st in enumerate(m.states()):
+            if st in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
+                code = errors[i] if errors is not None else 0
+                sensors.status[i] = FAULT_OF_CODE.get(code, DriveStatus.FAULT)
+            elif st is DriveState.OPERATION_ENABLED:
+                sensors.status[i] = DriveStatus.ENABLED
+            elif st is DriveState.NOT_READY_TO_SWITCH_ON:
+                sensors.status[i] = DriveStatus.NOT_READY
+            else:
+                sensors.status[i] = DriveStatus.READY
+        if self.link_ok:
+            late = m.heartbeat_late(self.heartbeat_timeout_s)
+            if late:
+                self.lose_link(f"no heartbeat from node(s) {late} for {self.heartbeat_timeout_s} s")
+        sensors.link_ok = self.link_ok
+        sensors.link_why = self.link_message
+
+    def fault_text(self, axis: int) -> str:
+        """The last EMCY text of an axis (0-based), '' when none."""
+        return self._emcy_text.get(axis, "")
+
+    def write(self, act: Actuators) -> None:
+        m = self.master
+        for i in range(len(self._cmd)):
+            m.enable[i] = bool(act.enable[i])
+            m.fault_reset[i] = bool(act.fault_reset[i])
+            self._cmd[i] = float(act.qd_cmd_rad_s[i] if self._csv[i] else act.q_set_rad[i])
+        m.set_commands(self._cmd)
+        if not self.lockstep and m.syncs and self.link_ok:
+            stale = m.stale_nodes(self.tpdo_timeout_cycles)
+            if stale:
+                self.lose_link(f"feedback of node(s) {stale} stale: no TPDO answering the last "
+                               f"{self.tpdo_timeout_cycles} SYNCs")
+        if not m.cycle() or not self.lockstep or not self.link_ok:
+            return
+        if m.wait_cycle(self.lockstep_timeout_s):
+            self._missing = 0
+            return
+        self.missed_cycles += 1
+        self._missing += 1
+        if self._missing >= self.tpdo_timeout_cycles:
+            self.lose_link(f"TPDOs of node(s) {m.stale_nodes(1)} missing for {self._missing} cycles "
+                           f"(lockstep wait {self.lockstep_timeout_s} s each)")
+
+    def lose_link(self, why: str) -> None:
+        if self.link_ok:
+            self.link_ok = False
+            self.link_message = why
+            self.events.append((self.master.tick if self.master else 0, f"LINK LOST: {why}"))
+            log.error("CiA 402 link lost: %s", why)
+
+    def close(self) -> None:
+        if self.master is not None:
+            self.master.close()
+            self.master = None
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None

@@ -1,0 +1,190 @@
+"""The ``drives`` backend on a bus file, run on the bench against the independent reference
+CiA 402 slaves (tests/cia402_reference: another vendor's EDS, its own default PDO set remapped
+by the bus file), on python-can's in-process ``virtual`` bus."""
+
+from __future__ import annotations
+
+import json
+import math
+import uuid
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+from cia402_reference import EDS_PATH, ReferenceDriveSet
+from controller.robot import default_robot
+from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import BenchError
+
+IPR = 1 << 20  # the reference drive's increments per motor revolution (bus file)
+POLARITY = [1, 1, -1, 1, -1, 1]
+
+
+def bus_text(mode: str, extra: str = "") -> str:
+    robot = default_robot()
+    nodes = "".join(f"""
+[[nodes]]
+id = {i + 1}
+gear_ratio = {float(r)!r}
+polarity = {POLARITY[i]}
+""" for i, r in enumerate(robot.reducer_ratio))
+    return f"""
+[master]
+heartbeat_ms = 50
+[can]
+interface = "virtual"
+[defaults]
+eds = "{EDS_PATH.as_posix()}"
+mode = "{mode}"
+absolute_source = "0x6064"
+increments_per_rev = {IPR}
+heartbeat_producer_ms = 50
+heartbeat_consumer_ms = 1000
+identity = {{ device_type = 0x00020192 }}
+{extra}
+[[defaults.rpdo]]
+number = 1
+cob_id = "$NODEID+0x200"
+transmission_type = 1
+map = ["0x6040:00", "0x60FF:00"]
+[[defaults.rpdo]]
+number = 2
+cob_id = "$NODEID+0x300"
+transmission_type = 1
+map = ["0x6040:00", "0x607A:00"]
+[[defaults.tpdo]]
+number = 1
+cob_id = "$NODEID+0x180"
+transmission_type = 1
+map = ["0x6041:00", "0x6064:00", "0x603F:00"]
+{nodes}"""
+
+
+def start_increments(robot, q_rad) -> dict[int, int]:
+    return {i + 1: round(POLARITY[i] * q * IPR * float(robot.reducer_ratio[i]) / (2 * math.pi))
+            for i, q in enumerate(q_rad)}
+
+
+@pytest.fixture
+def rig(tmp_path):
+    """(config factory(mode, **options), drive set factory); everything closed afterwards."""
+    channel = f"p13c-{uuid.uuid4().hex[:8]}"
+    made = []
+
+    def config(mode="csv", **opts):
+        path = tmp_path / f"bus_{mode}.toml"
+        path.write_text(bus_text(mode))
+        o = {"bus": str(path), "can": {"interface": "virtual", "channel": channel},
+             "lockstep_timeout_s": 2.0, **opts}
+        return replace(BenchConfig(), backend="drives", backend_options=o)
+
+    def drives(q_rad):
+        robot = default_robot()
+        s = ReferenceDriveSet({"interface": "virtual", "channel": channel}, range(1, 7),
+                              start_increments(robot, q_rad)).power_on()
+        made.append(s)
+        return s
+
+    yield config, drives
+    for s in made:
+        s.close()
+
+
+@pytest.mark.parametrize("mode", ["csv", "csp"])
+def test_drives_backend_boots_the_reference_slaves_and_moves_the_joints(rig, mode):
+    config, drives = rig
+    robot = default_robot()
+    q0 = np.asarray(robot.home) + np.radians([5, -3, 2, 10, -4, 7])
+    ds = drives(q0)
+    goal = q0 + np.radians([10, 5, -5, 20, 10, -15])
+    with Bench(config(mode)) as b:
+        b.power_on()
+        # the absolute position came from 0x6064 through the bus file's scaling (one single-turn step)
+        assert np.abs(b.controller.q - q0).max() < 2 * math.pi / (1 << robot.abs_single_turn_bits) / 50
+        for nid in range(1, 7):  # remapped: the reference drive's own default set replaced
+            assert [ds[nid].get(0x1A00, k) for k in range(4)] == [3, 0x60410010, 0x60640020, 0x603F0010]
+            assert ds[nid].get(0x6060) == {"csv": 9, "csp": 8}[mode]
+        res = b.run([Enable(), MoveJoint(q_goal=goal), Wait(0.3)])
+        assert res.ok, res.message
+        # the drive's own position counter (independent truth) is at the goal
+        q_drive = np.array([ds[i + 1].get(0x6064) / (POLARITY[i] * IPR * float(robot.reducer_ratio[i]))
+                            * 2 * math.pi for i in range(6)])
+        tol = 1e-4 if mode == "csv" else 1e-6
+        assert np.abs(q_drive - goal).max() < tol, np.degrees(q_drive - goal)
+        # the controller's view: through the robot's own 10 000-count motor encoder (one count)
+        count_rad = 2 * math.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
+        assert (np.abs(b.controller.q - q_drive) <= count_rad).all()
+        # the DA code is still computed and recorded
+        assert np.abs(b.recorder.column("da_code1")).max() > 0
+
+
+def test_drive_fault_emcy_text_reaches_the_fault_and_the_recording(rig, tmp_path):
+    config, drives = rig
+    robot = default_robot()
+    ds = drives(robot.home)
+    with Bench(config("csv")) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.05)]).ok
+        ds[4].fault(0x2310)
+        res = b.run([Wait(0.5)])
+        assert not res.ok and "axis 4" in res.message, res.message
+        files = b.write_recording(tmp_path, "rec")
+        labels = [e["label"] for e in json.loads(files[1].read_text())["events"]]
+        assert any("node 4: EMCY 0x2310" in lab for lab in labels), labels
+
+
+def test_a_second_sync_producer_loses_the_link(rig):
+    config, drives = rig
+    robot = default_robot()
+    drives(robot.home)
+    cfg = config("csv")
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.05)]).ok
+        with can.Bus(**cfg.backend_options["can"]) as other:
+            other.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+            res = b.run([Wait(0.5)])
+        assert not res.ok and "second SYNC producer" in res.message, res.message
+
+
+def test_extended_frames_with_the_tpdo_ids_are_not_feedback(rig):
+    config, drives = rig
+    robot = default_robot()
+    drives(robot.home)
+    cfg = config("csv")
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.05)]).ok
+        q = b.controller.q.copy()
+        with can.Bus(**cfg.backend_options["can"]) as other:
+            # a 29-bit frame numbered like node 2's TPDO1, claiming a fault and far-away position
+            for _ in range(20):
+                other.send(can.Message(arbitration_id=0x182, data=bytes([0x18, 0x02, 0, 0, 0, 0x40, 0x10, 0x23]),
+                                       is_extended_id=True))
+            res = b.run([Wait(0.1)])
+        assert res.ok, res.message
+        assert np.abs(b.controller.q - q).max() < 1e-6
+
+
+def test_silent_drives_are_stale_feedback_in_real_time(rig):
+    config, drives = rig
+    robot = default_robot()
+    ds = drives(robot.home)
+    with Bench(replace(config("csv", tpdo_timeout_cycles=20, allow_overload=True), realtime=True)) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.05)]).ok
+        ds.network.unsubscribe(0x080)  # the drives stop answering SYNC
+        res = b.run([Wait(1.0)])
+        assert not res.ok and "stale" in res.message, res.message
+
+
+def test_bus_file_gear_must_match_the_robot(rig, tmp_path):
+    config, drives = rig
+    cfg = config("csv")
+    path = tmp_path / "bad.toml"
+    path.write_text(bus_text("csv").replace("gear_ratio = 81.0", "gear_ratio = 80.0", 1))
+    with pytest.raises(BenchError, match="gear_ratio = 80"):
+        with Bench(replace(cfg, backend_options={**cfg.backend_options, "bus": str(path)})):
+            pass
