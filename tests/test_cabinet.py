@@ -22,7 +22,9 @@ from hil.wire import canopen_frames as P
 from hil.wire import rs232
 from hil.wire.cia402 import Command as Cw
 from hil.wire.cia402 import State as Ds
-from hil.wire.cia402 import state_from_statusword
+from hil.wire.cia402 import ErrorCode, state_from_statusword
+
+ERROR_CODE_TORQUE = ErrorCode.CONTINUOUS_OVER_CURRENT
 
 
 # ---------------------------------------------------------------------------- protocol
@@ -312,3 +314,141 @@ def test_bus_load_between_70_and_100_pct_warns_with_what_would_fit(cabinet_confi
     with Bench(cabinet_config(bitrate=800_000, bus_cycle_ticks=3)) as b:
         msg = b.backend.bus_load_message
     assert "87 %" in msg and "fits, above 70 %" in msg and "longer bus cycle" in msg and "CAN FD" in msg
+
+
+# ---------------------------------------------------------------------------- child lifetime
+def _guarded_children(parent_pid: int) -> list[tuple[int, list[str]]]:
+    """(pid, argv) of the guarded cabinet processes whose parent is ``parent_pid``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == parent_pid and b"hil.backends.child_guard" in argv:
+            out.append((int(d.name), [a.decode() for a in argv if a]))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_killed_bench_leaves_no_cabinet_process_or_temp_dir(tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+
+    bench = tmp_path / "bench.toml"
+    bench.write_text(Path("hil/benches/cabinet_hub.toml").read_text().replace("port = 29536", "port = 0"))
+    scen = tmp_path / "long.scenario.toml"
+    scen.write_text('[scenario]\nname = "long"\n\n[[steps]]\ndo = "enable"\n\n[[steps]]\ndo = "wait"\nseconds = 600\n')
+    run = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(scen), "--bench", str(bench),
+                            "--out", str(tmp_path / "out")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        child = None
+        while time.monotonic() < deadline and run.poll() is None:
+            kids = _guarded_children(run.pid)
+            if kids and Path(kids[0][1][kids[0][1].index("--remove") + 1], "ready").exists():
+                child = kids[0]
+                break
+            time.sleep(0.1)
+        assert child is not None, f"no cabinet process came up (run exited: {run.poll()})"
+        pid, argv = child
+        tmp = Path(argv[argv.index("--remove") + 1])
+        time.sleep(0.5)  # the bench is running its wait
+        run.send_signal(getattr(signal, sig))
+        run.wait(10)
+        t0 = time.monotonic()
+        while (_alive(pid) or tmp.exists()) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.05)
+        gone_after = time.monotonic() - t0
+        assert not _alive(pid), f"the cabinet process {pid} outlived the bench ({sig})"
+        assert not tmp.exists(), f"the cabinet's temp dir {tmp} was left behind ({sig})"
+        print(f"{sig}: cabinet gone after {gone_after:.2f} s")
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+
+
+# ---------------------------------------------------------------------------- hardening
+def test_rs232_write_to_a_peer_that_stopped_reading_times_out():
+    import tty
+
+    master_fd, slave_fd = os.openpty()
+    try:
+        tty.setraw(slave_fd)
+        os.set_blocking(slave_fd, False)
+        while True:  # the peer (master side) reads nothing: fill the line until it blocks
+            try:
+                os.write(slave_fd, b"\0" * 1024)
+            except BlockingIOError:
+                break
+        t0 = time.monotonic()
+        with pytest.raises(SerialLinkError, match="RS232 write of the request for axis 1 .* did not complete"):
+            read_absolute(os.ttyname(slave_fd), [1], timeout_s=0.3)
+        assert time.monotonic() - t0 < 30  # it returned (no timing claim beyond "not forever")
+    finally:
+        os.close(slave_fd)
+        os.close(master_fd)
+
+
+def test_second_sync_producer_loses_the_link(cabinet_config):
+    import can
+
+    cfg = cabinet_config()
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.02)]).ok
+        with can.Bus(**cfg.backend_options["can"]) as other:
+            other.send(can.Message(arbitration_id=P.SYNC, data=b"", is_extended_id=False))
+            res = b.run([Wait(0.2)])
+        assert not res.ok and "second SYNC producer on 0x080" in res.message, res.message
+        assert not b.controller.actuators.enable.any()
+
+
+def test_29_bit_frames_with_the_tpdo_numbers_are_not_feedback(cabinet_config):
+    import can
+
+    cfg = cabinet_config()
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.02)]).ok
+        with can.Bus(**cfg.backend_options["can"]) as other:
+            bogus = P.TPDO.pack(0x0218, 123456, ERROR_CODE_TORQUE)  # FAULT, far-away counter
+            for _ in range(10):
+                other.send(can.Message(arbitration_id=P.TPDO1_BASE + 3, data=bogus, is_extended_id=True))
+                res = b.run([Wait(0.002)])
+                assert res.ok, res.message
+        assert (b.backend._status[2] & 0x6F) == 0x27  # still operation enabled
+        assert b.run([Wait(0.02)]).ok
+
+
+@pytest.mark.parametrize("opts, fragment", [
+    ({"node_ids": [1, 2, 3, 4, 5, 128]}, "node_ids"),
+    ({"node_ids": [0, 2, 3, 4, 5, 6]}, "node_ids"),
+    ({"node_ids": [1, 1, 3, 4, 5, 6]}, "node_ids"),
+    ({"lockstep_timeout_s": float("nan")}, "lockstep_timeout_s"),
+    ({"heartbeat_timeout_s": float("inf")}, "heartbeat_timeout_s"),
+    ({"heartbeat_timeout_s": -1.0}, "heartbeat_timeout_s"),
+    ({"tpdo_timeout_cycles": 0}, "tpdo_timeout_cycles"),
+    ({"mode": "csv"}, "needs a bus file"),
+])
+def test_bad_link_options_are_refused_in_one_line(cabinet_config, opts, fragment):
+    from hil.bench import BenchFileError
+
+    with pytest.raises(BenchFileError, match=fragment):
+        Bench(cabinet_config(**opts))

@@ -29,7 +29,6 @@ import logging
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -195,7 +194,7 @@ class CabinetBackend(BackendABC):
         self._hub = None
         self.network = None
         self._trace = None
-        self._tmp: tempfile.TemporaryDirectory | None = None
+        self._tmp: str | None = None  # temp dir of a spawned cabinet
         self.bus_load = None
         self._clear_fault_at: tuple[int, int] | None = None
         # SYNC → last TPDO of the cycle, ns (a ring of the last 2**16 cycles, for benchmarks)
@@ -330,13 +329,17 @@ class CabinetBackend(BackendABC):
 
     def _spawn(self) -> str:
         o = self.options
-        self._tmp = tempfile.TemporaryDirectory(prefix="robot-hil-cabinet-")
-        cfg = Path(self._tmp.name) / "cabinet.json"
+        self._tmp = tempfile.mkdtemp(prefix="robot-hil-cabinet-")
+        cfg = Path(self._tmp) / "cabinet.json"
         cfg.write_text(json.dumps({"robot": self.robot.source, "cabinet": o.cabinet_table(self.period_s)}))
-        ready = Path(self._tmp.name) / "ready"
-        cmd = [sys.executable, "-m", "hil.cabinet.cabinet", "--config-json", str(cfg),
-               "--ready-file", str(ready)]
-        self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        ready = Path(self._tmp) / "ready"
+        from hil.backends.child_guard import guarded_popen
+
+        # the cabinet never outlives this process (parent-death signal, pipe watchdog, temp dir removed)
+        self._proc, self._guard_w = guarded_popen(
+            ["hil.cabinet.cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
+            remove=self._tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        atexit.register(self._at_exit)
         deadline = time.monotonic() + o.bringup_timeout_s
         while not ready.exists():
             if self._proc.poll() is not None:
@@ -354,8 +357,10 @@ class CabinetBackend(BackendABC):
 
         o = self.options
         logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
-        try:
-            bus = can.Bus(**dict(o.can))
+        from hil.backends.cia402_client import standard_frames_only
+
+        try:  # 11-bit frames only: a 29-bit frame numbered like a TPDO is another frame
+            bus = can.Bus(**standard_frames_only(o.can))
         except Exception as exc:  # python-can raises several types for a bad config
             raise BackendError(f"cannot open the CAN bus {dict(o.can)}: {exc}") from None
         self.network = canopen.Network(bus)
@@ -374,6 +379,8 @@ class CabinetBackend(BackendABC):
             self.network.subscribe(P.EMCY_BASE + nid, self._make_emcy_cb(i))
         for j, cob in enumerate(P.ACCEL_COB_IDS):
             self.network.subscribe(cob, self._make_accel_cb(j))
+        # this client's own SYNCs are not received back: a SYNC heard is another producer's
+        self.network.subscribe(P.SYNC, self._foreign_sync)
         self.network.connect()
         deadline = time.monotonic() + o.bringup_timeout_s
         while not all(self._heartbeat):
@@ -459,6 +466,9 @@ class CabinetBackend(BackendABC):
             if self._n_got == self._n_frames:
                 self.cycle_ns[self.cycles & 0xFFFF] = time.perf_counter_ns() - self._t_sync
                 self._cycle_done.set()
+
+    def _foreign_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._lose_link(f"a second SYNC producer on 0x{can_id:03X} (a SYNC this client did not send)")
 
     def _make_heartbeat_cb(self, i: int):
         def cb(can_id: int, data: bytearray, timestamp: float) -> None:
@@ -600,6 +610,18 @@ class CabinetBackend(BackendABC):
                 self._proc.kill()
                 self._proc.wait()
 
+    def _at_exit(self) -> None:
+        """Interpreter exit without close(): end the cabinet process, remove its temp dir."""
+        self._kill()
+        self._release_guard()
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def _release_guard(self) -> None:
+        if getattr(self, "_guard_w", None) is not None:
+            os.close(self._guard_w)
+            self._guard_w = None
+
     def close(self) -> None:
         if self.client is not None:
             self.client.close()
@@ -620,12 +642,15 @@ class CabinetBackend(BackendABC):
             self.cabinet.stop()
             self.cabinet = None
         self._kill()
+        self._release_guard()
+        if self._proc is not None:
+            atexit.unregister(self._at_exit)
         self._proc = None
         if self._hub is not None:
             self._hub.stop()
             self._hub = None
         if self._tmp is not None:
-            self._tmp.cleanup()
+            shutil.rmtree(self._tmp, ignore_errors=True)  # the guarded child may have removed it
             self._tmp = None
 
 

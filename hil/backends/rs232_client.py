@@ -1,5 +1,6 @@
 """The controller's end of the RS232 absolute-position link: one request per axis over pyserial,
-retried on a checksum error or timeout (frames: :mod:`hil.wire.rs232`)."""
+retried on a checksum error or timeout (frames: :mod:`hil.wire.rs232`). Every blocking call
+has a timeout: reading, and writing (a peer that stops reading fills the line's buffer)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ def read_absolute(port: str, axes: Sequence[int], *, baud: int = 115200, retries
     import serial
 
     try:
-        ser = serial.Serial(port, baudrate=baud, timeout=timeout_s)
+        ser = serial.Serial(port, baudrate=baud, timeout=timeout_s, write_timeout=timeout_s)
     except (serial.SerialException, OSError) as exc:
         raise SerialLinkError(f"cannot open the RS232 port {port}: {exc}") from None
     out: list[AbsolutePosition] = []
@@ -38,7 +39,12 @@ def read_absolute(port: str, axes: Sequence[int], *, baud: int = 115200, retries
                 if attempt:
                     used += 1
                     ser.reset_input_buffer()
-                ser.write(P.encode_request(axis))
+                try:
+                    ser.write(P.encode_request(axis))
+                except serial.SerialTimeoutException:
+                    raise SerialLinkError(f"RS232 write of the request for axis {axis} on {port} did not "
+                                          f"complete within {timeout_s} s (the other side stopped "
+                                          "reading)") from None
                 frame = _read_frame(ser, timeout_s)
                 if frame is None:
                     last = f"no answer within {timeout_s} s"
