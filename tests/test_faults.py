@@ -137,6 +137,24 @@ def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
         assert np.array_equal(recs[0][k], recs[1][k]), k
 
 
+@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub"))
+def test_can_delay_longer_than_the_lockstep_wait_is_stale_feedback(backend, request):
+    """TPDOs later than the lockstep wait answer an earlier SYNC: never taken as the next
+    cycle's feedback, the link is lost after tpdo_timeout_cycles cycles."""
+    cfg = _config(backend, request)
+    wait_s = cfg.backend_options["lockstep_timeout_s"]
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.05)]).ok
+        t_inject = b.tick
+        b.inject("can_delay", us=int(1.6 * wait_s * 1e6))
+        res = b.run([Wait(1.0)])
+        assert not res.ok and "stale" in res.message, res.message
+        n = cfg.backend_options["tpdo_timeout_cycles"]
+        assert b.controller.fault_tick - t_inject <= n + 1, (b.controller.fault_tick, t_inject)
+        assert not b.controller.actuators.enable.any()
+
+
 @pytest.mark.parametrize("backend", _backend_params("fmu", "cabinet", "hub"))
 def test_overrun_burst_is_skipped_not_caught_up(backend, request):
     cfg = replace(_config(backend, request), realtime=True)

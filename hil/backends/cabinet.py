@@ -16,9 +16,17 @@ Per tick (``write``): per drive an RPDO (controlword: ENABLE OPERATION when the 
 enables the axis, SHUTDOWN otherwise; the DA code; the tick counter), then SYNC; the cabinet
 answers with the TPDOs (statusword, counter, error code). In lockstep (virtual time) ``write``
 waits for the six TPDOs of the cycle, so that the run is bit-identical to the in-process FMU
-backend; in real time ``read`` takes the latest TPDOs. Missing TPDOs for
-``tpdo_timeout_cycles`` cycles in a row, or a heartbeat older than ``heartbeat_timeout_s``,
-turn ``Sensors.link_ok`` false (the controller quick-stops and faults).
+backend; in real time ``read`` takes the latest TPDOs. Feedback carries the SYNC it answers (the
+n-th cyclic frame of a node answers the n-th SYNC: CAN keeps one sender's order), so a frame
+later than the lockstep wait is never taken for the next cycle's. TPDOs missing or stale for
+``tpdo_timeout_cycles`` cycles in a row, a heartbeat older than ``heartbeat_timeout_s``, or a
+SYNC this client did not send (a second SYNC producer) turn ``Sensors.link_ok`` false (the
+controller quick-stops and faults). Only 11-bit frames are taken.
+
+With ``bus = "FILE.bus.toml"`` the CAN side is the bus-file CiA 402 master instead
+(:mod:`hil.backends.cia402_client`, :mod:`hil.canopen_master`): standard PDOs, the joint speed
+as 0x60FF (CSV) or the setpoint as 0x607A (CSP), ``mode`` overriding every node's. A process
+cabinet runs under :mod:`hil.backends.child_guard`: it never outlives the bench.
 """
 
 from __future__ import annotations
@@ -178,8 +186,11 @@ class CabinetBackend(BackendABC):
         self._error = np.zeros(6, dtype=np.int64)
         self._accel = np.zeros(3)
         self._n_frames = 9  # per cycle: six drive TPDOs + three accelerometer frames
-        self._got = [False] * self._n_frames
-        self._n_got = 0
+        # freshness: the SYNCs each cyclic frame has answered (CAN keeps one sender's order, so
+        # the n-th frame answers the n-th SYNC: a late frame is not taken for the next cycle's)
+        self._answers = [0] * self._n_frames
+        self._n_got = 0  # frames answering the last SYNC
+        self._lock = threading.Lock()
         self._cycle_done = threading.Event()
         self._missing_cycles = 0
         self._heartbeat = [0.0] * 6
@@ -460,12 +471,14 @@ class CabinetBackend(BackendABC):
         return cb
 
     def _arrived(self, k: int) -> None:
-        if not self._got[k]:
-            self._got[k] = True
-            self._n_got += 1
-            if self._n_got == self._n_frames:
-                self.cycle_ns[self.cycles & 0xFFFF] = time.perf_counter_ns() - self._t_sync
-                self._cycle_done.set()
+        with self._lock:
+            if self._answers[k] < self.cycles:  # no answer to a SYNC not sent yet
+                self._answers[k] += 1
+                if self._answers[k] == self.cycles:
+                    self._n_got += 1
+                    if self._n_got == self._n_frames:
+                        self.cycle_ns[self.cycles & 0xFFFF] = time.perf_counter_ns() - self._t_sync
+                        self._cycle_done.set()
 
     def _foreign_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         self._lose_link(f"a second SYNC producer on 0x{can_id:03X} (a SYNC this client did not send)")
@@ -528,12 +541,11 @@ class CabinetBackend(BackendABC):
                 self._missed()  # real time: the previous cycle's TPDOs did not all arrive in time
             else:
                 self._missing_cycles = 0
-        for k in range(self._n_frames):
-            self._got[k] = False
-        self._n_got = 0
-        self._cycle_done.clear()
-        self.cycles += 1
-        self._t_sync = time.perf_counter_ns()
+        with self._lock:
+            self._n_got = 0
+            self._cycle_done.clear()
+            self.cycles += 1
+            self._t_sync = time.perf_counter_ns()
         self._send(P.SYNC, b"")
         if self.lockstep and self._link_ok:
             if not self._cycle_done.wait(self.options.lockstep_timeout_s):
@@ -552,8 +564,9 @@ class CabinetBackend(BackendABC):
         self.missed_cycles += 1
         self._missing_cycles += 1
         if self._missing_cycles >= self.options.tpdo_timeout_cycles:
-            got = [n for n, g in zip(self.nodes + (P.ACCEL_NODE,) * 3, self._got) if not g]
-            self._lose_link(f"TPDOs of node(s) {sorted(set(got))} missing for {self._missing_cycles} cycles")
+            late = [n for n, a in zip(self.nodes + (P.ACCEL_NODE,) * 3, self._answers) if a < self.cycles]
+            self._lose_link(f"TPDOs of node(s) {sorted(set(late))} missing for {self._missing_cycles} cycles "
+                            f"(the latest answers SYNC {min(self._answers)} of {self.cycles}: stale)")
 
     def monitor(self, out: np.ndarray) -> None:
         pass
