@@ -536,11 +536,15 @@ class CabinetBackend(BackendABC):
                                  bool(actuators.enable[i]), bool(actuators.fault_reset[i]))
             code = max(-32768, min(32767, int(actuators.da_code[i])))
             self._send(P.RPDO1_BASE + nid, P.RPDO.pack(cw, code, counter, 0))
-        if not self.lockstep and self.cycles:
-            if self._n_got < self._n_frames:
-                self._missed()  # real time: the previous cycle's TPDOs did not all arrive in time
-            else:
-                self._missing_cycles = 0
+        if not self.lockstep and self.cycles and self._link_ok:
+            # real time: the previous cycle's frames not all in is counted; feedback that answers a
+            # SYNC tpdo_timeout_cycles or more before the last one is stale: the link is lost
+            lag = self.cycles - min(self._answers)
+            if lag:
+                self.missed_cycles += 1
+            if lag >= self.options.tpdo_timeout_cycles:
+                self._missing_cycles = lag
+                self._lose_link(self._stale_message())
         with self._lock:
             self._n_got = 0
             self._cycle_done.clear()
@@ -564,9 +568,12 @@ class CabinetBackend(BackendABC):
         self.missed_cycles += 1
         self._missing_cycles += 1
         if self._missing_cycles >= self.options.tpdo_timeout_cycles:
-            late = [n for n, a in zip(self.nodes + (P.ACCEL_NODE,) * 3, self._answers) if a < self.cycles]
-            self._lose_link(f"TPDOs of node(s) {sorted(set(late))} missing for {self._missing_cycles} cycles "
-                            f"(the latest answers SYNC {min(self._answers)} of {self.cycles}: stale)")
+            self._lose_link(self._stale_message())
+
+    def _stale_message(self) -> str:
+        late = [n for n, a in zip(self.nodes + (P.ACCEL_NODE,) * 3, self._answers) if a < self.cycles]
+        return (f"TPDOs of node(s) {sorted(set(late))} missing for {self._missing_cycles} cycles "
+                f"(the latest answers SYNC {min(self._answers)} of {self.cycles}: stale)")
 
     def monitor(self, out: np.ndarray) -> None:
         pass

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -124,6 +125,8 @@ class Cia402Client:
             self.close()
             raise BackendError(str(exc)) from None
         m.network.subscribe(self.file.master.sync_cob_id, self._foreign_sync)
+        for line in m.boot_log:  # what the boot did, node by node (README "Real drives")
+            print(f"CiA 402 master: {line}", file=sys.stderr)
 
     def absolute_from_feedback(self, nodes: list[int]) -> dict[int, AbsolutePosition]:
         """Node position → the absolute reading 0x6064 gives (read at boot), in the robot's

@@ -74,6 +74,7 @@ class CanopenMaster:
         self.started = False
         self.tick = 0
         self.emcy: list[EmcyEvent] = []
+        self.boot_log: list[str] = []  # one line per boot step and node, for the user
         self.on_emcy: list[Callable[[EmcyEvent], None]] = []
         self.last_heartbeat = [0.0] * n  # time.monotonic() of each node's last heartbeat
         self.nmt_state = [None] * n  # last heartbeat state byte
@@ -147,6 +148,8 @@ class CanopenMaster:
                 for p in nd.tpdo:
                     self.network.subscribe(p.cob_id, self._tpdo_cb(i, p))
             self.network.send_message(0x000, bytes((NMT_START, 0)))
+            self.boot_log.append(f"NMT start (all nodes); SYNC 0x{self.file.master.sync_cob_id:03X} every "
+                                 f"{self.file.master.sync_period_ticks} control period(s)")
             for i in range(len(self.nodes)):  # the state before the first SYNC, for the sequencer
                 for key in (B.STATUSWORD, B.POSITION_ACTUAL):
                     self.inputs[key][i] = int(self._read(i, *key, "first state"))
@@ -168,6 +171,9 @@ class CanopenMaster:
             left = nd.boot_timeout_s - (time.monotonic() - t0)
             if not self._booted[i].wait(max(left, 0.0)):
                 missing.append(nd)
+        for i, nd in enumerate(self.nodes):
+            if nd not in missing:
+                self.boot_log.append(f"node {nd.node_id} ('{nd.name}'): boot-up after NMT reset communication")
         if missing:
             names = ", ".join(f"{nd.node_id} ('{nd.name}')" for nd in missing)
             raise MasterError(f"no boot-up from node(s) {names} within {max(n.boot_timeout_s for n in missing):g} s "
@@ -195,11 +201,15 @@ class CanopenMaster:
         dev = self._read(i, 0x1000, 0, "device type")
         if dev & 0xFFFF != 402:
             raise MasterError(f"node {nd.node_id} ('{nd.name}'): device type 0x{dev:08X} is not a CiA 402 drive")
+        ident = [f"device type 0x{dev:08X}"]
         for name, index, sub, want in nd.identity.expected():
             got = self._read(i, index, sub, "identity")
+            if name != "device_type":
+                ident.append(f"{name} 0x{got:08X}")
             if got != want:
                 raise MasterError(f"node {nd.node_id} ('{nd.name}'): {name} (0x{index:04X}:{sub:02X}) is 0x{got:08X}, "
                                   f"the bus file {self.file.path} expects 0x{want:08X} (identity.{name})")
+        self.boot_log.append(f"node {nd.node_id} ('{nd.name}'): {', '.join(ident)} (as the bus file expects)")
 
     def _configure(self, i: int) -> None:
         """PDOs, mode, SYNC period, heartbeats and extra writes by SDO, then read back."""
@@ -246,6 +256,10 @@ class CanopenMaster:
             if not ok:
                 raise MasterError(f"node {nd.node_id} ('{nd.name}'): read-back of 0x{index:04X}:{sub:02X} gave "
                                   f"{got!r}, {value!r} was written")
+        pdos = "; ".join(f"{kind}{p.number} 0x{p.cob_id:03X} [{', '.join(f'{o.index:04X}:{o.subindex:02X}' for o in p.objects)}]"
+                         for kind, ps in (("RPDO", nd.rpdo), ("TPDO", nd.tpdo)) for p in ps)
+        self.boot_log.append(f"node {nd.node_id} ('{nd.name}'): mode {nd.mode.upper()} (0x6060 = {nd.mode_code}), {pdos}, "
+                             f"heartbeat {nd.heartbeat_producer_ms} ms; {len(expect)} values written and read back")
 
     # ------------------------------------------------------------------ bus-thread callbacks
     def _heartbeat_cb(self, i: int):
