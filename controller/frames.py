@@ -52,6 +52,8 @@ class Sensors:
     accel_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
     link_ok: bool = True
     link_why: str = ""  # the backend's reason when link_ok is False
+    #: per axis, the drive's own words for its fault (e.g. a decoded CiA 402 EMCY), '' if none
+    drive_why: list[str] = field(default_factory=lambda: [""] * N_AXES)
 
 
 @dataclass(eq=False)

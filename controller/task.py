@@ -260,7 +260,9 @@ class Controller:
         if not sensors.link_ok:
             self._raise_fault(f"backend lost the plant (link lost: {sensors.link_why or 'timeout'})")
         elif self.servo.any_fault and self.fault is None and not self.servo.resetting:
-            reason = next(r for r in self.servo.fault_reason if r)
+            i, reason = next((i, r) for i, r in enumerate(self.servo.fault_reason) if r)
+            if sensors.drive_why[i]:
+                reason += f" ({sensors.drive_why[i]})"
             self._raise_fault(reason)
         if self.servo.all_enabled and self.fault is None:
             self.modes.step(t)

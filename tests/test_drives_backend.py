@@ -130,6 +130,7 @@ def test_drive_fault_emcy_text_reaches_the_fault_and_the_recording(rig, tmp_path
         ds[4].fault(0x2310)
         res = b.run([Wait(0.5)])
         assert not res.ok and "axis 4" in res.message, res.message
+        assert "EMCY 0x2310 continuous over-current" in res.message, res.message
         files = b.write_recording(tmp_path, "rec")
         labels = [e["label"] for e in json.loads(files[1].read_text())["events"]]
         assert any("node 4: EMCY 0x2310" in lab for lab in labels), labels

@@ -169,6 +169,9 @@ class Cia402Client:
             if st in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
                 code = errors[i] if errors is not None else 0
                 sensors.status[i] = FAULT_OF_CODE.get(code, DriveStatus.FAULT)
+                sensors.drive_why[i] = self._emcy_text.get(i, "")
+            elif sensors.drive_why[i]:
+                sensors.drive_why[i] = ""
             elif st is DriveState.OPERATION_ENABLED:
                 sensors.status[i] = DriveStatus.ENABLED
             elif st is DriveState.NOT_READY_TO_SWITCH_ON:
