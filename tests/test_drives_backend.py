@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import uuid
 from dataclasses import replace
 
@@ -173,7 +174,9 @@ def test_silent_drives_are_stale_feedback_in_real_time(rig):
     config, drives = rig
     robot = default_robot()
     ds = drives(robot.home)
-    with Bench(replace(config("csv", tpdo_timeout_cycles=20, allow_overload=True), realtime=True)) as b:
+    # a 5 ms period: six Python slaves in this process keep up on a loaded machine
+    cfg = replace(config("csv", tpdo_timeout_cycles=20, allow_overload=True), realtime=True, period_s=0.005)
+    with Bench(cfg) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
         ds.network.unsubscribe(0x080)  # the drives stop answering SYNC
@@ -189,3 +192,48 @@ def test_bus_file_gear_must_match_the_robot(rig, tmp_path):
     with pytest.raises(BenchError, match="gear_ratio = 80"):
         with Bench(replace(cfg, backend_options={**cfg.backend_options, "bus": str(path)})):
             pass
+
+
+class Accelerometer:
+    """A sensor node outside the bus file: answers every SYNC with x, y, z in TPDO1..3 (REAL64)."""
+
+    def __init__(self, channel: str, node_id: int = 7) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.node_id = node_id
+        self.syncs = 0
+        self.answering = True
+        self.notifier = can.Notifier(self.bus, [self._on])
+
+    def _on(self, msg: can.Message) -> None:
+        if msg.arbitration_id != 0x080 or msg.is_extended_id or not self.answering:
+            return
+        self.syncs += 1
+        for j, base in enumerate((0x180, 0x280, 0x380)):
+            value = (self.syncs, -9.81, 0.5)[j]
+            self.bus.send(can.Message(arbitration_id=base + self.node_id, data=struct.pack("<d", value),
+                                      is_extended_id=False))
+
+    def close(self) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+
+
+def test_accelerometer_node_is_part_of_each_cycle(rig):
+    config, drives = rig
+    robot = default_robot()
+    drives(robot.home)
+    cfg = config("csv", accel_node=7, tpdo_timeout_cycles=3, lockstep_timeout_s=0.5)
+    acc = Accelerometer(cfg.backend_options["can"]["channel"])
+    try:
+        with Bench(cfg) as b:
+            b.power_on()
+            assert b.run([Enable(), Wait(0.05)]).ok
+            # lockstep: each tick reads the answer to the previous tick's SYNC, none skipped or repeated
+            x = b.recorder.column("accel_x")
+            assert x[-1] == acc.syncs - 1 and np.all(np.diff(x[-20:]) == 1.0)
+            assert b.recorder.column("accel_y")[-1] == -9.81
+            acc.answering = False
+            res = b.run([Wait(0.5)])
+            assert not res.ok and "node(s) [7]" in res.message, res.message
+    finally:
+        acc.close()

@@ -92,6 +92,9 @@ class CabinetBackendOptions:
     set: CAN FD with bit-rate switch); ``allow_overload``: run in real time even when the
     cycle would not fit that bus (emulated buses). The plant options (``fmu``, ``port_map``,
     ``q0_deg``, ``counter_offset``, ``parameters``) configure a cabinet this backend starts.
+    ``bus``: a bus file (CiA 402 master, :mod:`hil.canopen_master`) instead of the private PDO
+    set; ``mode``: "csv" / "csp" for every node of it; ``accel_node``: the node ID of an
+    accelerometer sending x, y, z (REAL64, m/s²) in its TPDO1..3 every SYNC (None: none).
     """
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
@@ -118,6 +121,7 @@ class CabinetBackendOptions:
     parameters: Mapping[str, Any] = field(default_factory=dict)
     bus: str | None = None
     mode: str | None = None
+    accel_node: int | None = 7
 
     def __post_init__(self) -> None:
         if self.cabinet not in ("thread", "process", "external"):
@@ -143,6 +147,9 @@ class CabinetBackendOptions:
             raise ValueError(f"tpdo_timeout_cycles: an integer >= 1, got {self.tpdo_timeout_cycles!r}")
         if self.mode is not None and self.mode not in ("csv", "csp"):
             raise ValueError(f"mode: 'csv' or 'csp' (overrides every node of the bus file), got {self.mode!r}")
+        if self.accel_node is not None and (isinstance(self.accel_node, bool) or not 1 <= self.accel_node <= 127
+                                            or self.accel_node in self.node_ids):
+            raise ValueError(f"accel_node: a CANopen node ID in 1..127 other than the drives', got {self.accel_node!r}")
         if self.mode is not None and self.bus is None:
             raise ValueError("mode: needs a bus file (bus = \"...\")")
 
@@ -166,6 +173,7 @@ class DrivesBackendOptions(CabinetBackendOptions):
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "socketcan", "channel": "can0"})
     cabinet: str = "external"
+    accel_node: int | None = None
 
 
 class CabinetBackend(BackendABC):
@@ -260,7 +268,7 @@ class CabinetBackend(BackendABC):
         self.client = Cia402Client(self.robot, self.period_s, self._bus_file(), o.can,
                                    tpdo_timeout_cycles=o.tpdo_timeout_cycles,
                                    lockstep_timeout_s=o.lockstep_timeout_s,
-                                   heartbeat_timeout_s=o.heartbeat_timeout_s)
+                                   heartbeat_timeout_s=o.heartbeat_timeout_s, accel_node=o.accel_node)
         self.client.lockstep = self.lockstep
         self.client.boot()
         self.events = self.client.events

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -44,6 +45,8 @@ log = logging.getLogger("robot_hil.backend.cia402")
 #: 0x603F / EMCY error code → the bench's fault status (CiA 402 codes; others: FAULT)
 FAULT_OF_CODE = {0x8400: DriveStatus.FAULT_OVERSPEED, 0x2310: DriveStatus.FAULT_TORQUE,
                  0x8611: DriveStatus.FAULT_FOLLOWING}
+
+ACCEL_LAYOUT = struct.Struct("<d")  # one accelerometer axis per TPDO (m/s², REAL64)
 
 #: python-can filter that passes 11-bit frames only
 STANDARD_ONLY = [{"can_id": 0, "can_mask": 0, "extended": False}]
@@ -86,7 +89,8 @@ class Cia402Client:
     """One bus file's drives as the backend's sensors / actuators (see the module docstring)."""
 
     def __init__(self, robot: Robot, period_s: float, bus_file: BusFile, can_kwargs: Mapping[str, Any],
-                 *, tpdo_timeout_cycles: int, lockstep_timeout_s: float, heartbeat_timeout_s: float) -> None:
+                 *, tpdo_timeout_cycles: int, lockstep_timeout_s: float, heartbeat_timeout_s: float,
+                 accel_node: int | None = None) -> None:
         self.robot = robot
         self.file = bus_file
         self.period_s = period_s
@@ -109,7 +113,8 @@ class Cia402Client:
         self._mod = 1 << robot.incremental_counter_bits
         self._csv = [nd.mode == "csv" for nd in bus_file.nodes]
         self._cmd = [0.0] * n
-        self._error = bus_file.nodes and B.ERROR_CODE in {o.key for p in bus_file.nodes[0].tpdo for o in p.objects}
+        self.accel_node = accel_node
+        self._accel = np.zeros(3)
 
     # ------------------------------------------------------------------ bring-up
     def boot(self) -> None:
@@ -119,6 +124,9 @@ class Cia402Client:
             raise BackendError(f"cannot open the CAN bus {dict(self.can_kwargs)}: {exc}") from None
         self.master = m = CanopenMaster(self.file, self.period_s, bus=self.bus)
         m.on_emcy.append(self._on_emcy)
+        if self.accel_node is not None:  # x, y, z specific force: TPDO1..3 of its node, one REAL64 each
+            for j, base in enumerate((0x180, 0x280, 0x380)):
+                m.add_cyclic_input(self.accel_node, base + self.accel_node, ACCEL_LAYOUT, self._accel_store(j))
         try:
             m.boot()
         except MasterError as exc:
@@ -149,6 +157,13 @@ class Cia402Client:
         return np.round(q * self._motor_counts_per_rad).astype(np.int64) % self._mod
 
     # ------------------------------------------------------------------ bus-thread callbacks
+    def _accel_store(self, j: int):
+        accel = self._accel
+
+        def store(values: tuple) -> None:
+            accel[j] = values[0]
+        return store
+
     def _on_emcy(self, ev: EmcyEvent) -> None:
         self.events.append((self.master.tick if self.master else 0, ev.message))
         if ev.code:
@@ -178,6 +193,7 @@ class Cia402Client:
                 sensors.status[i] = DriveStatus.NOT_READY
             else:
                 sensors.status[i] = DriveStatus.READY
+        sensors.accel_mps2[:] = self._accel
         if self.link_ok:
             late = m.heartbeat_late(self.heartbeat_timeout_s)
             if late:

@@ -102,12 +102,13 @@ class CanopenMaster:
         self._tpdo_slot: dict[int, int] = {}
         sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
-        self._slot_node: list[int] = []  # node position of each every-SYNC TPDO
+        self._slot_node: list[int] = []  # node ID of each every-SYNC TPDO
         for i, node in enumerate(self.nodes):
             for p in node.tpdo:
                 if p.transmission_type == 1:
                     self._tpdo_slot[p.cob_id] = len(self._slot_node)
-                    self._slot_node.append(i)
+                    self._slot_node.append(node.node_id)
+        self._extra: list[tuple[int, struct.Struct, Callable[[tuple], None], int]] = []
         # freshness: SYNCs sent, and per every-SYNC TPDO the SYNCs it has answered (CAN keeps the
         # order of one sender's frames, so the n-th TPDO of a node answers the n-th SYNC)
         self.syncs = 0
@@ -147,6 +148,8 @@ class CanopenMaster:
             for i, nd in enumerate(self.nodes):
                 for p in nd.tpdo:
                     self.network.subscribe(p.cob_id, self._tpdo_cb(i, p))
+            for cob_id, layout, store, slot in self._extra:
+                self.network.subscribe(cob_id, self._extra_cb(layout, store, slot))
             self.network.send_message(0x000, bytes((NMT_START, 0)))
             self.boot_log.append(f"NMT start (all nodes); SYNC 0x{self.file.master.sync_cob_id:03X} every "
                                  f"{self.file.master.sync_period_ticks} control period(s)")
@@ -296,16 +299,8 @@ class CanopenMaster:
                 return
             for dest, v in zip(dests, unpack(data)):
                 dest[i] = v
-            if slot is None:
-                return
-            with self._lock:
-                answers = self._answers
-                if answers[slot] < self.syncs:  # a node cannot answer a SYNC not sent yet
-                    answers[slot] += 1
-                    if answers[slot] == self.syncs:
-                        self._n_fresh += 1
-                        if self._n_fresh == self._expected:
-                            self._cycle_done.set()
+            if slot is not None:
+                self._answered(slot)
         return cb
 
     # ------------------------------------------------------------------ per tick
@@ -356,7 +351,40 @@ class CanopenMaster:
         ``cycles`` SYNCs older than the last one sent (0: fresh)."""
         with self._lock:
             late = {self._slot_node[k] for k, a in enumerate(self._answers) if self.syncs - a >= cycles}
-        return [nd.node_id for i, nd in enumerate(self.nodes) if i in late]
+        return sorted(late)
+
+    def add_cyclic_input(self, node_id: int, cob_id: int, layout: struct.Struct,
+                         store: Callable[[tuple], None]) -> None:
+        """Before :meth:`boot`: an every-SYNC frame of a node the bus file does not drive (e.g. an
+        accelerometer booting with its own defaults), counted in the cycle like a TPDO;
+        ``store`` gets its unpacked values in the bus thread."""
+        if self.started:
+            raise MasterError("add_cyclic_input: before boot()")
+        slot = self._expected
+        self._expected += 1
+        self._answers.append(0)
+        self._slot_node.append(node_id)
+        self._extra.append((cob_id, layout, store, slot))
+
+    def _extra_cb(self, layout: struct.Struct, store: Callable[[tuple], None], slot: int):
+        unpack, size = layout.unpack_from, layout.size
+
+        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
+            if len(data) < size:
+                return
+            store(unpack(data))
+            self._answered(slot)
+        return cb
+
+    def _answered(self, slot: int) -> None:
+        with self._lock:
+            answers = self._answers
+            if answers[slot] < self.syncs:  # a node cannot answer a SYNC not sent yet
+                answers[slot] += 1
+                if answers[slot] == self.syncs:
+                    self._n_fresh += 1
+                    if self._n_fresh == self._expected:
+                        self._cycle_done.set()
 
     def staleness(self) -> int:
         """SYNCs the oldest every-SYNC TPDO lags behind the last SYNC sent (0: all fresh)."""
