@@ -270,6 +270,7 @@ class CabinetBackend(BackendABC):
                                    lockstep_timeout_s=o.lockstep_timeout_s,
                                    heartbeat_timeout_s=o.heartbeat_timeout_s, accel_node=o.accel_node)
         self.client.lockstep = self.lockstep
+        self.nodes = tuple(nd.node_id for nd in self.client.file.nodes)
         self.client.boot()
         self.events = self.client.events
 
@@ -529,13 +530,14 @@ class CabinetBackend(BackendABC):
 
     def write(self, actuators: Actuators) -> None:
         self.tick += 1
-        if self.client is not None:
-            self.client.lockstep = self.lockstep
-            return self.client.write(actuators)
-        if self._clear_fault_at is not None and self.tick >= self._clear_fault_at[0] and self._link_ok:
+        link_ok = self.client.link_ok if self.client is not None else self._link_ok
+        if self._clear_fault_at is not None and self.tick >= self._clear_fault_at[0] and link_ok:
             node = self._clear_fault_at[1]
             self._clear_fault_at = None
             self.inject(node, "drive_fault", 0)  # the fault's cause goes away; the drive stays latched
+        if self.client is not None:
+            self.client.lockstep = self.lockstep
+            return self.client.write(actuators)
         if (self.tick - 1) % self.options.bus_cycle_ticks:
             return
         counter = self.tick & 0xFFFF
@@ -590,9 +592,6 @@ class CabinetBackend(BackendABC):
     def inject_fault(self, name: str, **params: Any) -> None:
         """The bench's named faults through object 0x2100 or the process; ``params`` as
         :func:`hil.faults.make_fault` hands them on (checked, defaults filled in)."""
-        if self.client is not None and name != "cabinet_kill":
-            raise BackendError(f"fault {name!r}: not available on a bus-file CiA 402 bus (needs the "
-                               "emulator's fault-injection object)")
         if name == "can_drop":
             self.inject(self.nodes[params["axis"] - 1], "drop_tpdo", params["frames"])
         elif name == "can_delay":
@@ -626,7 +625,13 @@ class CabinetBackend(BackendABC):
         ``drop_tpdo`` (next N), ``delay_tpdo_us``, ``corrupt_serial`` (next N), ``drive_fault``
         (error code, 0 clears), ``plant_error`` (1: the cabinet's plant fails at the next cycle)."""
         sub = {"drop_tpdo": 1, "delay_tpdo_us": 2, "corrupt_serial": 3, "drive_fault": 4, "plant_error": 5}[kind]
-        self.remote[self.nodes.index(node)].sdo[P.OD_FAULT_INJECTION][sub].raw = value
+        if self.client is None:
+            self.remote[self.nodes.index(node)].sdo[P.OD_FAULT_INJECTION][sub].raw = value
+            return
+        if P.OD_FAULT_INJECTION not in self.client.file.od[node]:  # a real drive has none
+            raise BackendError(f"fault injection ({kind}): node {node}'s EDS has no object "
+                               f"0x{P.OD_FAULT_INJECTION:04X} (only the emulated drives have it)")
+        self.client.master.remote[self.nodes.index(node)].sdo[P.OD_FAULT_INJECTION][sub].raw = value
 
     # ------------------------------------------------------------------ shutdown
     def _kill(self) -> None:
