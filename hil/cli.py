@@ -107,7 +107,32 @@ def _bench_config(args: argparse.Namespace):
     return override(cfg, robot=getattr(args, "robot", None) or None,
                     backend=getattr(args, "backend", None) or None,
                     realtime=True if getattr(args, "realtime", False) else None,
-                    trace=getattr(args, "trace", None) or None)
+                    trace=getattr(args, "trace", None) or None, live=_live(args, cfg))
+
+
+def _live(args: argparse.Namespace, cfg=None):
+    """The live settings of ``--live [HOST:]PORT``, ``--live-rate``, ``--live-pace`` (None: off)."""
+    from dataclasses import replace
+
+    from hil.live.config import free_port, parse_live
+
+    text = getattr(args, "live", None)
+    base = getattr(cfg, "live", None)
+    if text is None and base is None:
+        return None
+    live = parse_live(text) if text is not None else base
+    if getattr(args, "live_rate", None) is not None:
+        live = replace(live, rate_hz=args.live_rate)
+    if getattr(args, "live_pace", None) is not None:
+        live = replace(live, pace=args.live_pace)
+    if live.port_file is None:
+        live = replace(live, port_file=str(Path(args.out) / "live.json"))
+    # one port for the whole command (the demo runs a bench per move): a client stays connected
+    if live.port == 0:
+        live = replace(live, port=free_port(live.host))
+    if live.param_port == 0:
+        live = replace(live, param_port=free_port())
+    return live
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -137,11 +162,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     for sc in scenarios:
         out = Path(args.out) / sc.name
         cfg = None
-        if args.bench or args.backend or args.trace:
+        if args.bench or args.backend or args.trace or args.live is not None:
             from hil.bench import load_bench, override
 
-            cfg = override(load_bench(args.bench) if args.bench else sc.bench, backend=args.backend or None,
-                           trace=args.trace or None)
+            base = load_bench(args.bench) if args.bench else sc.bench
+            cfg = override(base, backend=args.backend or None, trace=args.trace or None,
+                           live=_live(args, base))
         try:
             res = ScenarioRunner(sc, out_dir=out, bench_config=cfg).run()
         except RobotHilError as exc:
@@ -180,10 +206,78 @@ def cmd_cabinet(args: argparse.Namespace) -> int:
     return cabinet_main(args.rest)
 
 
+def cmd_param(args: argparse.Namespace) -> int:
+    from hil.param_server import main as param_main
+
+    return param_main(args.rest)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from hil.live.replay import main as replay_main
+
+    return replay_main(args.rest)
+
+
+def _add_live_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", nargs="?", const="", metavar="[HOST:]PORT",
+                   help="serve the run live to Foxglove (ws://127.0.0.1, a free port unless given) "
+                   "and its parameters to 'robot-hil param'")
+    p.add_argument("--live-rate", type=float, metavar="HZ", help="live publish rate per signal group (default 100)")
+    p.add_argument("--live-pace", choices=("realtime", "free"),
+                   help="virtual time with --live: paced to real time (default) or free-running")
+
+
 def cmd_canhub(args: argparse.Namespace) -> int:
     from hil.transport.canhub import main as hub_main
 
     return hub_main(args.rest)
+
+
+def cmd_signals(args: argparse.Namespace) -> int:
+    from hil.bench import Bench, BenchConfig, load_bench, override
+
+    cfg = load_bench(args.bench) if args.bench else BenchConfig()
+    cfg = override(cfg, backend=args.backend)
+    bench = Bench(cfg)  # not opened: the backend only names its monitor signals
+    print(f"# signals of the bench ({cfg.source}, backend '{cfg.backend}'): "
+          f"{len(bench.registry)} columns; recorded by default: all")
+    print(bench.registry.describe())
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from hil.recording.convert import convert
+
+    src = Path(args.recording)
+    if not src.is_file():
+        raise UserError(f"convert: no such recording {src}")
+    for f in convert(src, args.to, args.out):
+        print(f)
+    return 0
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, handled like Ctrl-C (the bench stops the motion, disables the drives
+    and finalises the recording); exit code 128 + the signal number."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
+
+
+def _install_signal_handlers() -> None:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, _raise_terminated)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -217,6 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--settle", type=float, metavar="S", help="settling time recorded after each move (s)")
     demo.add_argument("--no-progress", action="store_true", help="print steps instead of a progress bar")
     demo.add_argument("--trace", metavar="FILE", help="CAN trace of the run (.blf or .asc; CAN backends)")
+    _add_live_flags(demo)
     demo.set_defaults(func=cmd_demo)
 
     run = sub.add_parser("run", help="run TOML acceptance scenarios (steps, expectations, faults)")
@@ -226,7 +321,30 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--backend", metavar="NAME", help="run on this backend instead of the scenario's")
     run.add_argument("--bench", metavar="FILE", help="run on this bench file instead of the scenario's bench")
     run.add_argument("--trace", metavar="FILE", help="CAN trace of the run (.blf or .asc; CAN backends)")
+    _add_live_flags(run)
     run.set_defaults(func=cmd_run)
+
+    par = sub.add_parser("param", help="parameters of a running bench: 'robot-hil param list|get|set'",
+                         add_help=False)
+    par.add_argument("rest", nargs=argparse.REMAINDER)
+    par.set_defaults(func=cmd_param)
+
+    rep = sub.add_parser("replay", help="replay a recorded MF4 into Foxglove (--live) or export it to MCAP",
+                         add_help=False)
+    rep.add_argument("rest", nargs=argparse.REMAINDER)
+    rep.set_defaults(func=cmd_replay)
+
+    sg = sub.add_parser("signals", help="list the bench's signal names (recordings, captures, "
+                        "scenario expectations)")
+    sg.add_argument("--bench", metavar="FILE", help="bench TOML file (default: the FMU bench)")
+    sg.add_argument("--backend", metavar="NAME", help="backend name (default: the bench file's)")
+    sg.set_defaults(func=cmd_signals)
+
+    cv = sub.add_parser("convert", help="export an MF4 recording: 'robot-hil convert REC.mf4 --to csv|npz'")
+    cv.add_argument("recording", metavar="REC.mf4")
+    cv.add_argument("--to", required=True, choices=("csv", "npz"), help="export format")
+    cv.add_argument("--out", metavar="PATH", help="output path without extension (default: beside the file)")
+    cv.set_defaults(func=cmd_convert)
 
     plant = sub.add_parser("plant", help="the plant FMU: 'robot-hil plant build [--out DIR]'")
     plant.add_argument("rest", nargs=argparse.REMAINDER)
@@ -250,7 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: sub-commands that parse their own arguments (argparse's REMAINDER misses a leading option)
-_PASS_THROUGH = {"plant": cmd_plant, "cabinet": cmd_cabinet, "canhub": cmd_canhub, "study": cmd_study}
+_PASS_THROUGH = {"plant": cmd_plant, "cabinet": cmd_cabinet, "canhub": cmd_canhub, "study": cmd_study,
+                 "param": cmd_param, "replay": cmd_replay}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -264,8 +383,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 0
+    _install_signal_handlers()
     try:
         return func(args)
+    except Terminated as exc:
+        print(f"robot-hil: stopped by signal {exc.signum} (motion stopped, drives disabled, "
+              "files closed)", file=sys.stderr)
+        return 128 + exc.signum
     except RobotHilError as exc:  # before OSError: a hub error is both
         print(f"robot-hil: error: {exc}", file=sys.stderr)
         return exc.exit_code

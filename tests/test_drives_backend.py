@@ -4,7 +4,6 @@ by the bus file), on python-can's in-process ``virtual`` bus."""
 
 from __future__ import annotations
 
-import json
 import math
 import struct
 import uuid
@@ -18,6 +17,7 @@ from cia402_reference import EDS_PATH, ReferenceDriveSet
 from controller.robot import default_robot
 from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
 from hil.bench import BenchError
+from hil.recorder import load_recording
 
 IPR = 1 << 20  # the reference drive's increments per motor revolution (bus file)
 POLARITY = [1, 1, -1, 1, -1, 1]
@@ -133,7 +133,7 @@ def test_drive_fault_emcy_text_reaches_the_fault_and_the_recording(rig, tmp_path
         assert not res.ok and "axis 4" in res.message, res.message
         assert "EMCY 0x2310 continuous over-current" in res.message, res.message
         files = b.write_recording(tmp_path, "rec")
-        labels = [e["label"] for e in json.loads(files[1].read_text())["events"]]
+        labels = [e.label for e in load_recording(files[0]).events]
         assert any("node 4: EMCY 0x2310" in lab for lab in labels), labels
 
 
