@@ -3,6 +3,7 @@ drives stopped, no setpoint jump, the fault marked in the recording, a clear mes
 
 import json
 import time
+from pathlib import Path
 from dataclasses import replace
 
 import numpy as np
@@ -13,12 +14,20 @@ from hil.bench import Bench, BenchConfig, Enable, Step, Wait
 from hil.faults import FaultError
 
 
+BENCHES = Path(__file__).resolve().parents[1] / "hil" / "benches"
+#: the cabinet backends on the CiA 402 master: in-process in CSV, over the hub in CSP
+BUS_FILES = {"cabinet_csv": str(BENCHES / "cabinet.bus.toml"), "hub_csp": str(BENCHES / "cabinet_csp.bus.toml")}
+
+
 def _config(backend, request):
     """``fmu``; ``cabinet``: the cabinet in a thread on a ``virtual`` bus; ``hub``: the cabinet
     in its own process, both joined through the loopback hub (socketcand)."""
     if backend == "fmu":
         return BenchConfig()
     opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.05, "heartbeat_timeout_s": 2.0}
+    if backend in BUS_FILES:  # the same cabinet booted by the CiA 402 master from a bus file
+        opts["bus"] = BUS_FILES[backend]
+        backend = backend.split("_")[0]
     if backend == "hub":
         # a longer lockstep wait: a stall of the shared machine must not look like a lost link
         return request.getfixturevalue("hub_config")(channel=f"faults{time.monotonic_ns()}",
@@ -46,7 +55,7 @@ FAULTS = [  # fault, params, detection bound (ticks), message fragment, backends
     ("plant_error", {}, 2, "EMCY 0x6100, the cabinet's plant failed", ("cabinet", "hub")),
 ]
 # the cabinet in its own process (over the hub) is the slow end-to-end variant
-SLOW = {"hub"}
+SLOW = {"hub", "hub_csp"}
 
 
 def _backend_params(*backends):
@@ -54,11 +63,14 @@ def _backend_params(*backends):
 
 
 CASES = [pytest.param(be, f, p, bound, frag, id=f"{be}-{f}", marks=[pytest.mark.slow] if be in SLOW else [])
-         for f, p, bound, frag, backends in FAULTS for be in backends]
+         for f, p, bound, frag, backends in FAULTS
+         for be in backends + (("cabinet_csv", "hub_csp") if "cabinet" in backends else ())]
 
 
 @pytest.mark.parametrize("backend, fault, params, bound, fragment", CASES)
 def test_fault_reaction(backend, fault, params, bound, fragment, tmp_path, request):
+    if backend in BUS_FILES and fault == "plant_error":  # the master names the drives' last EMCY
+        fragment = "EMCY 0x6100 internal software"
     with Bench(_config(backend, request)) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
@@ -101,7 +113,7 @@ def test_plant_error_injected_into_the_fmu(tmp_path):
         assert "FAULT" in files[1].read_text()
 
 
-@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub"))
+@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub", "cabinet_csv", "hub_csp"))
 def test_serial_checksum_fault_at_power_on_on_cabinet(backend, request):
     with Bench(_config(backend, request)) as b:
         b.inject("serial_checksum", count=2)
@@ -115,7 +127,7 @@ def test_serial_checksum_fault_at_power_on_on_cabinet(backend, request):
             b.power_on()
 
 
-@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub"))
+@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub", "cabinet_csv", "hub_csp"))
 def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
     """A TPDO delay of two bus cycles: no fault, and (lockstep) the very same numbers as without it."""
     recs = []
@@ -137,7 +149,7 @@ def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
         assert np.array_equal(recs[0][k], recs[1][k]), k
 
 
-@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub"))
+@pytest.mark.parametrize("backend", _backend_params("cabinet", "hub", "cabinet_csv", "hub_csp"))
 def test_can_delay_longer_than_the_lockstep_wait_is_stale_feedback(backend, request):
     """TPDOs later than the lockstep wait answer an earlier SYNC: never taken as the next
     cycle's feedback, the link is lost after tpdo_timeout_cycles cycles."""

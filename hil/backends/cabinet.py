@@ -162,7 +162,9 @@ class CabinetBackendOptions:
                  "baud": self.baud, "pace_serial": self.pace_serial, "fmu": self.fmu,
                  "port_map": self.port_map if not isinstance(self.port_map, Mapping) else dict(self.port_map),
                  "q0_deg": None if self.q0_deg is None else list(self.q0_deg),
-                 "counter_offset": self.counter_offset, "parameters": dict(self.parameters)}
+                 "counter_offset": self.counter_offset, "parameters": dict(self.parameters),
+                 # a bus file: the drives boot as CiA 402 drives (the master sets them up)
+                 "dialect": "cia402" if self.bus is not None else None}
         return {k: v for k, v in table.items() if v is not None}
 
 
@@ -273,6 +275,7 @@ class CabinetBackend(BackendABC):
         self.nodes = tuple(nd.node_id for nd in self.client.file.nodes)
         self.client.boot()
         self.events = self.client.events
+        self.cycle_ns = self.client.master.cycle_ns  # SYNC → the cycle's last answer, ns
 
     def _check_bus_load(self) -> None:
         from hil.transport.busload import CanFrameSpec, bus_load, cabinet_schedule
@@ -536,8 +539,11 @@ class CabinetBackend(BackendABC):
             self._clear_fault_at = None
             self.inject(node, "drive_fault", 0)  # the fault's cause goes away; the drive stays latched
         if self.client is not None:
-            self.client.lockstep = self.lockstep
-            return self.client.write(actuators)
+            c = self.client
+            c.lockstep = self.lockstep
+            c.write(actuators)
+            self.cycles, self.missed_cycles = c.master.syncs, c.missed_cycles
+            return
         if (self.tick - 1) % self.options.bus_cycle_ticks:
             return
         counter = self.tick & 0xFFFF

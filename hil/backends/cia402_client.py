@@ -106,6 +106,7 @@ class Cia402Client:
         self.link_message = ""
         self.missed_cycles = 0
         self._missing = 0
+        self._emcy_mark = 0  # EMCYs received up to the last complete cycle
         self._emcy_text: dict[int, str] = {}  # node position → last EMCY text (fault message)
         n = len(bus_file.nodes)
         self._motor_counts_per_rad = np.asarray(robot.reducer_ratio, dtype=float) * (
@@ -213,20 +214,32 @@ class Cia402Client:
             self._cmd[i] = float(act.qd_cmd_rad_s[i] if self._csv[i] else act.q_set_rad[i])
         m.set_commands(self._cmd)
         if not self.lockstep and m.syncs and self.link_ok:
-            stale = m.stale_nodes(self.tpdo_timeout_cycles)
+            lag = m.staleness()
+            if lag == 0:
+                self._emcy_mark = len(m.emcy)
+            told = lag > 0 and any(ev.code for ev in m.emcy[self._emcy_mark:])
+            stale = m.stale_nodes(1 if told else self.tpdo_timeout_cycles)
             if stale:
                 self.lose_link(f"feedback of node(s) {stale} stale: no TPDO answering the last "
-                               f"{self.tpdo_timeout_cycles} SYNCs")
+                               f"{self.tpdo_timeout_cycles} SYNCs{self._last_emcy()}")
         if not m.cycle() or not self.lockstep or not self.link_ok:
             return
         if m.wait_cycle(self.lockstep_timeout_s):
             self._missing = 0
+            self._emcy_mark = len(m.emcy)
             return
         self.missed_cycles += 1
         self._missing += 1
-        if self._missing >= self.tpdo_timeout_cycles:
-            self.lose_link(f"TPDOs of node(s) {m.stale_nodes(1)} missing for {self._missing} cycles "
-                           f"(lockstep wait {self.lockstep_timeout_s} s each)")
+        # a node that reported an error (EMCY) and then stops answering has said why: no waiting
+        told = any(ev.code for ev in m.emcy[self._emcy_mark:])
+        if self._missing >= self.tpdo_timeout_cycles or told:
+            self.lose_link(f"TPDOs of node(s) {m.stale_nodes(1)} missing or stale for {self._missing} cycles "
+                           f"(lockstep wait {self.lockstep_timeout_s} s each){self._last_emcy()}")
+
+    def _last_emcy(self) -> str:
+        """'; last EMCY: ...' when a node reported an error before going silent."""
+        errors = [ev for ev in (self.master.emcy if self.master else []) if ev.code]
+        return f"; last EMCY: {errors[-1].message}" if errors else ""
 
     def lose_link(self, why: str) -> None:
         if self.link_ok:

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import can
+import numpy as np
 
 from controller.errors import RunError
 from hil.canopen_master import busfile as B
@@ -113,6 +114,9 @@ class CanopenMaster:
         # freshness: SYNCs sent, and per every-SYNC TPDO the SYNCs it has answered (CAN keeps the
         # order of one sender's frames, so the n-th TPDO of a node answers the n-th SYNC)
         self.syncs = 0
+        # SYNC → the cycle's last answer, ns (a ring of the last 2**16 cycles, for benchmarks)
+        self.cycle_ns = np.zeros(1 << 16, dtype=np.int64)
+        self._t_sync = 0
         self._answers = [0] * self._expected
         self._n_fresh = 0
         self._lock = threading.Lock()
@@ -339,6 +343,7 @@ class CanopenMaster:
             self.syncs += 1
             self._n_fresh = 0
             self._cycle_done.clear()
+            self._t_sync = time.perf_counter_ns()
         send(self._sync)
         return True
 
@@ -385,6 +390,7 @@ class CanopenMaster:
                 if answers[slot] == self.syncs:
                     self._n_fresh += 1
                     if self._n_fresh == self._expected:
+                        self.cycle_ns[self.syncs & 0xFFFF] = time.perf_counter_ns() - self._t_sync
                         self._cycle_done.set()
 
     def staleness(self) -> int:
