@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from controller.frames import DriveStatus
+from controller.robot import default_robot
 from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from controller.task import State
@@ -415,3 +416,105 @@ def test_bad_link_options_are_refused_in_one_line(cabinet_config, opts, fragment
 
     with pytest.raises(BenchFileError, match=fragment):
         Bench(cabinet_config(**opts))
+
+
+# ---------------------------------------------------------------------------- on the CiA 402 master
+BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet.bus.toml")
+BUS_CSP = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_csp.bus.toml")
+
+
+def _motion_start(rec) -> int:
+    q_set = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    return int(np.argmax(np.abs(np.diff(q_set, axis=0)).max(axis=1) > 0))
+
+
+def test_csv_on_the_master_matches_the_fmu_backend_within_one_encoder_count(cabinet_config):
+    """The same move on the FMU backend (DA code, integer, to the plant) and on the cabinet in
+    CSV (0x60FF = the joint speed in motor increments/s, rounded to 1 inc/s). The speed commands
+    differ each tick by the DA code's rounding (<= 1/2 code) and 0x60FF's (<= 1/2 inc/s, i.e.
+    2π/10 000/2 rad/s at the motor): their integral over the move stays below one count of the
+    10 000-count motor encoder, the controller's resolution, so the measured joint angles agree
+    to one count (2π / (10 000 · reducer ratio) at the joint). The CiA 402 enable takes one SYNC
+    more (SWITCH ON DISABLED → READY → SWITCHED ON → OPERATION ENABLED): compared from the start
+    of the motion."""
+    recs = {}
+    for name, cfg in (("fmu", BenchConfig()), ("csv", cabinet_config(bus=BUS_CSV))):
+        with Bench(cfg) as b:
+            b.power_on()
+            res = b.run(_short_move(b))
+            assert res.ok, res.message
+            recs[name] = b.recorder
+    a, c = recs["fmu"], recs["csv"]
+    sa, sc = _motion_start(a), _motion_start(c)
+    assert sc == sa + 1
+    n = min(a.ticks - sa, c.ticks - sc)
+    robot = default_robot()
+    count_rad = 2 * np.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
+    q_a = np.column_stack([a.column(f"q{i}")[sa:sa + n] for i in range(1, 7)])
+    q_c = np.column_stack([c.column(f"q{i}")[sc:sc + n] for i in range(1, 7)])
+    assert (np.abs(q_a - q_c) <= count_rad * (1 + 1e-9)).all(), np.abs(q_a - q_c).max(axis=0) / count_rad
+    assert np.abs(q_a - q_c).max() > 0  # two different command paths: not the same numbers
+    for k in ("q_set1", "q_set6"):  # the same plan, sampled at the same motion times
+        assert np.array_equal(a.column(k)[sa:sa + n], c.column(k)[sc:sc + n])
+    assert np.abs(c.column("da_code2")).max() > 0  # the DA code is still computed and recorded
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", [BUS_CSV, BUS_CSP], ids=["csv", "csp"])
+def test_cabinet_process_over_hub_on_the_master(hub_config, bus):
+    with Bench(hub_config(channel=f"m{time.monotonic_ns()}", bus=bus)) as b:
+        b.power_on()
+        q0 = b.controller.q.copy()
+        goal = q0 + np.radians([10, 5, -5, 20, 10, -15])
+        from hil.bench import MoveJoint
+
+        res = b.run([Enable(), MoveJoint(q_goal=goal), Wait(0.2)])
+        assert res.ok, res.message
+        robot = default_robot()
+        count_rad = 2 * np.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
+        assert (np.abs(b.controller.q - goal) <= 20 * count_rad).all(), np.degrees(b.controller.q - goal)
+        assert b.backend.missed_cycles == 0
+
+
+def _demo_report(tmp_path, name: str, bench_text: str | None) -> dict:
+    import json
+
+    from hil.cli import main
+
+    args = ["demo", "--settle", "0.4", "--no-progress", "--out", str(tmp_path / name)]
+    if bench_text is not None:
+        bench = tmp_path / f"{name}.toml"
+        bench.write_text(bench_text)
+        args += ["--bench", str(bench)]
+    assert main(args) == 0
+    return json.loads((tmp_path / name / "report.json").read_text())
+
+
+def check_demo_on_the_master(fmu: dict, rep: dict, mode: str) -> None:
+    """CSV: the paper's numbers as on the FMU backend, to the DA / 0x60FF quantisation (<= 0.1
+    percentage point of reduction, <= 0.5 % of each metric); CSP (the drive closes its own
+    position loop): the S-curve still reduces the vibration."""
+    assert rep["config"]["backend"] == "cabinet"
+    if mode == "csv":  # the amplitude metrics (skewness and kurtosis amplify a count's difference)
+        for key in ("abs_mean", "peak_to_peak", "rms", "sqrt_amplitude", "band_10_30_max"):
+            assert rep["reduction_pct"][key] == pytest.approx(fmu["reduction_pct"][key], abs=0.1), key
+            for curve in ("t_curve", "s_curve"):
+                assert rep[curve][key] == pytest.approx(fmu[curve][key], rel=5e-3), (curve, key)
+    else:
+        for key in ("abs_mean", "rms", "band_10_30_max"):
+            assert rep["reduction_pct"][key] > 10.0, key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["csv", "csp"])
+def test_demo_over_hub_on_the_master(tmp_path, hub, mode):
+    fmu = _demo_report(tmp_path, "fmu", None)
+    bus = BUS_CSV if mode == "csv" else BUS_CSP
+    rep = _demo_report(tmp_path, mode, f"""period_s = 0.001
+[backend]
+name = "cabinet"
+cabinet = "process"
+bus = "{bus}"
+can = {{ interface = "socketcand", host = "127.0.0.1", port = {hub.port}, channel = "demo-{mode}-{time.monotonic_ns()}" }}
+""")
+    check_demo_on_the_master(fmu, rep, mode)

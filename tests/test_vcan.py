@@ -94,3 +94,34 @@ def test_listener_on_vcan0_sees_nmt_sync_and_pdos():
     assert 0x080 in seen, "SYNC"
     assert {0x201, 0x206} <= seen, "RPDOs of nodes 1 and 6"
     assert {0x181, 0x186} <= seen, "TPDOs of nodes 1 and 6"
+
+
+@pytest.mark.parametrize("mode", ["csv", "csp"])
+def test_demo_over_vcan0_on_the_canopen_master(tmp_path, mode):
+    """The cabinet booted by the CiA 402 master from the shipped bus file, on vcan0: CSV gives the
+    FMU backend's numbers to the DA / 0x60FF quantisation, CSP still shows the S-curve's gain."""
+    from test_cabinet import BUS_CSP, BUS_CSV, _demo_report, check_demo_on_the_master
+
+    fmu = _demo_report(tmp_path, "fmu", None)
+    text = BENCH.read_text().replace('name = "cabinet"\n', f'name = "cabinet"\nbus = "{BUS_CSV if mode == "csv" else BUS_CSP}"\n')
+    check_demo_on_the_master(fmu, _demo_report(tmp_path, mode, text), mode)
+
+
+@pytest.mark.parametrize("mode", ["csv", "csp"])
+def test_killed_cabinet_on_the_canopen_master_is_detected(mode):
+    from test_cabinet import BUS_CSP, BUS_CSV
+
+    from hil.bench import Bench, Enable, Wait, load_bench
+
+    cfg = load_bench(BENCH)
+    cfg = replace(cfg, backend_options={**cfg.backend_options, "tpdo_timeout_cycles": 5, "lockstep_timeout_s": 0.1,
+                                        "bus": BUS_CSV if mode == "csv" else BUS_CSP})
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.1)]).ok
+        t_kill = b.tick
+        b.inject("cabinet_kill")
+        res = b.run([Wait(2.0)])
+        assert not res.ok and "link" in res.message
+        assert b.controller.fault_tick - t_kill <= 6
+        assert b.recorder.column("enable1")[-1] == 0
