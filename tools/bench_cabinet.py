@@ -1,17 +1,23 @@
 """Benchmark of the cabinet link: the CAN cycle (RPDOs + SYNC → six TPDOs + accelerometer)
 in-process on python-can's ``virtual`` bus and across processes through the loopback hub, in
-lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slots).
+lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slots) — on the
+private PDO set and on the CiA 402 master booted from the shipped bus file (CSV), side by side.
 
-    python tools/bench_cabinet.py [--seconds 3]
+    python tools/bench_cabinet.py [--seconds 3] [--only private|cia402]
 """
+
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
 import numpy as np
 
 from hil.bench import Bench, BenchConfig, Enable, Wait, override
 from hil.stats import summary
+
+BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet.bus.toml")
 
 
 def _run(cfg: BenchConfig, seconds: float) -> tuple[np.ndarray, dict, int]:
@@ -28,6 +34,7 @@ def _run(cfg: BenchConfig, seconds: float) -> tuple[np.ndarray, dict, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--only", choices=("private", "cia402"), help="one client only")
     args = ap.parse_args()
     from hil.transport.canhub import CanHub
 
@@ -39,18 +46,24 @@ def main() -> None:
             "can": {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port, "channel": "vcan0",
                     "tcp_tune": True}, "cabinet": "process", "allow_overload": True,
             "tpdo_timeout_cycles": 1000})
-        cases = [("in-process (virtual bus), lockstep", virtual),
-                 ("cross-process (hub), lockstep", hubcfg),
-                 ("in-process (virtual bus), real time 1 kHz", override(virtual, realtime=True)),
-                 ("cross-process (hub), real time 1 kHz", override(hubcfg, realtime=True))]
-        print(f"{'case':45s} {'cycles':>7s} {'median µs':>10s} {'p99 µs':>8s} {'missed':>7s} "
+        cases = []
+        for client, extra in (("private", {}), ("cia402", {"bus": BUS_CSV})):
+            if args.only not in (None, client):
+                continue
+            v = override(virtual, backend_options={**virtual.backend_options, **extra})
+            h = override(hubcfg, backend_options={**hubcfg.backend_options, **extra})
+            cases += [(f"{client}: in-process (virtual bus), lockstep", v),
+                      (f"{client}: cross-process (hub), lockstep", h),
+                      (f"{client}: in-process (virtual bus), real time 1 kHz", override(v, realtime=True)),
+                      (f"{client}: cross-process (hub), real time 1 kHz", override(h, realtime=True))]
+        print(f"{'case':54s} {'cycles':>7s} {'median µs':>10s} {'p99 µs':>8s} {'missed':>7s} "
               f"{'overruns':>9s} {'skipped':>8s}")
         for name, cfg in cases:
             lat, loop, missed = _run(cfg, args.seconds)
             s = summary(lat)
-            print(f"{name:45s} {s['n']:7d} {s['p50']:10.1f} {s['p99']:8.1f} "
+            print(f"{name:54s} {s['n']:7d} {s['p50']:10.1f} {s['p99']:8.1f} "
                   f"{missed:7d} {loop['overruns']:9d} {loop['skipped']:8d}")
-    print("cycle = RPDOs + SYNC sent -> the 6 TPDOs and 3 accelerometer frames of that cycle received;\n"
+    print("cycle = RPDOs + SYNC sent -> the 6 TPDOs and 3 accelerometer frames answering it received;\n"
           "real-time rows: the cabinet answers while the loop sleeps; 'missed' cycles had not all\n"
           "arrived by the next tick (counted, not waited for; the link timeout is raised to 1000\n"
           "cycles here so that a VM stall does not end the measurement).")
