@@ -105,7 +105,7 @@ class CanopenMaster:
         sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
         self._slot_node: list[int] = []  # node ID of each every-SYNC TPDO
-        for i, node in enumerate(self.nodes):
+        for node in self.nodes:
             for p in node.tpdo:
                 if p.transmission_type == 1:
                     self._tpdo_slot[p.cob_id] = len(self._slot_node)
@@ -179,7 +179,7 @@ class CanopenMaster:
             left = nd.boot_timeout_s - (time.monotonic() - t0)
             if not self._booted[i].wait(max(left, 0.0)):
                 missing.append(nd)
-        for i, nd in enumerate(self.nodes):
+        for nd in self.nodes:
             if nd not in missing:
                 self.boot_log.append(f"node {nd.node_id} ('{nd.name}'): boot-up after NMT reset communication")
         if missing:
