@@ -102,6 +102,7 @@ BENCH_KEYS = frozenset({"can", "node_ids", "baud", "pace_serial", "fmu", "port_m
 CLIENT_KEYS = frozenset({"name", "cabinet", "serial_port", "serial_retries", "bitrate", "data_bitrate",
                          "allow_overload", "tpdo_timeout_cycles", "lockstep_timeout_s",
                          "heartbeat_timeout_s", "bringup_timeout_s", "trace", "start_hub"})
+CLIENT_KEYS = CLIENT_KEYS | {"bus", "mode", "accel_node"}  # the client's CiA 402 master (hil.backends.cia402_client)
 
 
 def table_from_bench(backend: Mapping[str, Any], period_s: float, source: str) -> dict[str, Any]:
