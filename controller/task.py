@@ -96,6 +96,7 @@ class Controller:
         self.da = DaOutput(robot)
         self.modes = ModeSwitch(np.zeros(6), dt, robot.joint_limits, robot.max_joint_speed)
         self.actuators = Actuators()
+        self._reducer = np.asarray(robot.reducer_ratio, dtype=float)  # motor rad per joint rad
         self.q = self.feedback.q  # measured joint angles (rad), updated in place
         self.fault: str | None = None
         self.fault_tick: int | None = None
@@ -274,6 +275,7 @@ class Controller:
         if not self.feedback.ready:
             act.enable[:] = False
             act.da_code[:] = 0
+            act.qd_cmd_rad_s[:] = 0.0
             self.tick += 1
             return act
         q = self.feedback.step(sensors.counts, periods)
@@ -285,7 +287,9 @@ class Controller:
         if not sensors.link_ok:
             self._raise_fault(f"backend lost the plant (link lost: {sensors.link_why or 'timeout'})")
         elif self.servo.any_fault and self.fault is None and not self.servo.resetting:
-            reason = next(r for r in self.servo.fault_reason if r)
+            i, reason = next((i, r) for i, r in enumerate(self.servo.fault_reason) if r)
+            if sensors.drive_why[i]:
+                reason += f" ({sensors.drive_why[i]})"
             self._raise_fault(reason)
         if self.servo.all_enabled and self.fault is None:
             self.modes.step(t)
@@ -309,6 +313,8 @@ class Controller:
                 self.modes.abort()  # a motion cannot go on with a drive off
             speed = self.loop.zero()
         self.da.step(speed, act.da_code)
+        np.divide(speed, self._reducer, out=act.qd_cmd_rad_s)
+        act.q_set_rad[:] = self.modes.q_set
         self.tick += 1
         return act
 

@@ -185,6 +185,8 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
         raise BenchFileError(f"{source}: key 'backend': must be a table with a 'name'")
     backend = dict(backend)
     name = backend.pop("name", "fmu")
+    if base_dir is not None and isinstance(backend.get("bus"), str) and not Path(backend["bus"]).is_absolute():
+        backend["bus"] = str(base_dir / backend["bus"])  # a bus file, relative to the bench file
     try:  # the options are checked with the file (a misspelt backend is named when it is made)
         opts_cls = backend_class(name).options_class
     except UnknownBackend:
@@ -701,6 +703,9 @@ class Bench:
         for tick, msg in self.controller.events:
             self.recorder.mark(tick, msg)
         self.controller.events.clear()
+        for tick, msg in getattr(self.backend, "events", ()):  # e.g. EMCY texts of CiA 402 drives
+            self.recorder.mark(tick, msg)
+        getattr(self.backend, "events", []).clear()
 
     def write_recording(self, out_dir: Path, stem: str, metadata: Mapping[str, Any] | None = None) -> list[Path]:
         """Finalise the recording as ``out_dir/stem.mf4`` (its captures beside it), with more

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from controller.frames import DriveStatus
+from controller.robot import default_robot
 from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from controller.task import State
@@ -20,7 +21,9 @@ from hil.cabinet.serial_link import PtyResponder
 from hil.wire import canopen_frames as P
 from hil.wire import rs232
 from hil.wire.cia402 import State as Ds
-from hil.wire.cia402 import state_from_statusword
+from hil.wire.cia402 import ErrorCode, state_from_statusword
+
+ERROR_CODE_TORQUE = ErrorCode.CONTINUOUS_OVER_CURRENT
 
 
 # ---------------------------------------------------------------------------- protocol
@@ -276,3 +279,243 @@ def test_bus_load_between_70_and_100_pct_warns_with_what_would_fit(cabinet_confi
     with Bench(cabinet_config(bitrate=800_000, bus_cycle_ticks=3)) as b:
         msg = b.backend.bus_load_message
     assert "87 %" in msg and "fits, above 70 %" in msg and "longer bus cycle" in msg and "CAN FD" in msg
+
+
+# ---------------------------------------------------------------------------- child lifetime
+def _guarded_children(parent_pid: int) -> list[tuple[int, list[str]]]:
+    """(pid, argv) of the guarded cabinet processes whose parent is ``parent_pid``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == parent_pid and b"hil.backends.child_guard" in argv:
+            out.append((int(d.name), [a.decode() for a in argv if a]))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGTERM"])
+def test_killed_bench_leaves_no_cabinet_process_or_temp_dir(tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+
+    bench = tmp_path / "bench.toml"
+    bench.write_text(Path("hil/benches/cabinet_hub.toml").read_text().replace("port = 29536", "port = 0"))
+    scen = tmp_path / "long.scenario.toml"
+    scen.write_text('[scenario]\nname = "long"\n\n[[steps]]\ndo = "enable"\n\n[[steps]]\ndo = "wait"\nseconds = 600\n')
+    run = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(scen), "--bench", str(bench),
+                            "--out", str(tmp_path / "out")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        child = None
+        while time.monotonic() < deadline and run.poll() is None:
+            kids = _guarded_children(run.pid)
+            if kids and Path(kids[0][1][kids[0][1].index("--remove") + 1], "ready").exists():
+                child = kids[0]
+                break
+            time.sleep(0.1)
+        assert child is not None, f"no cabinet process came up (run exited: {run.poll()})"
+        pid, argv = child
+        tmp = Path(argv[argv.index("--remove") + 1])
+        time.sleep(0.5)  # the bench is running its wait
+        run.send_signal(getattr(signal, sig))
+        run.wait(10)
+        t0 = time.monotonic()
+        while (_alive(pid) or tmp.exists()) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.05)
+        gone_after = time.monotonic() - t0
+        assert not _alive(pid), f"the cabinet process {pid} outlived the bench ({sig})"
+        assert not tmp.exists(), f"the cabinet's temp dir {tmp} was left behind ({sig})"
+        print(f"{sig}: cabinet gone after {gone_after:.2f} s")
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+
+
+# ---------------------------------------------------------------------------- hardening
+def test_rs232_write_to_a_peer_that_stopped_reading_times_out():
+    import tty
+
+    master_fd, slave_fd = os.openpty()
+    try:
+        tty.setraw(slave_fd)
+        os.set_blocking(slave_fd, False)
+        while True:  # the peer (master side) reads nothing: fill the line until it blocks
+            try:
+                os.write(slave_fd, b"\0" * 1024)
+            except BlockingIOError:
+                break
+        t0 = time.monotonic()
+        with pytest.raises(SerialLinkError, match="RS232 write of the request for axis 1 .* did not complete"):
+            read_absolute(os.ttyname(slave_fd), [1], timeout_s=0.3)
+        assert time.monotonic() - t0 < 30  # it returned (no timing claim beyond "not forever")
+    finally:
+        os.close(slave_fd)
+        os.close(master_fd)
+
+
+def test_second_sync_producer_loses_the_link(cabinet_config):
+    import can
+
+    cfg = cabinet_config()
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.02)]).ok
+        with can.Bus(**cfg.backend_options["can"]) as other:
+            other.send(can.Message(arbitration_id=P.SYNC, data=b"", is_extended_id=False))
+            res = b.run([Wait(0.2)])
+        assert not res.ok and "second SYNC producer on 0x080" in res.message, res.message
+        assert not b.controller.actuators.enable.any()
+
+
+def test_29_bit_frames_with_the_tpdo_numbers_are_not_feedback(cabinet_config):
+    import can
+
+    cfg = cabinet_config()
+    with Bench(cfg) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.02)]).ok
+        with can.Bus(**cfg.backend_options["can"]) as other:
+            bogus = P.TPDO.pack(0x0218, 123456, ERROR_CODE_TORQUE)  # FAULT, far-away counter
+            for _ in range(10):
+                other.send(can.Message(arbitration_id=P.TPDO1_BASE + 3, data=bogus, is_extended_id=True))
+                res = b.run([Wait(0.002)])
+                assert res.ok, res.message
+        assert (b.backend._status[2] & 0x6F) == 0x27  # still operation enabled
+        assert b.run([Wait(0.02)]).ok
+
+
+@pytest.mark.parametrize("opts, fragment", [
+    ({"node_ids": [1, 2, 3, 4, 5, 128]}, "node_ids"),
+    ({"node_ids": [0, 2, 3, 4, 5, 6]}, "node_ids"),
+    ({"node_ids": [1, 1, 3, 4, 5, 6]}, "node_ids"),
+    ({"lockstep_timeout_s": float("nan")}, "lockstep_timeout_s"),
+    ({"heartbeat_timeout_s": float("inf")}, "heartbeat_timeout_s"),
+    ({"heartbeat_timeout_s": -1.0}, "heartbeat_timeout_s"),
+    ({"tpdo_timeout_cycles": 0}, "tpdo_timeout_cycles"),
+    ({"mode": "csv"}, "needs a bus file"),
+])
+def test_bad_link_options_are_refused_in_one_line(cabinet_config, opts, fragment):
+    from hil.bench import BenchFileError
+
+    with pytest.raises(BenchFileError, match=fragment):
+        Bench(cabinet_config(**opts))
+
+
+# ---------------------------------------------------------------------------- on the CiA 402 master
+BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet.bus.toml")
+BUS_CSP = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_csp.bus.toml")
+
+
+def _motion_start(rec) -> int:
+    q_set = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    return int(np.argmax(np.abs(np.diff(q_set, axis=0)).max(axis=1) > 0))
+
+
+def test_csv_on_the_master_matches_the_fmu_backend_within_one_encoder_count(cabinet_config):
+    """The same move on the FMU backend (DA code, integer, to the plant) and on the cabinet in
+    CSV (0x60FF = the joint speed in motor increments/s, rounded to 1 inc/s). The speed commands
+    differ each tick by the DA code's rounding (<= 1/2 code) and 0x60FF's (<= 1/2 inc/s, i.e.
+    2π/10 000/2 rad/s at the motor): their integral over the move stays below one count of the
+    10 000-count motor encoder, the controller's resolution, so the measured joint angles agree
+    to one count (2π / (10 000 · reducer ratio) at the joint). The CiA 402 enable takes one SYNC
+    more (SWITCH ON DISABLED → READY → SWITCHED ON → OPERATION ENABLED): compared from the start
+    of the motion."""
+    recs = {}
+    for name, cfg in (("fmu", BenchConfig()), ("csv", cabinet_config(bus=BUS_CSV))):
+        with Bench(cfg) as b:
+            b.power_on()
+            res = b.run(_short_move(b))
+            assert res.ok, res.message
+            recs[name] = b.recorder
+    a, c = recs["fmu"], recs["csv"]
+    sa, sc = _motion_start(a), _motion_start(c)
+    assert sc == sa + 1
+    n = min(a.ticks - sa, c.ticks - sc)
+    robot = default_robot()
+    count_rad = 2 * np.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
+    q_a = np.column_stack([a.column(f"q{i}")[sa:sa + n] for i in range(1, 7)])
+    q_c = np.column_stack([c.column(f"q{i}")[sc:sc + n] for i in range(1, 7)])
+    assert (np.abs(q_a - q_c) <= count_rad * (1 + 1e-9)).all(), np.abs(q_a - q_c).max(axis=0) / count_rad
+    assert np.abs(q_a - q_c).max() > 0  # two different command paths: not the same numbers
+    for k in ("q_set1", "q_set6"):  # the same plan, sampled at the same motion times
+        assert np.array_equal(a.column(k)[sa:sa + n], c.column(k)[sc:sc + n])
+    assert np.abs(c.column("da_code2")).max() > 0  # the DA code is still computed and recorded
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bus", [BUS_CSV, BUS_CSP], ids=["csv", "csp"])
+def test_cabinet_process_over_hub_on_the_master(hub_config, bus):
+    with Bench(hub_config(channel=f"m{time.monotonic_ns()}", bus=bus)) as b:
+        b.power_on()
+        q0 = b.controller.q.copy()
+        goal = q0 + np.radians([10, 5, -5, 20, 10, -15])
+        from hil.bench import MoveJoint
+
+        res = b.run([Enable(), MoveJoint(q_goal=goal), Wait(0.2)])
+        assert res.ok, res.message
+        robot = default_robot()
+        count_rad = 2 * np.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
+        assert (np.abs(b.controller.q - goal) <= 20 * count_rad).all(), np.degrees(b.controller.q - goal)
+        assert b.backend.missed_cycles == 0
+
+
+def _demo_report(tmp_path, name: str, bench_text: str | None) -> dict:
+    import json
+
+    from hil.cli import main
+
+    args = ["demo", "--settle", "0.4", "--no-progress", "--out", str(tmp_path / name)]
+    if bench_text is not None:
+        bench = tmp_path / f"{name}.toml"
+        bench.write_text(bench_text)
+        args += ["--bench", str(bench)]
+    assert main(args) == 0
+    return json.loads((tmp_path / name / "report.json").read_text())
+
+
+def check_demo_on_the_master(fmu: dict, rep: dict, mode: str) -> None:
+    """CSV: the paper's numbers as on the FMU backend, to the DA / 0x60FF quantisation (<= 0.1
+    percentage point of reduction, <= 0.5 % of each metric); CSP (the drive closes its own
+    position loop): the S-curve still reduces the vibration."""
+    assert rep["config"]["backend"] == "cabinet"
+    if mode == "csv":  # the amplitude metrics (skewness and kurtosis amplify a count's difference)
+        for key in ("abs_mean", "peak_to_peak", "rms", "sqrt_amplitude", "band_10_30_max"):
+            assert rep["reduction_pct"][key] == pytest.approx(fmu["reduction_pct"][key], abs=0.1), key
+            for curve in ("t_curve", "s_curve"):
+                assert rep[curve][key] == pytest.approx(fmu[curve][key], rel=5e-3), (curve, key)
+    else:
+        for key in ("abs_mean", "rms", "band_10_30_max"):
+            assert rep["reduction_pct"][key] > 10.0, key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["csv", "csp"])
+def test_demo_over_hub_on_the_master(tmp_path, hub, mode):
+    fmu = _demo_report(tmp_path, "fmu", None)
+    bus = BUS_CSV if mode == "csv" else BUS_CSP
+    rep = _demo_report(tmp_path, mode, f"""period_s = 0.001
+[backend]
+name = "cabinet"
+cabinet = "process"
+bus = "{bus}"
+can = {{ interface = "socketcand", host = "127.0.0.1", port = {hub.port}, channel = "demo-{mode}-{time.monotonic_ns()}" }}
+""")
+    check_demo_on_the_master(fmu, rep, mode)

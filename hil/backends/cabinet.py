@@ -16,15 +16,27 @@ Per tick (``write``): per drive an RPDO (controlword: ENABLE OPERATION when the 
 enables the axis, SHUTDOWN otherwise; the DA code; the tick counter), then SYNC; the cabinet
 answers with the TPDOs (statusword, counter, error code). In lockstep (virtual time) ``write``
 waits for the six TPDOs of the cycle, so that the run is bit-identical to the in-process FMU
-backend; in real time ``read`` takes the latest TPDOs. Missing TPDOs for
-``tpdo_timeout_cycles`` cycles in a row, or a heartbeat older than ``heartbeat_timeout_s``,
-turn ``Sensors.link_ok`` false (the controller quick-stops and faults).
+backend; in real time ``read`` takes the latest TPDOs. Feedback carries the SYNC it answers (the
+n-th cyclic frame of a node answers the n-th SYNC: CAN keeps one sender's order), so a frame
+later than the lockstep wait is never taken for the next cycle's. TPDOs missing or stale for
+``tpdo_timeout_cycles`` cycles in a row, a heartbeat older than ``heartbeat_timeout_s``, or a
+SYNC this client did not send (a second SYNC producer) turn ``Sensors.link_ok`` false (the
+controller quick-stops and faults). Only 11-bit frames are taken.
+
+With ``bus = "FILE.bus.toml"`` the CAN side is the bus-file CiA 402 master instead
+(:mod:`hil.backends.cia402_client`, :mod:`hil.canopen_master`): standard PDOs, the joint speed
+as 0x60FF (CSV) or the setpoint as 0x607A (CSP), ``mode`` overriding every node's. A process
+cabinet runs under :mod:`hil.backends.child_guard`: it never outlives the bench.
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import logging
+import math
+import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -80,6 +92,9 @@ class CabinetBackendOptions:
     set: CAN FD with bit-rate switch); ``allow_overload``: run in real time even when the
     cycle would not fit that bus (emulated buses). The plant options (``fmu``, ``port_map``,
     ``q0_deg``, ``counter_offset``, ``parameters``) configure a cabinet this backend starts.
+    ``bus``: a bus file (CiA 402 master, :mod:`hil.canopen_master`) instead of the private PDO
+    set; ``mode``: "csv" / "csp" for every node of it; ``accel_node``: the node ID of an
+    accelerometer sending x, y, z (REAL64, m/s²) in its TPDO1..3 every SYNC (None: none).
     """
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
@@ -104,6 +119,9 @@ class CabinetBackendOptions:
     q0_deg: tuple[float, ...] | None = None
     counter_offset: int = FmuBackendOptions.counter_offset
     parameters: Mapping[str, Any] = field(default_factory=dict)
+    bus: str | None = None
+    mode: str | None = None
+    accel_node: int | None = 7
 
     def __post_init__(self) -> None:
         if self.cabinet not in ("thread", "process", "external"):
@@ -117,6 +135,23 @@ class CabinetBackendOptions:
             raise ValueError("node_ids: six CANopen node IDs required")
         if self.bus_cycle_ticks < 1:
             raise ValueError("bus_cycle_ticks must be >= 1")
+        bad = [n for n in self.node_ids if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 127]
+        if bad or len(set(self.node_ids)) != len(self.node_ids):
+            raise ValueError(f"node_ids: six different CANopen node IDs in 1..127, got {list(self.node_ids)}")
+        for name in ("lockstep_timeout_s", "heartbeat_timeout_s", "bringup_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name}: a finite time > 0 s, got {v!r}")
+        if isinstance(self.tpdo_timeout_cycles, bool) or not isinstance(self.tpdo_timeout_cycles, int) \
+                or self.tpdo_timeout_cycles < 1:
+            raise ValueError(f"tpdo_timeout_cycles: an integer >= 1, got {self.tpdo_timeout_cycles!r}")
+        if self.mode is not None and self.mode not in ("csv", "csp"):
+            raise ValueError(f"mode: 'csv' or 'csp' (overrides every node of the bus file), got {self.mode!r}")
+        if self.accel_node is not None and (isinstance(self.accel_node, bool) or not 1 <= self.accel_node <= 127
+                                            or self.accel_node in self.node_ids):
+            raise ValueError(f"accel_node: a CANopen node ID in 1..127 other than the drives', got {self.accel_node!r}")
+        if self.mode is not None and self.bus is None:
+            raise ValueError("mode: needs a bus file (bus = \"...\")")
 
     def cabinet_table(self, period_s: float) -> dict[str, Any]:
         """The configuration table of a virtual cabinet this backend starts (the cabinet's own
@@ -127,7 +162,9 @@ class CabinetBackendOptions:
                  "baud": self.baud, "pace_serial": self.pace_serial, "fmu": self.fmu,
                  "port_map": self.port_map if not isinstance(self.port_map, Mapping) else dict(self.port_map),
                  "q0_deg": None if self.q0_deg is None else list(self.q0_deg),
-                 "counter_offset": self.counter_offset, "parameters": dict(self.parameters)}
+                 "counter_offset": self.counter_offset, "parameters": dict(self.parameters),
+                 # a bus file: the drives boot as CiA 402 drives (the master sets them up)
+                 "dialect": "cia402" if self.bus is not None else None}
         return {k: v for k, v in table.items() if v is not None}
 
 
@@ -138,6 +175,7 @@ class DrivesBackendOptions(CabinetBackendOptions):
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "socketcan", "channel": "can0"})
     cabinet: str = "external"
+    accel_node: int | None = None
 
 
 class CabinetBackend(BackendABC):
@@ -158,8 +196,11 @@ class CabinetBackend(BackendABC):
         self._error = np.zeros(6, dtype=np.int64)
         self._accel = np.zeros(3)
         self._n_frames = 9  # per cycle: six drive TPDOs + three accelerometer frames
-        self._got = [False] * self._n_frames
-        self._n_got = 0
+        # freshness: the SYNCs each cyclic frame has answered (CAN keeps one sender's order, so
+        # the n-th frame answers the n-th SYNC: a late frame is not taken for the next cycle's)
+        self._answers = [0] * self._n_frames
+        self._n_got = 0  # frames answering the last SYNC
+        self._lock = threading.Lock()
         self._cycle_done = threading.Event()
         self._missing_cycles = 0
         self._heartbeat = [0.0] * 6
@@ -174,12 +215,14 @@ class CabinetBackend(BackendABC):
         self._hub = None
         self.network = None
         self._trace = None
-        self._tmp: tempfile.TemporaryDirectory | None = None
+        self._tmp: str | None = None  # temp dir of a spawned cabinet
         self.bus_load = None
         self._clear_fault_at: tuple[int, int] | None = None
         # SYNC → last TPDO of the cycle, ns (a ring of the last 2**16 cycles, for benchmarks)
         self.cycle_ns = np.zeros(1 << 16, dtype=np.int64)
         self._t_sync = 0
+        self.client = None  # the bus-file CiA 402 client (hil.backends.cia402_client), with ``bus``
+        self.events: list[tuple[int, str]] = []  # (tick, text) for the recording's marks
 
     # ------------------------------------------------------------------ bring-up
     def open(self) -> None:
@@ -196,24 +239,55 @@ class CabinetBackend(BackendABC):
             self.serial_port = self.cabinet.serial.port
         elif o.cabinet == "process":
             self.serial_port = self._spawn()
+        elif o.bus is not None and not self._rs232_nodes():
+            self.serial_port = None  # every absolute position comes through 0x6064
         else:
             if not o.serial_port:
                 raise BackendError("backend serial_port: required with cabinet = 'external' (the RS232 "
                                    "device of the absolute encoders, e.g. /dev/ttyUSB0)")
             self.serial_port = o.serial_port
         try:
-            self._connect()
+            self._connect_bus() if o.bus is not None else self._connect()
         except BaseException:
             self.close()
             raise
+
+    def _bus_file(self):
+        if getattr(self, "_bf", None) is None:
+            from hil.backends.cia402_client import load_for_bench
+
+            self._bf = load_for_bench(self.options.bus, self.options.mode, self.robot)
+        return self._bf
+
+    def _rs232_nodes(self) -> list[int]:
+        """Positions (0-based) of the bus file's nodes whose absolute position comes over RS232."""
+        return [i for i, nd in enumerate(self._bus_file().nodes) if nd.absolute_source == "rs232"]
+
+    def _connect_bus(self) -> None:
+        from hil.backends.cia402_client import Cia402Client
+
+        o = self.options
+        self.client = Cia402Client(self.robot, self.period_s, self._bus_file(), o.can,
+                                   tpdo_timeout_cycles=o.tpdo_timeout_cycles,
+                                   lockstep_timeout_s=o.lockstep_timeout_s,
+                                   heartbeat_timeout_s=o.heartbeat_timeout_s, accel_node=o.accel_node)
+        self.client.lockstep = self.lockstep
+        self.nodes = tuple(nd.node_id for nd in self.client.file.nodes)
+        self.client.boot()
+        self.events = self.client.events
+        self.cycle_ns = self.client.master.cycle_ns  # SYNC → the cycle's last answer, ns
 
     def _check_bus_load(self) -> None:
         from hil.transport.busload import CanFrameSpec, bus_load, cabinet_schedule
 
         o = self.options
         fd = o.data_bitrate is not None
-        frames = cabinet_schedule(n_drives=6, rpdo_dlc=P.RPDO.size, tpdo_dlc=P.TPDO.size)
-        frames += [CanFrameSpec(P.ACCEL.size)] * len(P.ACCEL_COB_IDS)
+        if o.bus is not None:  # SYNC + the bus file's every-SYNC PDOs
+            ps = [p for nd in self._bus_file().nodes for p in nd.rpdo + nd.tpdo if p.synchronous]
+            frames = [CanFrameSpec(0)] + [CanFrameSpec(p.layout.size) for p in ps]
+        else:
+            frames = cabinet_schedule(n_drives=6, rpdo_dlc=P.RPDO.size, tpdo_dlc=P.TPDO.size)
+            frames += [CanFrameSpec(P.ACCEL.size)] * len(P.ACCEL_COB_IDS)
         if fd:
             frames = [CanFrameSpec(f.dlc, fd=True) for f in frames]
         cycle = self.period_s * o.bus_cycle_ticks
@@ -278,13 +352,17 @@ class CabinetBackend(BackendABC):
 
     def _spawn(self) -> str:
         o = self.options
-        self._tmp = tempfile.TemporaryDirectory(prefix="robot-hil-cabinet-")
-        cfg = Path(self._tmp.name) / "cabinet.json"
+        self._tmp = tempfile.mkdtemp(prefix="robot-hil-cabinet-")
+        cfg = Path(self._tmp) / "cabinet.json"
         cfg.write_text(json.dumps({"robot": self.robot.source, "cabinet": o.cabinet_table(self.period_s)}))
-        ready = Path(self._tmp.name) / "ready"
-        cmd = [sys.executable, "-m", "hil.cabinet.cabinet", "--config-json", str(cfg),
-               "--ready-file", str(ready)]
-        self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        ready = Path(self._tmp) / "ready"
+        from hil.backends.child_guard import guarded_popen
+
+        # the cabinet never outlives this process (parent-death signal, pipe watchdog, temp dir removed)
+        self._proc, self._guard_w = guarded_popen(
+            ["hil.cabinet.cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
+            remove=self._tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        atexit.register(self._at_exit)
         deadline = time.monotonic() + o.bringup_timeout_s
         while not ready.exists():
             if self._proc.poll() is not None:
@@ -302,8 +380,10 @@ class CabinetBackend(BackendABC):
 
         o = self.options
         logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
-        try:
-            bus = can.Bus(**dict(o.can))
+        from hil.backends.cia402_client import standard_frames_only
+
+        try:  # 11-bit frames only: a 29-bit frame numbered like a TPDO is another frame
+            bus = can.Bus(**standard_frames_only(o.can))
         except Exception as exc:  # python-can raises several types for a bad config
             raise BackendError(f"cannot open the CAN bus {dict(o.can)}: {exc}") from None
         self.network = canopen.Network(bus)
@@ -322,6 +402,8 @@ class CabinetBackend(BackendABC):
             self.network.subscribe(P.EMCY_BASE + nid, self._make_emcy_cb(i))
         for j, cob in enumerate(P.ACCEL_COB_IDS):
             self.network.subscribe(cob, self._make_accel_cb(j))
+        # this client's own SYNCs are not received back: a SYNC heard is another producer's
+        self.network.subscribe(P.SYNC, self._foreign_sync)
         self.network.connect()
         deadline = time.monotonic() + o.bringup_timeout_s
         while not all(self._heartbeat):
@@ -344,6 +426,8 @@ class CabinetBackend(BackendABC):
         from hil.backends.rs232_client import SerialLinkError, read_absolute
 
         o = self.options
+        if self.client is not None:
+            return self._power_on_bus()
         try:
             absolute, self.serial_retries_used = read_absolute(
                 self.serial_port, list(self.nodes), baud=o.baud, retries=o.serial_retries)
@@ -362,6 +446,23 @@ class CabinetBackend(BackendABC):
         except Exception as exc:
             log.warning("no power-on accelerometer reading over SDO: %s", exc)
         return absolute, self._counts.copy()
+
+    def _power_on_bus(self) -> tuple[list[AbsolutePosition], np.ndarray]:
+        from hil.backends.rs232_client import SerialLinkError, read_absolute
+
+        c, o = self.client, self.options
+        rs = self._rs232_nodes()
+        absolute = c.absolute_from_feedback([i for i in range(6) if i not in rs])
+        self.serial_retries_used = 0
+        if rs:
+            ids = [c.file.nodes[i].node_id for i in rs]
+            try:
+                got, self.serial_retries_used = read_absolute(self.serial_port, ids, baud=o.baud,
+                                                              retries=o.serial_retries)
+            except SerialLinkError as exc:
+                raise BackendError(str(exc)) from None
+            absolute.update(zip(rs, got))
+        return [absolute[i] for i in range(6)], c.counts()
 
     # ------------------------------------------------------------------ callbacks (notifier thread)
     def _make_tpdo_cb(self, i: int):
@@ -382,12 +483,17 @@ class CabinetBackend(BackendABC):
         return cb
 
     def _arrived(self, k: int) -> None:
-        if not self._got[k]:
-            self._got[k] = True
-            self._n_got += 1
-            if self._n_got == self._n_frames:
-                self.cycle_ns[self.cycles & 0xFFFF] = time.perf_counter_ns() - self._t_sync
-                self._cycle_done.set()
+        with self._lock:
+            if self._answers[k] < self.cycles:  # no answer to a SYNC not sent yet
+                self._answers[k] += 1
+                if self._answers[k] == self.cycles:
+                    self._n_got += 1
+                    if self._n_got == self._n_frames:
+                        self.cycle_ns[self.cycles & 0xFFFF] = time.perf_counter_ns() - self._t_sync
+                        self._cycle_done.set()
+
+    def _foreign_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._lose_link(f"a second SYNC producer on 0x{can_id:03X} (a SYNC this client did not send)")
 
     def _make_heartbeat_cb(self, i: int):
         def cb(can_id: int, data: bytearray, timestamp: float) -> None:
@@ -405,6 +511,8 @@ class CabinetBackend(BackendABC):
 
     # ------------------------------------------------------------------ per tick
     def read(self, sensors: Sensors) -> None:
+        if self.client is not None:
+            return self.client.read(sensors)
         for i in range(6):
             sensors.counts[i] = self._counts[i]
             sensors.status[i] = drive_status(int(self._status[i]), int(self._error[i]))
@@ -425,10 +533,17 @@ class CabinetBackend(BackendABC):
 
     def write(self, actuators: Actuators) -> None:
         self.tick += 1
-        if self._clear_fault_at is not None and self.tick >= self._clear_fault_at[0] and self._link_ok:
+        link_ok = self.client.link_ok if self.client is not None else self._link_ok
+        if self._clear_fault_at is not None and self.tick >= self._clear_fault_at[0] and link_ok:
             node = self._clear_fault_at[1]
             self._clear_fault_at = None
             self.inject(node, "drive_fault", 0)  # the fault's cause goes away; the drive stays latched
+        if self.client is not None:
+            c = self.client
+            c.lockstep = self.lockstep
+            c.write(actuators)
+            self.cycles, self.missed_cycles = c.master.syncs, c.missed_cycles
+            return
         if (self.tick - 1) % self.options.bus_cycle_ticks:
             return
         counter = self.tick & 0xFFFF
@@ -437,17 +552,20 @@ class CabinetBackend(BackendABC):
                                  bool(actuators.enable[i]), bool(actuators.fault_reset[i]))
             code = max(-32768, min(32767, int(actuators.da_code[i])))
             self._send(P.RPDO1_BASE + nid, P.RPDO.pack(cw, code, counter, 0))
-        if not self.lockstep and self.cycles:
-            if self._n_got < self._n_frames:
-                self._missed()  # real time: the previous cycle's TPDOs did not all arrive in time
-            else:
-                self._missing_cycles = 0
-        for k in range(self._n_frames):
-            self._got[k] = False
-        self._n_got = 0
-        self._cycle_done.clear()
-        self.cycles += 1
-        self._t_sync = time.perf_counter_ns()
+        if not self.lockstep and self.cycles and self._link_ok:
+            # real time: the previous cycle's frames not all in is counted; feedback that answers a
+            # SYNC tpdo_timeout_cycles or more before the last one is stale: the link is lost
+            lag = self.cycles - min(self._answers)
+            if lag:
+                self.missed_cycles += 1
+            if lag >= self.options.tpdo_timeout_cycles:
+                self._missing_cycles = lag
+                self._lose_link(self._stale_message())
+        with self._lock:
+            self._n_got = 0
+            self._cycle_done.clear()
+            self.cycles += 1
+            self._t_sync = time.perf_counter_ns()
         self._send(P.SYNC, b"")
         if self.lockstep and self._link_ok:
             if not self._cycle_done.wait(self.options.lockstep_timeout_s):
@@ -466,8 +584,12 @@ class CabinetBackend(BackendABC):
         self.missed_cycles += 1
         self._missing_cycles += 1
         if self._missing_cycles >= self.options.tpdo_timeout_cycles:
-            got = [n for n, g in zip(self.nodes + (P.ACCEL_NODE,) * 3, self._got) if not g]
-            self._lose_link(f"TPDOs of node(s) {sorted(set(got))} missing for {self._missing_cycles} cycles")
+            self._lose_link(self._stale_message())
+
+    def _stale_message(self) -> str:
+        late = [n for n, a in zip(self.nodes + (P.ACCEL_NODE,) * 3, self._answers) if a < self.cycles]
+        return (f"TPDOs of node(s) {sorted(set(late))} missing for {self._missing_cycles} cycles "
+                f"(the latest answers SYNC {min(self._answers)} of {self.cycles}: stale)")
 
     def monitor(self, out: np.ndarray) -> None:
         pass
@@ -509,7 +631,13 @@ class CabinetBackend(BackendABC):
         ``drop_tpdo`` (next N), ``delay_tpdo_us``, ``corrupt_serial`` (next N), ``drive_fault``
         (error code, 0 clears), ``plant_error`` (1: the cabinet's plant fails at the next cycle)."""
         sub = {"drop_tpdo": 1, "delay_tpdo_us": 2, "corrupt_serial": 3, "drive_fault": 4, "plant_error": 5}[kind]
-        self.remote[self.nodes.index(node)].sdo[P.OD_FAULT_INJECTION][sub].raw = value
+        if self.client is None:
+            self.remote[self.nodes.index(node)].sdo[P.OD_FAULT_INJECTION][sub].raw = value
+            return
+        if P.OD_FAULT_INJECTION not in self.client.file.od[node]:  # a real drive has none
+            raise BackendError(f"fault injection ({kind}): node {node}'s EDS has no object "
+                               f"0x{P.OD_FAULT_INJECTION:04X} (only the emulated drives have it)")
+        self.client.master.remote[self.nodes.index(node)].sdo[P.OD_FAULT_INJECTION][sub].raw = value
 
     # ------------------------------------------------------------------ shutdown
     def _kill(self) -> None:
@@ -521,7 +649,22 @@ class CabinetBackend(BackendABC):
                 self._proc.kill()
                 self._proc.wait()
 
+    def _at_exit(self) -> None:
+        """Interpreter exit without close(): end the cabinet process, remove its temp dir."""
+        self._kill()
+        self._release_guard()
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def _release_guard(self) -> None:
+        if getattr(self, "_guard_w", None) is not None:
+            os.close(self._guard_w)
+            self._guard_w = None
+
     def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+            self.client = None
         if self.network is not None:
             try:
                 for nid in self.nodes:  # leave the drives disabled
@@ -538,12 +681,15 @@ class CabinetBackend(BackendABC):
             self.cabinet.stop()
             self.cabinet = None
         self._kill()
+        self._release_guard()
+        if self._proc is not None:
+            atexit.unregister(self._at_exit)
         self._proc = None
         if self._hub is not None:
             self._hub.stop()
             self._hub = None
         if self._tmp is not None:
-            self._tmp.cleanup()
+            shutil.rmtree(self._tmp, ignore_errors=True)  # the guarded child may have removed it
             self._tmp = None
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import can
+import numpy as np
 
 from controller.errors import RunError
 from hil.canopen_master import busfile as B
@@ -75,6 +76,7 @@ class CanopenMaster:
         self.started = False
         self.tick = 0
         self.emcy: list[EmcyEvent] = []
+        self.boot_log: list[str] = []  # one line per boot step and node, for the user
         self.on_emcy: list[Callable[[EmcyEvent], None]] = []
         self.last_heartbeat = [0.0] * n  # time.monotonic() of each node's last heartbeat
         self.nmt_state = [None] * n  # last heartbeat state byte
@@ -102,10 +104,22 @@ class CanopenMaster:
         self._tpdo_slot: dict[int, int] = {}
         sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
-        for k, p in enumerate(sync_tpdos):
-            self._tpdo_slot[p.cob_id] = k
-        self._got = [False] * self._expected
-        self._n_got = 0
+        self._slot_node: list[int] = []  # node ID of each every-SYNC TPDO
+        for node in self.nodes:
+            for p in node.tpdo:
+                if p.transmission_type == 1:
+                    self._tpdo_slot[p.cob_id] = len(self._slot_node)
+                    self._slot_node.append(node.node_id)
+        self._extra: list[tuple[int, struct.Struct, Callable[[tuple], None], int]] = []
+        # freshness: SYNCs sent, and per every-SYNC TPDO the SYNCs it has answered (CAN keeps the
+        # order of one sender's frames, so the n-th TPDO of a node answers the n-th SYNC)
+        self.syncs = 0
+        # SYNC → the cycle's last answer, ns (a ring of the last 2**16 cycles, for benchmarks)
+        self.cycle_ns = np.zeros(1 << 16, dtype=np.int64)
+        self._t_sync = 0
+        self._answers = [0] * self._expected
+        self._n_fresh = 0
+        self._lock = threading.Lock()
         self._cycle_done = threading.Event()
         self._heartbeat_task = None
         self._target_keys = [B.TARGET_VELOCITY if nd.mode == "csv" else B.TARGET_POSITION for nd in self.nodes]
@@ -139,7 +153,11 @@ class CanopenMaster:
             for i, nd in enumerate(self.nodes):
                 for p in nd.tpdo:
                     self.network.subscribe(p.cob_id, self._tpdo_cb(i, p))
+            for cob_id, layout, store, slot in self._extra:
+                self.network.subscribe(cob_id, self._extra_cb(layout, store, slot))
             self.network.send_message(0x000, bytes((NMT_START, 0)))
+            self.boot_log.append(f"NMT start (all nodes); SYNC 0x{self.file.master.sync_cob_id:03X} every "
+                                 f"{self.file.master.sync_period_ticks} control period(s)")
             for i in range(len(self.nodes)):  # the state before the first SYNC, for the sequencer
                 for key in (B.STATUSWORD, B.POSITION_ACTUAL):
                     self.inputs[key][i] = int(self._read(i, *key, "first state"))
@@ -161,6 +179,9 @@ class CanopenMaster:
             left = nd.boot_timeout_s - (time.monotonic() - t0)
             if not self._booted[i].wait(max(left, 0.0)):
                 missing.append(nd)
+        for nd in self.nodes:
+            if nd not in missing:
+                self.boot_log.append(f"node {nd.node_id} ('{nd.name}'): boot-up after NMT reset communication")
         if missing:
             names = ", ".join(f"{nd.node_id} ('{nd.name}')" for nd in missing)
             raise MasterError(f"no boot-up from node(s) {names} within {max(n.boot_timeout_s for n in missing):g} s "
@@ -188,11 +209,15 @@ class CanopenMaster:
         dev = self._read(i, 0x1000, 0, "device type")
         if dev & 0xFFFF != 402:
             raise MasterError(f"node {nd.node_id} ('{nd.name}'): device type 0x{dev:08X} is not a CiA 402 drive")
+        ident = [f"device type 0x{dev:08X}"]
         for name, index, sub, want in nd.identity.expected():
             got = self._read(i, index, sub, "identity")
+            if name != "device_type":
+                ident.append(f"{name} 0x{got:08X}")
             if got != want:
                 raise MasterError(f"node {nd.node_id} ('{nd.name}'): {name} (0x{index:04X}:{sub:02X}) is 0x{got:08X}, "
                                   f"the bus file {self.file.path} expects 0x{want:08X} (identity.{name})")
+        self.boot_log.append(f"node {nd.node_id} ('{nd.name}'): {', '.join(ident)} (as the bus file expects)")
 
     def _configure(self, i: int) -> None:
         """PDOs, mode, SYNC period, heartbeats and extra writes by SDO, then read back."""
@@ -239,6 +264,10 @@ class CanopenMaster:
             if not ok:
                 raise MasterError(f"node {nd.node_id} ('{nd.name}'): read-back of 0x{index:04X}:{sub:02X} gave "
                                   f"{got!r}, {value!r} was written")
+        pdos = "; ".join(f"{kind}{p.number} 0x{p.cob_id:03X} [{', '.join(f'{o.index:04X}:{o.subindex:02X}' for o in p.objects)}]"
+                         for kind, ps in (("RPDO", nd.rpdo), ("TPDO", nd.tpdo)) for p in ps)
+        self.boot_log.append(f"node {nd.node_id} ('{nd.name}'): mode {nd.mode.upper()} (0x6060 = {nd.mode_code}), {pdos}, "
+                             f"heartbeat {nd.heartbeat_producer_ms} ms; {len(expect)} values written and read back")
 
     # ------------------------------------------------------------------ bus-thread callbacks
     def _heartbeat_cb(self, i: int):
@@ -275,11 +304,8 @@ class CanopenMaster:
                 return
             for dest, v in zip(dests, unpack(data)):
                 dest[i] = v
-            if slot is not None and not self._got[slot]:
-                self._got[slot] = True
-                self._n_got += 1
-                if self._n_got == self._expected:
-                    self._cycle_done.set()
+            if slot is not None:
+                self._answered(slot)
         return cb
 
     # ------------------------------------------------------------------ per tick
@@ -313,15 +339,64 @@ class CanopenMaster:
         send = self._bus.send
         for msg in self.pack():
             send(msg)
-        self._got = [False] * self._expected
-        self._n_got = 0
-        self._cycle_done.clear()
+        with self._lock:
+            self.syncs += 1
+            self._n_fresh = 0
+            self._cycle_done.clear()
+            self._t_sync = time.perf_counter_ns()
         send(self._sync)
         return True
 
     def wait_cycle(self, timeout_s: float) -> bool:
-        """Wait for every every-SYNC TPDO of the last cycle; False on timeout."""
+        """Wait for every every-SYNC TPDO answering the last SYNC; False on timeout (a TPDO
+        answering an earlier SYNC, late, does not count)."""
         return self._expected == 0 or self._cycle_done.wait(timeout_s)
+
+    def stale_nodes(self, cycles: int) -> list[int]:
+        """Node IDs with an every-SYNC TPDO whose latest frame answers a SYNC at least
+        ``cycles`` SYNCs older than the last one sent (0: fresh)."""
+        with self._lock:
+            late = {self._slot_node[k] for k, a in enumerate(self._answers) if self.syncs - a >= cycles}
+        return sorted(late)
+
+    def add_cyclic_input(self, node_id: int, cob_id: int, layout: struct.Struct,
+                         store: Callable[[tuple], None]) -> None:
+        """Before :meth:`boot`: an every-SYNC frame of a node the bus file does not drive (e.g. an
+        accelerometer booting with its own defaults), counted in the cycle like a TPDO;
+        ``store`` gets its unpacked values in the bus thread."""
+        if self.started:
+            raise MasterError("add_cyclic_input: before boot()")
+        slot = self._expected
+        self._expected += 1
+        self._answers.append(0)
+        self._slot_node.append(node_id)
+        self._extra.append((cob_id, layout, store, slot))
+
+    def _extra_cb(self, layout: struct.Struct, store: Callable[[tuple], None], slot: int):
+        unpack, size = layout.unpack_from, layout.size
+
+        def cb(can_id: int, data: bytearray, timestamp: float) -> None:
+            if len(data) < size:
+                return
+            store(unpack(data))
+            self._answered(slot)
+        return cb
+
+    def _answered(self, slot: int) -> None:
+        with self._lock:
+            answers = self._answers
+            if answers[slot] < self.syncs:  # a node cannot answer a SYNC not sent yet
+                answers[slot] += 1
+                if answers[slot] == self.syncs:
+                    self._n_fresh += 1
+                    if self._n_fresh == self._expected:
+                        self.cycle_ns[self.syncs & 0xFFFF] = time.perf_counter_ns() - self._t_sync
+                        self._cycle_done.set()
+
+    def staleness(self) -> int:
+        """SYNCs the oldest every-SYNC TPDO lags behind the last SYNC sent (0: all fresh)."""
+        with self._lock:
+            return self.syncs - min(self._answers, default=self.syncs)
 
     # ------------------------------------------------------------------ feedback
     def value(self, index: int, sub: int = 0) -> list[int]:
