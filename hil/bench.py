@@ -41,7 +41,7 @@ from hil.io import BackendABC, BackendError
 from hil.loop import FixedStepLoop, LoopConfig, LoopReport, clock_ns
 from hil.progress import Progress
 from hil.live.config import LiveConfig
-from hil.params import bench_params
+from hil.params import MotionDefaults, bench_params
 from hil.recorder import BenchRecorder
 from hil.signals import bench_registry
 from controller.errors import RunError, UserError
@@ -275,20 +275,42 @@ class Enable(Step):
         return bench.controller.enabled
 
 
+def _prepared(step: Step, key: Any) -> Any:
+    """The plan ``step`` made ahead with the same values ``key`` (None: plan again at start,
+    e.g. a bench default changed since)."""
+    return getattr(step, "_plan", None) if getattr(step, "_key", None) == key else None
+
+
 @dataclass
 class Home(Step):
+    """Synchronised joint move to the robot's home pose; ``speed_scale`` (fraction of the joint
+    speed limits; None: the bench's ``motion.home.speed_scale``)."""
+
     profile: str = "S"
     timeout_s: float = 30.0
     label: str = "home"
+    speed_scale: float | None = None
+
+    def _scale(self, bench: "Bench") -> float:
+        return bench.defaults.home_speed_scale if self.speed_scale is None else self.speed_scale
 
     def prepare(self, bench: "Bench", q_from: np.ndarray) -> np.ndarray:
         from controller.motion import homing
 
-        self._plan = homing(bench.robot, q_from, bench.period_s, self.profile)
+        self._key = self._scale(bench)
+        self._plan = homing(bench.robot, q_from, bench.period_s, self.profile, self._key)
         return self._plan.goal
 
     def start(self, bench: "Bench") -> None:
-        bench.controller.home(self.profile, prepared=getattr(self, "_plan", None))
+        from controller.motion import homing
+
+        ctl, scale, robot, dt, profile = bench.controller, self._scale(bench), bench.robot, bench.period_s, self.profile
+        if scale == 0.25:  # the controller's own homing speed
+            ctl.home(profile, prepared=_prepared(self, scale))
+            return
+        ctl._require_enabled("home")
+        ctl.modes.command(Source.HOMING, lambda q: homing(robot, q, dt, profile, scale), "home",
+                          "queue", _prepared(self, scale))
 
     def poll(self, bench: "Bench") -> bool:
         return bench.controller.idle
@@ -300,26 +322,32 @@ class MoveJoint(Step):
 
     q_goal: Sequence[float] = ()
     profile: str = "S"
-    speed_scale: float = 0.5
+    speed_scale: float | None = None  # None: the bench's motion.joint.speed_scale
     timeout_s: float = 30.0
     label: str = "move_joint"
     shaper: str | None = None
-    shaper_hz: float | None = None
-    shaper_zeta: float = 0.0
+    shaper_hz: float | None = None  # None: the bench's shaper.hz
+    shaper_zeta: float | None = None  # None: the bench's shaper.zeta
+
+    def _values(self, bench: "Bench") -> tuple[float, float | None, float]:
+        d = bench.defaults
+        hz, zeta = d.shaper_tuning(self.shaper, self.shaper_hz, self.shaper_zeta)
+        return (d.joint_speed_scale if self.speed_scale is None else self.speed_scale), hz, zeta
 
     def prepare(self, bench: "Bench", q_from: np.ndarray) -> np.ndarray:
         from controller.motion import joint_move
         from controller.task import make_shaper_or_none
 
-        shaper = make_shaper_or_none(self.shaper, self.shaper_hz, self.shaper_zeta)
+        self._key = scale, hz, zeta = self._values(bench)
+        shaper = make_shaper_or_none(self.shaper, hz, zeta)
         self._plan = joint_move(bench.robot, q_from, self.q_goal, bench.period_s, self.profile,
-                                self.speed_scale, shaper=shaper)
+                                scale, shaper=shaper)
         return self._plan.goal
 
     def start(self, bench: "Bench") -> None:
-        bench.controller.move_joint(self.q_goal, self.profile, self.speed_scale, shaper=self.shaper,
-                                    shaper_hz=self.shaper_hz, shaper_zeta=self.shaper_zeta,
-                                    prepared=getattr(self, "_plan", None))
+        key = scale, hz, zeta = self._values(bench)
+        bench.controller.move_joint(self.q_goal, self.profile, scale, shaper=self.shaper,
+                                    shaper_hz=hz, shaper_zeta=zeta, prepared=_prepared(self, key))
 
     def poll(self, bench: "Bench") -> bool:
         return bench.controller.idle
@@ -328,31 +356,39 @@ class MoveJoint(Step):
 @dataclass
 class MoveLinear(Step):
     """Cartesian line to ``goal_pose`` (4x4, m); optional input shaper (``shaper`` "ZV"/"ZVD"/
-    ..., tuned to ``shaper_hz`` Hz and ``shaper_zeta``)."""
+    ..., tuned to ``shaper_hz`` Hz and ``shaper_zeta``). ``limits`` None: the bench's
+    ``motion.cartesian.*`` (translation; rotation limits :class:`CartesianLimits`'); shaper
+    tuning None: the bench's ``shaper.hz`` / ``shaper.zeta``."""
 
     goal_pose: np.ndarray = field(default_factory=lambda: np.eye(4))
     profile: str = "S"
-    limits: CartesianLimits = field(default_factory=CartesianLimits)
+    limits: CartesianLimits | None = None
     timeout_s: float = 30.0
     label: str = "move_linear"
     shaper: str | None = None
     shaper_hz: float | None = None
-    shaper_zeta: float = 0.0
+    shaper_zeta: float | None = None
+
+    def _values(self, bench: "Bench") -> tuple[CartesianLimits, float | None, float]:
+        d = bench.defaults
+        hz, zeta = d.shaper_tuning(self.shaper, self.shaper_hz, self.shaper_zeta)
+        return (d.cartesian_limits() if self.limits is None else self.limits), hz, zeta
 
     def prepare(self, bench: "Bench", q_from: np.ndarray) -> np.ndarray:
         from controller.motion import linear_move
         from controller.task import make_shaper_or_none
 
-        shaper = make_shaper_or_none(self.shaper, self.shaper_hz, self.shaper_zeta)
+        self._key = lim, hz, zeta = self._values(bench)
+        shaper = make_shaper_or_none(self.shaper, hz, zeta)
         self._plan = linear_move(bench.robot, q_from, self.goal_pose, bench.period_s, self.profile,
-                                 self.limits, shaper)
+                                 lim, shaper)
         return self._plan.goal
 
     def start(self, bench: "Bench") -> None:
-        self.move = bench.controller.move_linear(self.goal_pose, self.profile, self.limits,
-                                                 shaper=self.shaper, shaper_hz=self.shaper_hz,
-                                                 shaper_zeta=self.shaper_zeta,
-                                                 prepared=getattr(self, "_plan", None))
+        key = lim, hz, zeta = self._values(bench)
+        self.move = bench.controller.move_linear(self.goal_pose, self.profile, lim,
+                                                 shaper=self.shaper, shaper_hz=hz, shaper_zeta=zeta,
+                                                 prepared=_prepared(self, key))
 
     def poll(self, bench: "Bench") -> bool:
         return bench.controller.idle
@@ -432,6 +468,8 @@ class Bench:
         self._k = -1  # the loop's slot of the running tick (-1: outside a loop run)
         self._source_code = {s: float(i) for i, s in enumerate(Source)}
         self.faults: list = []  # armed sensor-level faults (hil.faults)
+        self.defaults = MotionDefaults()  # what steps use when they name no value (hil.params)
+        self.fault_defaults: dict[str, dict[str, Any]] = {}  # fault -> {key: value} (hil.params)
         self.params = bench_params(self)  # tunable by name, applied at the tick boundary
         self.live = None  # hil.live.session.LiveSession while the live view runs
 
@@ -635,7 +673,7 @@ class Bench:
         """Arm a named fault now (see :mod:`hil.faults`); marked in the recording."""
         from hil.faults import BackendFault, make_fault
 
-        fault = make_fault(name, params, self.backend)
+        fault = make_fault(name, params, self.backend, self.fault_defaults.get(name))
         fault.tick_armed = self.tick
         self.recorder.mark(self.tick, f"FAULT INJECTED: {name} {params}")
         if isinstance(fault, BackendFault):

@@ -104,17 +104,20 @@ PARAMETERS: dict[str, dict[str, tuple[Any, Callable[[str, Any], Any]]]] = {
 }
 
 
-def check_params(name: str, params: dict[str, Any]) -> dict[str, Any]:
+def check_params(name: str, params: dict[str, Any],
+                 defaults: dict[str, Any] | None = None) -> dict[str, Any]:
     """Fault ``name``'s parameters checked, defaults filled in (``FaultError`` for an unknown
-    key, a missing required one or a bad value)."""
+    key, a missing required one or a bad value). ``defaults``: values in place of
+    :data:`PARAMETERS`' defaults (the bench's ``fault.NAME.KEY`` parameters, :mod:`hil.params`)."""
     schema = PARAMETERS[name]
+    defaults = defaults or {}
     unknown = sorted(set(params) - set(schema))
     if unknown:
         known = ", ".join(schema) or "none"
         raise FaultError(f"fault '{name}': unknown parameter '{unknown[0]}' (known: {known})")
     values = {}
     for key, (default, check) in schema.items():
-        v = params.get(key, default)
+        v = params.get(key, defaults.get(key, default))
         if v is REQUIRED:
             raise FaultError(f"fault '{name}' needs parameter '{key}'")
         try:
@@ -218,12 +221,14 @@ BACKEND_FAULTS = ("can_drop", "can_delay", "cabinet_kill", "serial_checksum", "p
 ALL_FAULTS = tuple(SENSOR_FAULTS) + ("drive_fault",) + BACKEND_FAULTS
 
 
-def make_fault(name: str, params: dict[str, Any], backend: BackendABC) -> Fault:
+def make_fault(name: str, params: dict[str, Any], backend: BackendABC,
+               defaults: dict[str, Any] | None = None) -> Fault:
     """Validate and build a fault for this backend (not armed yet); the fault (and a backend's
-    ``inject_fault``) gets every parameter, defaults filled in (:data:`PARAMETERS`)."""
+    ``inject_fault``) gets every parameter, defaults filled in (``defaults``, else
+    :data:`PARAMETERS`)."""
     if name not in ALL_FAULTS:
         raise FaultError(f"unknown fault {name!r}; known: {', '.join(ALL_FAULTS)}")
-    values = check_params(name, params)
+    values = check_params(name, params, defaults)
     if name in SENSOR_FAULTS:
         return SENSOR_FAULTS[name](values)
     if name == "drive_fault" and "drive_fault" not in backend.supported_faults:

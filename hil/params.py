@@ -16,12 +16,16 @@ import threading
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Callable
 
+import numpy as np
+
 from controller.errors import UserError
+from controller.motion import CartesianLimits
 
 if TYPE_CHECKING:  # pragma: no cover
     from hil.bench import Bench
 
-__all__ = ["PARAM_NAMES", "Param", "ParamError", "ParamRegistry", "bench_params"]
+__all__ = ["FAULT_PARAMS", "PARAM_NAMES", "MotionDefaults", "Param", "ParamError", "ParamRegistry",
+           "bench_params", "motion_bounds"]
 
 
 class ParamError(UserError):
@@ -42,6 +46,8 @@ class Param:
     kind: type = float
     during_motion: bool = True
     doc: str = ""
+    #: an extra check of the converted value (raises :class:`ParamError`), e.g. a fault's own
+    check: Callable[[float], None] | None = None
 
     def describe(self) -> dict[str, Any]:
         """Plain-data description (for ``param list`` and clients)."""
@@ -103,6 +109,8 @@ class ParamRegistry:
         v = p.kind(value)
         if not math.isfinite(v) or not p.lo <= v <= p.hi:
             raise ParamError(f"{name}: {v:g} {p.unit} is outside [{p.lo:g}, {p.hi:g}] {p.unit}")
+        if p.check is not None:
+            p.check(v)
         if not p.during_motion and self._moving():
             raise ParamError(f"{name}: may not change during motion (the robot is moving); "
                              "set it while the robot stands still")
@@ -143,6 +151,82 @@ class ParamRegistry:
             bench.recorder.mark(bench.tick, f"param {p.name} {old:g} → {v:g}")
 
 
+# ---------------------------------------------------------------------------- bench defaults
+@dataclass(frozen=True)
+class MotionDefaults:
+    """What a bench step uses when it does not name its own value (SI units).
+
+    ``v_max_mps``/``a_max_mps2``/``j_max_mps3``: translation limits of line moves without
+    their own (rotation limits stay :class:`CartesianLimits`'); ``joint_speed_scale`` /
+    ``home_speed_scale``: fraction of each joint's speed limit for joint moves / homing without
+    their own ``speed_scale``; ``shaper_hz`` / ``shaper_zeta``: tuning of a move that names a
+    shaper kind but not its frequency / damping (``shaper_hz`` 0: none, the move must name it);
+    ``jog_speed_mps`` / ``jog_speed_rad_s``: speed of a jog without its own (translation /
+    rotation axes)."""
+
+    v_max_mps: float = CartesianLimits.v_max
+    a_max_mps2: float = CartesianLimits.a_max
+    j_max_mps3: float = CartesianLimits.j_max
+    joint_speed_scale: float = 0.5
+    home_speed_scale: float = 0.25
+    shaper_hz: float = 0.0
+    shaper_zeta: float = 0.0
+    jog_speed_mps: float = 0.05
+    jog_speed_rad_s: float = 0.2
+
+    def cartesian_limits(self) -> CartesianLimits:
+        """The line-move limits of these defaults."""
+        return CartesianLimits(v_max=self.v_max_mps, a_max=self.a_max_mps2, j_max=self.j_max_mps3)
+
+    def shaper_tuning(self, shaper: str | None, hz: float | None, zeta: float | None
+                      ) -> tuple[float | None, float]:
+        """``(shaper_hz, shaper_zeta)`` of a move: its own where named, else these defaults."""
+        if hz is None and shaper is not None and self.shaper_hz > 0:
+            hz = self.shaper_hz
+        return hz, (self.shaper_zeta if zeta is None else zeta)
+
+
+#: the joint planner's default limits (rad/s², rad/s³ per joint), the basis of the Cartesian
+#: acceleration and jerk bounds below
+_JOINT_ACCEL_RAD_S2, _JOINT_JERK_RAD_S3 = 10.0, 200.0
+
+
+def motion_bounds(robot: Any) -> dict[str, float]:
+    """Upper bounds of the tool's motion from the robot file (SI): joint j moves the tool at
+    most ``ω_j·r_j``, ``r_j`` ≤ the link lengths (|a|, |d|) beyond joint j plus the tool offset;
+    ``v_mps`` = Σ ω_j·r_j with the joint speed limits, ``a_mps2`` / ``j_mps3`` the same with the
+    joint planner's default acceleration / jerk, ``w_rad_s`` = Σ ω_j."""
+    mdh = np.asarray(robot.mdh, dtype=float)
+    tool = float(np.linalg.norm(np.asarray(robot.tool, dtype=float)[:3, 3]))
+    lengths = np.abs(mdh[:, 0]) + np.abs(mdh[:, 2])
+    r = np.array([lengths[j:].sum() + tool for j in range(6)])
+    w = np.asarray(robot.max_joint_speed, dtype=float)
+    return {"v_mps": float(w @ r), "a_mps2": float(_JOINT_ACCEL_RAD_S2 * r.sum()),
+            "j_mps3": float(_JOINT_JERK_RAD_S3 * r.sum()), "w_rad_s": float(w.sum())}
+
+
+# fault parameters with a numeric default (hil.faults.PARAMETERS): the bench's defaults for the
+# next injection of that fault that does not name its own value
+FAULT_PARAMS: tuple[tuple[str, str, str], ...] = (
+    ("encoder_glitch", "counts", "counts"), ("encoder_freeze", "ticks", "ticks"),
+    ("drive_fault", "ticks", "ticks"), ("overrun_burst", "ticks", "ticks"),
+    ("overrun_burst", "stall_ms", "ms"), ("can_drop", "axis", "1"), ("can_drop", "frames", "frames"),
+    ("can_delay", "us", "us"), ("serial_checksum", "count", "frames"))
+
+
+def _fault_check(fault: str, key: str) -> Callable[[float], None]:
+    from hil.faults import PARAMETERS, FaultError
+
+    check = PARAMETERS[fault][key][1]
+
+    def run(v: float) -> None:
+        try:
+            check(key, v)
+        except FaultError as exc:
+            raise ParamError(f"fault.{fault}.{key}: {exc}") from None
+    return run
+
+
 # ---------------------------------------------------------------------------- the bench's set
 def _loop_setter(ctl: Any, key: str, index: int | None) -> Callable[[float], None]:
     def set_(v: float) -> None:
@@ -154,8 +238,39 @@ def _loop_setter(ctl: Any, key: str, index: int | None) -> Callable[[float], Non
     return set_
 
 
+def _defaults_param(bench: "Bench", name: str, key: str, unit: str, lo: float, hi: float, doc: str) -> Param:
+    def set_(v: float) -> None:
+        bench.defaults = replace(bench.defaults, **{key: v})
+    return Param(name, unit, lo, hi, lambda: float(getattr(bench.defaults, key)), set_, doc=doc)
+
+
+def _fault_param(bench: "Bench", fault: str, key: str, unit: str) -> Param:
+    from hil.faults import PARAMETERS
+
+    default = PARAMETERS[fault][key][0]
+    if key == "axis":
+        lo, hi = 1.0, 6.0
+    elif key == "stall_ms":
+        lo, hi = 0.0, 1e4
+    else:
+        lo, hi = (-(1 << 31) if key == "counts" else 0.0), float((1 << 31) - 1)
+
+    def get() -> float:
+        return bench.fault_defaults.get(fault, {}).get(key, default)
+
+    def set_(v: float) -> None:
+        bench.fault_defaults = {**bench.fault_defaults,
+                                fault: {**bench.fault_defaults.get(fault, {}), key: v}}
+    kind = float if isinstance(default, float) else int
+    return Param(f"fault.{fault}.{key}", unit, float(lo), hi, get, set_, kind=kind,
+                 check=_fault_check(fault, key),
+                 doc=f"{fault}'s '{key}' at its next injection that does not name it")
+
+
 def bench_params(bench: "Bench") -> ParamRegistry:
-    """The tunable parameters of ``bench``'s controller (position loop)."""
+    """The tunable parameters of ``bench``: its controller's position loop, the defaults of its
+    steps (:class:`MotionDefaults`, ranges within the robot file's :func:`motion_bounds`) and
+    of its fault injections."""
     ctl = bench.controller
     reg = ParamRegistry(moving=lambda: not ctl.idle)
     for j in range(6):
@@ -170,10 +285,37 @@ def bench_params(bench: "Bench") -> ParamRegistry:
                       (lambda j=j: float(ctl.loop.config.following_error_limit_rad[j])),
                       _loop_setter(ctl, "following_error_limit_rad", j), during_motion=False,
                       doc=f"following-error fault limit, joint {j + 1}"))
+    b = motion_bounds(bench.robot)
+    for name, key, unit, lo, hi, doc in (
+            ("motion.cartesian.v_max_mps", "v_max_mps", "m/s", 1e-3, b["v_mps"],
+             "line-move speed limit of moves without their own v_max"),
+            ("motion.cartesian.a_max_mps2", "a_max_mps2", "m/s^2", 1e-2, b["a_mps2"],
+             "line-move acceleration limit of moves without their own a_max"),
+            ("motion.cartesian.j_max_mps3", "j_max_mps3", "m/s^3", 1e-1, b["j_mps3"],
+             "line-move jerk limit of moves without their own j_max"),
+            ("motion.joint.speed_scale", "joint_speed_scale", "1", 0.01, 1.0,
+             "fraction of the joint speed limits of joint moves without their own speed_scale"),
+            ("motion.home.speed_scale", "home_speed_scale", "1", 0.01, 1.0,
+             "fraction of the joint speed limits of homing"),
+            ("shaper.hz", "shaper_hz", "Hz", 0.0, 200.0,
+             "frequency of a move's shaper when it names none (0: none, the move must)"),
+            ("shaper.zeta", "shaper_zeta", "1", 0.0, 0.99,
+             "damping ratio of a move's shaper when it names none"),
+            ("jog.speed_mps", "jog_speed_mps", "m/s", 1e-3, b["v_mps"],
+             "speed of a jog along x/y/z without its own speed"),
+            ("jog.speed_rad_s", "jog_speed_rad_s", "rad/s", 1e-3, b["w_rad_s"],
+             "speed of a jog about rx/ry/rz without its own speed")):
+        reg.add(_defaults_param(bench, name, key, unit, lo, hi, doc))
+    for fault, key, unit in FAULT_PARAMS:
+        reg.add(_fault_param(bench, fault, key, unit))
     return reg
 
 
 #: the names :func:`bench_params` registers (for checking scenario files before a bench exists)
 PARAM_NAMES: tuple[str, ...] = tuple(
     [f"position_loop.kp_1_s.j{j}" for j in range(1, 7)] + ["position_loop.velocity_feedforward"]
-    + [f"position_loop.following_error_limit_rad.j{j}" for j in range(1, 7)])
+    + [f"position_loop.following_error_limit_rad.j{j}" for j in range(1, 7)]
+    + ["motion.cartesian.v_max_mps", "motion.cartesian.a_max_mps2", "motion.cartesian.j_max_mps3",
+       "motion.joint.speed_scale", "motion.home.speed_scale", "shaper.hz", "shaper.zeta",
+       "jog.speed_mps", "jog.speed_rad_s"]
+    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS])

@@ -28,6 +28,10 @@ compare      ``metric``, ``baseline`` and ``candidate`` (labels of earlier moves
 ============ ===================================================================================
 
 Motion steps take ``settle_s`` (ticks recorded after the motion ends, part of the step).
+A key a step does not name (``speed_scale``, ``v_max``/``a_max``/``j_max``, ``shaper_hz``/
+``shaper_zeta`` with a ``shaper``, a jog's ``speed``) takes the bench's default, a tunable
+parameter (``motion.*``, ``shaper.*``, ``jog.*`` in :mod:`hil.params`; ``set_param`` changes it
+for the moves after); an ``inject`` without a fault parameter takes ``fault.NAME.KEY``.
 
 Expectations (``expect`` keys):
 
@@ -347,15 +351,13 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
 
             if st["shaper"].upper() not in KINDS:
                 raise ScenarioError(f"{src}: key '{where}.shaper': one of {', '.join(KINDS)}")
-            if "shaper_hz" not in st:
-                raise ScenarioError(f"{src}: key '{where}.shaper_hz': required with a shaper")
         if "shaper_zeta" in st and not 0 <= st["shaper_zeta"] < 1:
             raise ScenarioError(f"{src}: key '{where}.shaper_zeta': a damping ratio in [0, 1), "
                                 f"got {st['shaper_zeta']!r}")
     if act == "jog":
         from controller.motion import JOG_AXES
 
-        for k in ("axis", "speed", "seconds"):
+        for k in ("axis", "seconds"):  # no speed: the bench's jog.speed_mps / jog.speed_rad_s
             if k not in st:
                 raise ScenarioError(f"{src}: key '{where}.{k}': required for jog")
         if st["axis"] not in JOG_AXES:
@@ -427,13 +429,16 @@ class _ScenarioStep(Step):
             self.goal = fk(bench.robot, bench.robot.home)
         elif sp["do"] == "move_joint":
             q = np.radians(sp["to_deg"]) if "to_deg" in sp else q_from + np.radians(sp["by_deg"])
-            self._motion = MoveJoint(q_goal=q, speed_scale=float(sp.get("speed_scale", 0.5)), **common, **shaper)
+            self._motion = MoveJoint(q_goal=q, speed_scale=sp.get("speed_scale"), **common, **shaper)
             self.goal = fk(bench.robot, q)
         else:
             self.goal = self.runner.linear_goal(sp, fk(bench.robot, q_from))
-            lim = CartesianLimits(**{k: float(sp[k]) for k in ("v_max", "a_max", "j_max") if k in sp})
+            own = {k: float(sp[k]) for k in ("v_max", "a_max", "j_max") if k in sp}
+            d = bench.defaults  # what the step does not name: the bench's motion.cartesian.*
+            lim = CartesianLimits(**{"v_max": d.v_max_mps, "a_max": d.a_max_mps2, "j_max": d.j_max_mps3, **own})
             self._motion = MoveLinear(self.goal, limits=lim, **common, **shaper)
         self._q_from = np.array(q_from)
+        self._defaults = bench.defaults  # replaced (a new object) by every write of a default
 
     def prepare(self, bench: Bench, q_from: np.ndarray) -> np.ndarray:
         """Plan a motion action ahead of the loop (see :meth:`Bench.run`)."""
@@ -447,7 +452,8 @@ class _ScenarioStep(Step):
         act = sp["do"]
         self._settle_ticks = int(round(float(sp.get("settle_s", 0.0)) / bench.period_s))
         if act in _MOTIONS:
-            if self._motion is None or not np.array_equal(self._q_from, ctl.q_set):
+            if (self._motion is None or not np.array_equal(self._q_from, ctl.q_set)
+                    or self._defaults is not bench.defaults):  # or a bench default changed since
                 self._build_motion(bench, ctl.q_set.copy())  # not planned ahead from here
             self._motion.start(bench)
         elif act == "enable":
@@ -455,7 +461,11 @@ class _ScenarioStep(Step):
         elif act == "disable":
             ctl.disable()
         elif act == "jog":
-            ctl.jog(sp["axis"], float(sp["speed"]), sp.get("frame", "base"))
+            speed = sp.get("speed")  # none named: the bench's jog.speed_mps / jog.speed_rad_s
+            if speed is None:
+                d = bench.defaults
+                speed = d.jog_speed_rad_s if sp["axis"].startswith("r") else d.jog_speed_mps
+            ctl.jog(sp["axis"], float(speed), sp.get("frame", "base"))
             self._jog_end = bench.tick + int(round(float(sp["seconds"]) / bench.period_s))
         elif act == "wait":
             self._end_tick = bench.tick + int(round(float(sp["seconds"]) / bench.period_s))
