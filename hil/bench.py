@@ -563,6 +563,7 @@ class Bench:
         Motion steps whose start setpoint is known are planned before the loop starts (their
         plan is used when the setpoint at their start is exactly the planned one)."""
         pending = list(steps)
+        self.params.apply_pending(self)  # writes queued between runs: before planning and recording
         self._prepare(pending)
         state: dict[str, Any] = {"step": None, "deadline": 0, "first": 0, "error": None,
                                  "backend_dead": False}

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from controller.errors import RunError, UserError
-from hil.params import ParamError, ParamRegistry
+from hil.params import ParamError, ParamRegistry, value_text
 
 
 class ParamClientError(RunError):
@@ -149,10 +149,11 @@ def main(argv: Sequence[str]) -> int:
         if args.op == "list":
             for d in c.list():
                 motion = "any time" if d["during_motion"] else "standstill only"
-                print(f"{d['name']:<42} {d['value']:<12g} {d['unit']:<5} [{d['min']:g}, {d['max']:g}]  {motion}")
+                rng = "" if d["min"] is None else f"[{d['min']:g}, {d['max']:g}]"
+                print(f"{d['name']:<42} {value_text(d['value']):<12} {d['unit']:<5} {rng}  {motion}")
         elif args.op == "get":
-            print(f"{args.name} = {c.get(args.name):g}")
+            print(f"{args.name} = {value_text(c.get(args.name))}")
         else:
             v = c.set(args.name, args.value)
-            print(f"{args.name} := {v:g} (applied at the next tick)")
+            print(f"{args.name} := {value_text(v)} (applied at the next tick)")
     return 0

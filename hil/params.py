@@ -25,7 +25,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from hil.bench import Bench
 
 __all__ = ["FAULT_PARAMS", "PARAM_NAMES", "MotionDefaults", "Param", "ParamError", "ParamRegistry",
-           "bench_params", "motion_bounds"]
+           "bench_params", "motion_bounds", "value_text"]
 
 
 class ParamError(UserError):
@@ -35,7 +35,8 @@ class ParamError(UserError):
 @dataclass(frozen=True)
 class Param:
     """One tunable parameter. ``get()`` reads the live value; ``set(v)`` applies it (loop thread
-    only, at a tick boundary). ``lo``/``hi``: the closed range, in ``unit``."""
+    only, at a tick boundary). ``lo``/``hi``: the closed range, in ``unit`` (a ``str``
+    parameter, a comma-separated list, has none: its ``check`` says what it accepts)."""
 
     name: str
     unit: str
@@ -47,11 +48,13 @@ class Param:
     during_motion: bool = True
     doc: str = ""
     #: an extra check of the converted value (raises :class:`ParamError`), e.g. a fault's own
-    check: Callable[[float], None] | None = None
+    check: Callable[[Any], None] | None = None
 
     def describe(self) -> dict[str, Any]:
         """Plain-data description (for ``param list`` and clients)."""
-        return {"name": self.name, "unit": self.unit, "min": self.lo, "max": self.hi,
+        ranged = self.kind is not str
+        return {"name": self.name, "unit": self.unit, "min": self.lo if ranged else None,
+                "max": self.hi if ranged else None,
                 "type": self.kind.__name__, "during_motion": self.during_motion,
                 "value": self.get(), "doc": self.doc}
 
@@ -96,6 +99,8 @@ class ParamRegistry:
     def validate(self, name: str, value: Any) -> tuple[Param, float]:
         """The parameter and the value converted to its type, or :class:`ParamError`."""
         p = self.param(name)
+        if p.kind is str:
+            return p, self._validate_text(p, value)
         if isinstance(value, str):
             try:
                 value = int(value) if p.kind is int else float(value)
@@ -115,6 +120,22 @@ class ParamRegistry:
             raise ParamError(f"{name}: may not change during motion (the robot is moving); "
                              "set it while the robot stands still")
         return p, v
+
+    def _validate_text(self, p: Param, value: Any) -> str:
+        """A list parameter: a string ``"a, b"`` or a list of strings, as ``"a,b"``."""
+        items = value.split(",") if isinstance(value, str) else value
+        if not isinstance(items, (list, tuple)) or not all(isinstance(x, str) for x in items):
+            raise ParamError(f"{p.name}: must be a comma-separated string or a list of strings, "
+                             f"got {type(value).__name__} {value!r}")
+        text = ",".join(x.strip() for x in items if x.strip())
+        if not text:
+            raise ParamError(f"{p.name}: must name at least one item")
+        if not p.during_motion and self._moving():
+            raise ParamError(f"{p.name}: may not change during motion (the robot is moving); "
+                             "set it while the robot stands still")
+        if p.check is not None:
+            p.check(text)
+        return text
 
     def request(self, name: str, value: Any) -> float:
         """Validate and queue a write (any thread); returns the value that will be applied."""
@@ -141,14 +162,26 @@ class ParamRegistry:
             return
         with self._lock:
             todo, self._pending = self._pending, []
+        marks = []  # after every write: a mark may start the recording (record.signals first)
         for p, v in todo:
             if not p.during_motion and self._moving():  # it started moving since the request
-                bench.recorder.mark(bench.tick, f"param {p.name} refused: may not change during motion")
+                marks.append(f"param {p.name} refused: may not change during motion")
                 continue
             old = p.get()
-            p.set(v)
+            try:
+                p.set(v)
+            except ParamError as exc:  # its state changed since the request (e.g. recording)
+                marks.append(f"param {p.name} refused: {exc}")
+                continue
             self.changes.append((bench.tick, p.name, old, v))
-            bench.recorder.mark(bench.tick, f"param {p.name} {old:g} → {v:g}")
+            marks.append(f"param {p.name} {value_text(old)} → {value_text(v)}")
+        for label in marks:
+            bench.recorder.mark(bench.tick, label)
+
+
+def value_text(v: Any) -> str:
+    """A parameter value as text (``%g`` for numbers)."""
+    return v if isinstance(v, str) else f"{v:g}"
 
 
 # ---------------------------------------------------------------------------- bench defaults
@@ -308,7 +341,31 @@ def bench_params(bench: "Bench") -> ParamRegistry:
         reg.add(_defaults_param(bench, name, key, unit, lo, hi, doc))
     for fault, key, unit in FAULT_PARAMS:
         reg.add(_fault_param(bench, fault, key, unit))
+    reg.add(_record_param(bench))
     return reg
+
+
+def _record_param(bench: "Bench") -> Param:
+    """``record.signals``: the signals the bench's recording will hold (names / globs of
+    ``robot-hil signals``), for a recording not started yet."""
+    state = {"globs": "*"}
+
+    def check(text: str) -> None:
+        if bench.recorder.started:
+            raise ParamError("record.signals: the recording has started and keeps its signals to "
+                             "the end; set it before the bench's first run")
+        try:
+            bench.registry.select(text.split(","))
+        except ValueError as exc:
+            raise ParamError(f"record.signals: {exc}") from None
+
+    def set_(text: str) -> None:
+        check(text)
+        bench.recorder.selection = bench.registry.select(text.split(","))
+        state["globs"] = text
+    return Param("record.signals", "", math.nan, math.nan, lambda: state["globs"], set_, kind=str,
+                 during_motion=False, check=check,
+                 doc="signals the recording holds (globs); before the first run")
 
 
 #: the names :func:`bench_params` registers (for checking scenario files before a bench exists)
@@ -318,4 +375,4 @@ PARAM_NAMES: tuple[str, ...] = tuple(
     + ["motion.cartesian.v_max_mps", "motion.cartesian.a_max_mps2", "motion.cartesian.j_max_mps3",
        "motion.joint.speed_scale", "motion.home.speed_scale", "shaper.hz", "shaper.zeta",
        "jog.speed_mps", "jog.speed_rad_s"]
-    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS])
+    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"])

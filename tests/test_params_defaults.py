@@ -225,3 +225,48 @@ def test_cartesian_bound_is_an_upper_bound_of_the_tool_speed():
         worst_w = max(worst_w, np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)) / dt)
     assert 0 < worst_v <= b["v_mps"] and 0 < worst_w <= b["w_rad_s"] * (1 + 1e-6)
     assert CartesianLimits().v_max <= b["v_mps"] and CartesianLimits().a_max <= b["a_mps2"]
+
+
+def test_a_default_changed_mid_run_replans_the_moves_after(tmp_path):
+    """A scenario plans its moves before the loop starts; a set_param in between makes the
+    next move plan again with the new value."""
+    from hil.scenario import ScenarioRunner, scenario_from_dict
+
+    by_deg = np.degrees(FAR).tolist()
+    sc = scenario_from_dict({"steps": [
+        {"do": "enable"}, {"do": "set_param", "name": "motion.joint.speed_scale", "value": 0.3},
+        {"do": "move_joint", "by_deg": by_deg, "label": "far"}]}, "far.scenario.toml")
+    runner = ScenarioRunner(sc, out_dir=tmp_path, log=None)
+    res = runner.run()
+    assert res.ok, [s.failure_text() for s in res.steps if not s.ok]
+    bench = runner.bench
+    q = _q_set(bench, "far")
+    q0 = q[0]  # the move's first setpoint is its start (the plan's first sample)
+    plan = joint_move(bench.robot, q0, q0 + np.radians(by_deg), bench.period_s, "S", 0.3)
+    np.testing.assert_allclose(q[:len(plan.q)], plan.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(q[len(plan.q):], np.broadcast_to(plan.goal, q[len(plan.q):].shape), atol=1e-12)
+
+
+def test_record_signals_selects_the_recording_before_it_starts(tmp_path):
+    import fnmatch
+
+    globs = "joint*.q_rad, loop.t_s"
+    with Bench(BenchConfig()) as bench:
+        bench.record_to(tmp_path, "recording")
+        bench.power_on()
+        for bad, why in ((5, "comma-separated string"), ("joint9.*", "matches no signal"), (" , ", "at least one")):
+            with pytest.raises(ParamError, match=why):
+                bench.params.request("record.signals", bad)
+        bench.params.request("record.signals", globs)
+        poke = _Poke([("record.signals", "*")])
+        res = bench.run([Enable(), poke])
+        assert res.ok, res.message
+        assert "may not change during motion" in poke.errors[0]
+        with pytest.raises(ParamError, match="the recording has started"):  # standstill, too late
+            bench.params.request("record.signals", "*")
+        names = [s.name for s in bench.registry]
+    want = [n for n in names if fnmatch.fnmatchcase(n, "joint*.q_rad") or n == "loop.t_s"]
+    rec = load_recording(tmp_path / "recording.mf4")
+    assert list(rec.signals) == want  # registry order
+    assert "param record.signals * → joint*.q_rad,loop.t_s" in [e.label for e in rec.events]
+    assert bench.params.get("record.signals") == "joint*.q_rad,loop.t_s"

@@ -323,5 +323,7 @@ class LiveSession:
         for n in (names if names is not None else reg.names()):
             if n in reg:
                 v = reg.pending_value(n) if pending else None
-                out.append(Parameter(n, value=float(reg.get(n) if v is None else v), type=ParameterType.Float64))
+                v = reg.get(n) if v is None else v
+                out.append(Parameter(n, value=v) if isinstance(v, str)  # a list parameter
+                           else Parameter(n, value=float(v), type=ParameterType.Float64))
         return out
