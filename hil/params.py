@@ -6,7 +6,13 @@ robot moves. A write from any thread (:meth:`ParamRegistry.request`, the param s
 Foxglove parameter panel, a scenario step) is validated at once — type, range, "not during
 motion" — and refused with a :class:`ParamError` naming the reason, or queued; the bench applies
 the queue atomically at the start of its next tick (:meth:`ParamRegistry.apply_pending`), and
-every change becomes an event ``param NAME old → new`` in the recording at that tick.
+every change becomes an event ``param NAME old → new`` in the recording at that tick (writes
+queued between runs are applied at the start of the next run, before it plans and records).
+
+Besides the position loop, the registry holds the bench's defaults: what a step or a fault
+injection uses when it does not name its own value (:class:`MotionDefaults`, ``fault.*``; a
+write changes the next step that reads it, never the running one), and ``record.signals``, the
+recording's selection (a list parameter, before the recording starts).
 """
 
 from __future__ import annotations
