@@ -6,7 +6,13 @@ robot moves. A write from any thread (:meth:`ParamRegistry.request`, the param s
 Foxglove parameter panel, a scenario step) is validated at once — type, range, "not during
 motion" — and refused with a :class:`ParamError` naming the reason, or queued; the bench applies
 the queue atomically at the start of its next tick (:meth:`ParamRegistry.apply_pending`), and
-every change becomes an event ``param NAME old → new`` in the recording at that tick.
+every change becomes an event ``param NAME old → new`` in the recording at that tick (writes
+queued between runs are applied at the start of the next run, before it plans and records).
+
+Besides the position loop, the registry holds the bench's defaults: what a step or a fault
+injection uses when it does not name its own value (:class:`MotionDefaults`, ``fault.*``; a
+write changes the next step that reads it, never the running one), and ``record.signals``, the
+recording's selection (a list parameter, before the recording starts).
 """
 
 from __future__ import annotations
@@ -16,12 +22,16 @@ import threading
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Callable
 
+import numpy as np
+
 from controller.errors import UserError
+from controller.motion import CartesianLimits
 
 if TYPE_CHECKING:  # pragma: no cover
     from hil.bench import Bench
 
-__all__ = ["PARAM_NAMES", "Param", "ParamError", "ParamRegistry", "bench_params"]
+__all__ = ["FAULT_PARAMS", "PARAM_NAMES", "MotionDefaults", "Param", "ParamError", "ParamRegistry",
+           "bench_params", "motion_bounds", "value_text"]
 
 
 class ParamError(UserError):
@@ -31,7 +41,8 @@ class ParamError(UserError):
 @dataclass(frozen=True)
 class Param:
     """One tunable parameter. ``get()`` reads the live value; ``set(v)`` applies it (loop thread
-    only, at a tick boundary). ``lo``/``hi``: the closed range, in ``unit``."""
+    only, at a tick boundary). ``lo``/``hi``: the closed range, in ``unit`` (a ``str``
+    parameter, a comma-separated list, has none: its ``check`` says what it accepts)."""
 
     name: str
     unit: str
@@ -42,10 +53,14 @@ class Param:
     kind: type = float
     during_motion: bool = True
     doc: str = ""
+    #: an extra check of the converted value (raises :class:`ParamError`), e.g. a fault's own
+    check: Callable[[Any], None] | None = None
 
     def describe(self) -> dict[str, Any]:
         """Plain-data description (for ``param list`` and clients)."""
-        return {"name": self.name, "unit": self.unit, "min": self.lo, "max": self.hi,
+        ranged = self.kind is not str
+        return {"name": self.name, "unit": self.unit, "min": self.lo if ranged else None,
+                "max": self.hi if ranged else None,
                 "type": self.kind.__name__, "during_motion": self.during_motion,
                 "value": self.get(), "doc": self.doc}
 
@@ -90,6 +105,8 @@ class ParamRegistry:
     def validate(self, name: str, value: Any) -> tuple[Param, float]:
         """The parameter and the value converted to its type, or :class:`ParamError`."""
         p = self.param(name)
+        if p.kind is str:
+            return p, self._validate_text(p, value)
         if isinstance(value, str):
             try:
                 value = int(value) if p.kind is int else float(value)
@@ -103,10 +120,28 @@ class ParamRegistry:
         v = p.kind(value)
         if not math.isfinite(v) or not p.lo <= v <= p.hi:
             raise ParamError(f"{name}: {v:g} {p.unit} is outside [{p.lo:g}, {p.hi:g}] {p.unit}")
+        if p.check is not None:
+            p.check(v)
         if not p.during_motion and self._moving():
             raise ParamError(f"{name}: may not change during motion (the robot is moving); "
                              "set it while the robot stands still")
         return p, v
+
+    def _validate_text(self, p: Param, value: Any) -> str:
+        """A list parameter: a string ``"a, b"`` or a list of strings, as ``"a,b"``."""
+        items = value.split(",") if isinstance(value, str) else value
+        if not isinstance(items, (list, tuple)) or not all(isinstance(x, str) for x in items):
+            raise ParamError(f"{p.name}: must be a comma-separated string or a list of strings, "
+                             f"got {type(value).__name__} {value!r}")
+        text = ",".join(x.strip() for x in items if x.strip())
+        if not text:
+            raise ParamError(f"{p.name}: must name at least one item")
+        if not p.during_motion and self._moving():
+            raise ParamError(f"{p.name}: may not change during motion (the robot is moving); "
+                             "set it while the robot stands still")
+        if p.check is not None:
+            p.check(text)
+        return text
 
     def request(self, name: str, value: Any) -> float:
         """Validate and queue a write (any thread); returns the value that will be applied."""
@@ -133,14 +168,102 @@ class ParamRegistry:
             return
         with self._lock:
             todo, self._pending = self._pending, []
+        marks = []  # after every write: a mark may start the recording (record.signals first)
         for p, v in todo:
             if not p.during_motion and self._moving():  # it started moving since the request
-                bench.recorder.mark(bench.tick, f"param {p.name} refused: may not change during motion")
+                marks.append(f"param {p.name} refused: may not change during motion")
                 continue
             old = p.get()
-            p.set(v)
+            try:
+                p.set(v)
+            except ParamError as exc:  # its state changed since the request (e.g. recording)
+                marks.append(f"param {p.name} refused: {exc}")
+                continue
             self.changes.append((bench.tick, p.name, old, v))
-            bench.recorder.mark(bench.tick, f"param {p.name} {old:g} → {v:g}")
+            marks.append(f"param {p.name} {value_text(old)} → {value_text(v)}")
+        for label in marks:
+            bench.recorder.mark(bench.tick, label)
+
+
+def value_text(v: Any) -> str:
+    """A parameter value as text (``%g`` for numbers)."""
+    return v if isinstance(v, str) else f"{v:g}"
+
+
+# ---------------------------------------------------------------------------- bench defaults
+@dataclass(frozen=True)
+class MotionDefaults:
+    """What a bench step uses when it does not name its own value (SI units).
+
+    ``v_max_mps``/``a_max_mps2``/``j_max_mps3``: translation limits of line moves without
+    their own (rotation limits stay :class:`CartesianLimits`'); ``joint_speed_scale`` /
+    ``home_speed_scale``: fraction of each joint's speed limit for joint moves / homing without
+    their own ``speed_scale``; ``shaper_hz`` / ``shaper_zeta``: tuning of a move that names a
+    shaper kind but not its frequency / damping (``shaper_hz`` 0: none, the move must name it);
+    ``jog_speed_mps`` / ``jog_speed_rad_s``: speed of a jog without its own (translation /
+    rotation axes)."""
+
+    v_max_mps: float = CartesianLimits.v_max
+    a_max_mps2: float = CartesianLimits.a_max
+    j_max_mps3: float = CartesianLimits.j_max
+    joint_speed_scale: float = 0.5
+    home_speed_scale: float = 0.25
+    shaper_hz: float = 0.0
+    shaper_zeta: float = 0.0
+    jog_speed_mps: float = 0.05
+    jog_speed_rad_s: float = 0.2
+
+    def cartesian_limits(self) -> CartesianLimits:
+        """The line-move limits of these defaults."""
+        return CartesianLimits(v_max=self.v_max_mps, a_max=self.a_max_mps2, j_max=self.j_max_mps3)
+
+    def shaper_tuning(self, shaper: str | None, hz: float | None, zeta: float | None
+                      ) -> tuple[float | None, float]:
+        """``(shaper_hz, shaper_zeta)`` of a move: its own where named, else these defaults."""
+        if hz is None and shaper is not None and self.shaper_hz > 0:
+            hz = self.shaper_hz
+        return hz, (self.shaper_zeta if zeta is None else zeta)
+
+
+#: the joint planner's default limits (rad/s², rad/s³ per joint), the basis of the Cartesian
+#: acceleration and jerk bounds below
+_JOINT_ACCEL_RAD_S2, _JOINT_JERK_RAD_S3 = 10.0, 200.0
+
+
+def motion_bounds(robot: Any) -> dict[str, float]:
+    """Upper bounds of the tool's motion from the robot file (SI): joint j moves the tool at
+    most ``ω_j·r_j``, ``r_j`` ≤ the link lengths (|a|, |d|) beyond joint j plus the tool offset;
+    ``v_mps`` = Σ ω_j·r_j with the joint speed limits, ``a_mps2`` / ``j_mps3`` the same with the
+    joint planner's default acceleration / jerk, ``w_rad_s`` = Σ ω_j."""
+    mdh = np.asarray(robot.mdh, dtype=float)
+    tool = float(np.linalg.norm(np.asarray(robot.tool, dtype=float)[:3, 3]))
+    lengths = np.abs(mdh[:, 0]) + np.abs(mdh[:, 2])
+    r = np.array([lengths[j:].sum() + tool for j in range(6)])
+    w = np.asarray(robot.max_joint_speed, dtype=float)
+    return {"v_mps": float(w @ r), "a_mps2": float(_JOINT_ACCEL_RAD_S2 * r.sum()),
+            "j_mps3": float(_JOINT_JERK_RAD_S3 * r.sum()), "w_rad_s": float(w.sum())}
+
+
+# fault parameters with a numeric default (hil.faults.PARAMETERS): the bench's defaults for the
+# next injection of that fault that does not name its own value
+FAULT_PARAMS: tuple[tuple[str, str, str], ...] = (
+    ("encoder_glitch", "counts", "counts"), ("encoder_freeze", "ticks", "ticks"),
+    ("drive_fault", "ticks", "ticks"), ("overrun_burst", "ticks", "ticks"),
+    ("overrun_burst", "stall_ms", "ms"), ("can_drop", "axis", "1"), ("can_drop", "frames", "frames"),
+    ("can_delay", "us", "us"), ("serial_checksum", "count", "frames"))
+
+
+def _fault_check(fault: str, key: str) -> Callable[[float], None]:
+    from hil.faults import PARAMETERS, FaultError
+
+    check = PARAMETERS[fault][key][1]
+
+    def run(v: float) -> None:
+        try:
+            check(key, v)
+        except FaultError as exc:
+            raise ParamError(f"fault.{fault}.{key}: {exc}") from None
+    return run
 
 
 # ---------------------------------------------------------------------------- the bench's set
@@ -154,8 +277,39 @@ def _loop_setter(ctl: Any, key: str, index: int | None) -> Callable[[float], Non
     return set_
 
 
+def _defaults_param(bench: "Bench", name: str, key: str, unit: str, lo: float, hi: float, doc: str) -> Param:
+    def set_(v: float) -> None:
+        bench.defaults = replace(bench.defaults, **{key: v})
+    return Param(name, unit, lo, hi, lambda: float(getattr(bench.defaults, key)), set_, doc=doc)
+
+
+def _fault_param(bench: "Bench", fault: str, key: str, unit: str) -> Param:
+    from hil.faults import PARAMETERS
+
+    default = PARAMETERS[fault][key][0]
+    if key == "axis":
+        lo, hi = 1.0, 6.0
+    elif key == "stall_ms":
+        lo, hi = 0.0, 1e4
+    else:
+        lo, hi = (-(1 << 31) if key == "counts" else 0.0), float((1 << 31) - 1)
+
+    def get() -> float:
+        return bench.fault_defaults.get(fault, {}).get(key, default)
+
+    def set_(v: float) -> None:
+        bench.fault_defaults = {**bench.fault_defaults,
+                                fault: {**bench.fault_defaults.get(fault, {}), key: v}}
+    kind = float if isinstance(default, float) else int
+    return Param(f"fault.{fault}.{key}", unit, float(lo), hi, get, set_, kind=kind,
+                 check=_fault_check(fault, key),
+                 doc=f"{fault}'s '{key}' at its next injection that does not name it")
+
+
 def bench_params(bench: "Bench") -> ParamRegistry:
-    """The tunable parameters of ``bench``'s controller (position loop)."""
+    """The tunable parameters of ``bench``: its controller's position loop, the defaults of its
+    steps (:class:`MotionDefaults`, ranges within the robot file's :func:`motion_bounds`) and
+    of its fault injections."""
     ctl = bench.controller
     reg = ParamRegistry(moving=lambda: not ctl.idle)
     for j in range(6):
@@ -170,10 +324,61 @@ def bench_params(bench: "Bench") -> ParamRegistry:
                       (lambda j=j: float(ctl.loop.config.following_error_limit_rad[j])),
                       _loop_setter(ctl, "following_error_limit_rad", j), during_motion=False,
                       doc=f"following-error fault limit, joint {j + 1}"))
+    b = motion_bounds(bench.robot)
+    for name, key, unit, lo, hi, doc in (
+            ("motion.cartesian.v_max_mps", "v_max_mps", "m/s", 1e-3, b["v_mps"],
+             "line-move speed limit of moves without their own v_max"),
+            ("motion.cartesian.a_max_mps2", "a_max_mps2", "m/s^2", 1e-2, b["a_mps2"],
+             "line-move acceleration limit of moves without their own a_max"),
+            ("motion.cartesian.j_max_mps3", "j_max_mps3", "m/s^3", 1e-1, b["j_mps3"],
+             "line-move jerk limit of moves without their own j_max"),
+            ("motion.joint.speed_scale", "joint_speed_scale", "1", 0.01, 1.0,
+             "fraction of the joint speed limits of joint moves without their own speed_scale"),
+            ("motion.home.speed_scale", "home_speed_scale", "1", 0.01, 1.0,
+             "fraction of the joint speed limits of homing"),
+            ("shaper.hz", "shaper_hz", "Hz", 0.0, 200.0,
+             "frequency of a move's shaper when it names none (0: none, the move must)"),
+            ("shaper.zeta", "shaper_zeta", "1", 0.0, 0.99,
+             "damping ratio of a move's shaper when it names none"),
+            ("jog.speed_mps", "jog_speed_mps", "m/s", 1e-3, b["v_mps"],
+             "speed of a jog along x/y/z without its own speed"),
+            ("jog.speed_rad_s", "jog_speed_rad_s", "rad/s", 1e-3, b["w_rad_s"],
+             "speed of a jog about rx/ry/rz without its own speed")):
+        reg.add(_defaults_param(bench, name, key, unit, lo, hi, doc))
+    for fault, key, unit in FAULT_PARAMS:
+        reg.add(_fault_param(bench, fault, key, unit))
+    reg.add(_record_param(bench))
     return reg
+
+
+def _record_param(bench: "Bench") -> Param:
+    """``record.signals``: the signals the bench's recording will hold (names / globs of
+    ``robot-hil signals``), for a recording not started yet."""
+    state = {"globs": "*"}
+
+    def check(text: str) -> None:
+        if bench.recorder.started:
+            raise ParamError("record.signals: the recording has started and keeps its signals to "
+                             "the end; set it before the bench's first run")
+        try:
+            bench.registry.select(text.split(","))
+        except ValueError as exc:
+            raise ParamError(f"record.signals: {exc}") from None
+
+    def set_(text: str) -> None:
+        check(text)
+        bench.recorder.selection = bench.registry.select(text.split(","))
+        state["globs"] = text
+    return Param("record.signals", "", math.nan, math.nan, lambda: state["globs"], set_, kind=str,
+                 during_motion=False, check=check,
+                 doc="signals the recording holds (globs); before the first run")
 
 
 #: the names :func:`bench_params` registers (for checking scenario files before a bench exists)
 PARAM_NAMES: tuple[str, ...] = tuple(
     [f"position_loop.kp_1_s.j{j}" for j in range(1, 7)] + ["position_loop.velocity_feedforward"]
-    + [f"position_loop.following_error_limit_rad.j{j}" for j in range(1, 7)])
+    + [f"position_loop.following_error_limit_rad.j{j}" for j in range(1, 7)]
+    + ["motion.cartesian.v_max_mps", "motion.cartesian.a_max_mps2", "motion.cartesian.j_max_mps3",
+       "motion.joint.speed_scale", "motion.home.speed_scale", "shaper.hz", "shaper.zeta",
+       "jog.speed_mps", "jog.speed_rad_s"]
+    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"])
