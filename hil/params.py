@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from controller.errors import UserError
-from controller.motion import CartesianLimits
+from controller.motion import JOG_MAX_SPEED_M_S, JOG_MAX_SPEED_RAD_S, CartesianLimits
 
 if TYPE_CHECKING:  # pragma: no cover
     from hil.bench import Bench
@@ -340,9 +340,9 @@ def bench_params(bench: "Bench") -> ParamRegistry:
              "frequency of a move's shaper when it names none (0: none, the move must)"),
             ("shaper.zeta", "shaper_zeta", "1", 0.0, 0.99,
              "damping ratio of a move's shaper when it names none"),
-            ("jog.speed_mps", "jog_speed_mps", "m/s", 1e-3, b["v_mps"],
+            ("jog.speed_mps", "jog_speed_mps", "m/s", 1e-3, min(b["v_mps"], JOG_MAX_SPEED_M_S),
              "speed of a jog along x/y/z without its own speed"),
-            ("jog.speed_rad_s", "jog_speed_rad_s", "rad/s", 1e-3, b["w_rad_s"],
+            ("jog.speed_rad_s", "jog_speed_rad_s", "rad/s", 1e-3, min(b["w_rad_s"], JOG_MAX_SPEED_RAD_S),
              "speed of a jog about rx/ry/rz without its own speed")):
         reg.add(_defaults_param(bench, name, key, unit, lo, hi, doc))
     for fault, key, unit in FAULT_PARAMS:

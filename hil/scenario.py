@@ -416,9 +416,10 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
         from controller.motion import JOG_MAX_SPEED_M_S, JOG_MAX_SPEED_RAD_S
 
         top, unit = ((JOG_MAX_SPEED_RAD_S, "rad/s") if st["axis"].startswith("r") else (JOG_MAX_SPEED_M_S, "m/s"))
-        v = number(st["speed"], f"{src}: key '{where}.speed'", -top, top, unit, error=ScenarioError)
-        if v == 0:
-            raise ScenarioError(f"{src}: key '{where}.speed': a jog needs a non-zero speed")
+        if "speed" in st:  # else the bench's default jog speed (itself within these bounds)
+            v = number(st["speed"], f"{src}: key '{where}.speed'", -top, top, unit, error=ScenarioError)
+            if v == 0:
+                raise ScenarioError(f"{src}: key '{where}.speed': a jog needs a non-zero speed")
         positive(st["seconds"], f"{src}: key '{where}.seconds'", 3600.0, "s", error=ScenarioError)
     if act == "set_param":
         from hil.params import PARAM_NAMES

@@ -237,3 +237,11 @@ def test_accelerometer_node_is_part_of_each_cycle(rig):
             assert not res.ok and "node(s) [7]" in res.message, res.message
     finally:
         acc.close()
+
+
+def test_the_drives_backend_refuses_to_run_without_a_bus_file():
+    from hil.bench import BenchFileError
+
+    cfg = replace(BenchConfig(), backend="drives", backend_options={"can": {"interface": "virtual", "channel": "x"}})
+    with pytest.raises(BenchFileError, match="needs a bus file"):
+        Bench(cfg)

@@ -143,7 +143,7 @@ def test_fault_defaults_apply_at_the_next_injection():
         bench.inject("encoder_glitch", axis=3, counts=-3)  # named: its own value
         assert bench.faults[-1].counts == -3
         # the faults' own checks refuse what the injection would refuse
-        with pytest.raises(ParamError, match=r"must be a number of milliseconds in \(0, 10000\)"):
+        with pytest.raises(ParamError, match=r"must be a finite number in \(0, 1000\] ms"):
             bench.params.request("fault.overrun_burst.stall_ms", 0)
         with pytest.raises(ParamError, match="outside"):
             bench.params.request("fault.can_drop.axis", 7)

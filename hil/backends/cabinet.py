@@ -177,6 +177,14 @@ class DrivesBackendOptions(CabinetBackendOptions):
     cabinet: str = "external"
     accel_node: int | None = None
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.bus is None:  # never the emulator's private PDO set on a real drive
+            raise ValueError("the drives backend needs a bus file (bus = \"FILE.bus.toml\", see the README's "
+                             "'Real drives'): real CiA 402 drives are configured from it; without one the "
+                             "emulated cabinet's private PDO layout would reach a drive's 0x60FF as a garbage "
+                             "velocity")
+
 
 class CabinetBackend(BackendABC):
     """Backend ``cabinet`` (and ``drives``): see the module docstring."""
