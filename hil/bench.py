@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import time
 import typing
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -43,7 +44,8 @@ from hil.progress import Progress
 from hil.live.config import LiveConfig
 from hil.params import bench_params
 from hil.recorder import BenchRecorder
-from hil.signals import bench_registry
+from hil.recording.table import RecordingSpec, recording_from_table
+from hil.signals import SignalError, bench_registry
 from controller.errors import RunError, UserError
 
 
@@ -75,18 +77,20 @@ class BenchConfig:
     record_capacity_s: float = 120.0
     source: str = "<defaults>"
     live: LiveConfig | None = None  # live view + parameter server (hil.live); None: off
+    recording: RecordingSpec = field(default_factory=RecordingSpec)  # the [recording] table
 
     def load_robot(self) -> Robot:
         return default_robot() if self.robot is None else Robot.load(self.robot)
 
 
-_BENCH_KEYS = {"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s", "live"}
+_BENCH_KEYS = {"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s", "live",
+               "recording"}
 
 
 def override(cfg: BenchConfig, *, robot: str | None = None, backend: str | None = None,
              backend_options: Mapping[str, Any] | None = None, realtime: bool | None = None,
              record_capacity_s: float | None = None, trace: str | None = None,
-             live: LiveConfig | None = None) -> BenchConfig:
+             live: LiveConfig | None = None, recording: RecordingSpec | None = None) -> BenchConfig:
     """``cfg`` with the given values in place of its own (None: keep it); the one way to
     override a bench configuration (command line, pytest plugin, scenarios, demo).
 
@@ -95,7 +99,10 @@ def override(cfg: BenchConfig, *, robot: str | None = None, backend: str | None 
     file (.blf / .asc) added to the options; only a backend whose options take a ``trace``
     (a CAN backend) records one, others are refused with :class:`BenchFileError`.
     ``live``: start the live view and parameter server (:mod:`hil.live`) with the bench.
+    ``recording``: what the run records (a ``[recording]`` table, :mod:`hil.recording.table`).
     """
+    if recording is not None:
+        cfg = replace(cfg, recording=recording)
     if live is not None:
         cfg = replace(cfg, live=live)
     if robot is not None:
@@ -202,9 +209,20 @@ def bench_from_dict(data: Mapping[str, Any], source: str = "<dict>", base_dir: P
         if not isinstance(live, dict):
             raise BenchFileError(f"{source}: key 'live': must be a table (host, port, rate_hz, signals, pace)")
         live = _dataclass_from(LiveConfig, live, "live", source)
+    recording = recording_table(data.get("recording", {}), source, BenchFileError, name)
     return BenchConfig(robot=robot, period_s=float(period), realtime=rt, backend=name,
                        backend_options=backend, controller=config, loop=loop, record_capacity_s=float(cap),
-                       source=source, live=live)
+                       source=source, live=live, recording=recording)
+
+
+def recording_table(table: Any, source: str, error: type[UserError], backend: str) -> RecordingSpec:
+    """A ``[recording]`` table checked against the signals of a bench on ``backend`` (an
+    unknown backend: the types only; the backend key reports it)."""
+    try:
+        registry = bench_registry(backend_class(backend).monitor_signals, extras=True)
+    except UnknownBackend:
+        registry = None
+    return recording_from_table(table, source, error, registry)
 
 
 def _git_revision() -> str:
@@ -425,6 +443,13 @@ class Bench:
                                       lossless=not config.realtime)
         self.recorder.metadata.update(_run_metadata(config, self.robot))
         self.recorder.slot_clock = lambda: self.slot
+        rec = config.recording
+        if rec.signals is not None or rec.decimation:
+            try:
+                self.recorder.selection = self.registry.select(rec.signals or ("*",),
+                                                               decimation=rec.decimation_map)
+            except SignalError as exc:
+                raise BenchFileError(f"{config.source}: key 'recording': {exc}") from None
         self._row = np.zeros(len(self.registry))
         self._mon = np.zeros(len(self.backend.monitor_signals))
         self._mon_end = 47 + self._mon.size
@@ -437,16 +462,53 @@ class Bench:
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> "Bench":
+        bus = self.backend.can_bus_config()
+        if bus is not None and bus.get("interface") != "socketcand":
+            self._start_can_monitor()   # before the backend: its boot traffic is logged too
         try:
             self.backend.open()
         except BackendError as exc:
+            if self.recorder.can is not None:
+                self.recorder.can.stop()
             raise BenchError(str(exc)) from None
         self._opened = True
+        self._start_can_monitor()   # a socketcand hub is up now (the backend may start it)
         if self.config.live is not None:
             from hil.live.session import LiveSession
 
             self.live = LiveSession(self, self.config.live).start()
         return self
+
+    def _start_can_monitor(self) -> None:
+        """On a CAN backend (and ``recording.can``), a passive monitor of its bus whose frames go
+        into the recording's CAN group (:mod:`hil.recording.canbus`)."""
+        bus = self.backend.can_bus_config()
+        if bus is None or not self.config.recording.can or self.recorder.can is not None \
+                or self.recorder.finished:
+            return
+        from hil.recording.canbus import CanMonitor
+
+        try:
+            monitor = CanMonitor(bus, self._can_time).start()
+        except Exception as exc:  # python-can raises several types for a bad config
+            if self._opened:
+                self.backend.close()
+                self._opened = False
+            raise BenchError(f"cannot open the CAN bus monitor on {bus}: {exc}") from None
+        self.recorder.attach_can(monitor)
+
+    def _can_time(self, receive_s: float) -> float:
+        """A CAN frame's time on the run's time base (s). Virtual time: the time of the slot
+        current at receipt. Real time: the receive time (``receive_s``, wall clock) on the
+        loop's time axis (the running slot's time plus the time since its deadline, less the
+        frame's age)."""
+        t = self.slot * self.period_s
+        k = self._k
+        if k < 0 or not self.config.realtime:
+            return t
+        now = clock_ns()
+        age = max(0.0, time.time() - receive_s)
+        return t + (now - self.loop.deadline_ns(k)) * 1e-9 - age
 
     def power_on(self) -> np.ndarray:
         absolute, counts = self.backend.power_on()
@@ -459,6 +521,8 @@ class Bench:
             if self.live is not None:
                 self.live.stop()
                 self.live = None
+            if self.recorder.can is not None:
+                self.recorder.can.stop()  # before the bus goes (its frames are in the ring)
             if self._opened:
                 self.backend.close()
                 self._opened = False

@@ -55,7 +55,9 @@ class BackendABC(abc.ABC):
     * :attr:`supported_faults` + :meth:`inject_fault`: faults the backend produces itself
       (default none; the default ``inject_fault`` refuses, naming what is offered);
     * :meth:`isolated_options`: options giving a run a bus of its own (default: the options
-      as they are, no isolation needed).
+      as they are, no isolation needed);
+    * :meth:`can_bus_config`: the CAN bus it talks on, for the recording's bus monitor
+      (default None: no CAN bus).
 
     A backend is a context manager: ``with cls(...) as be`` opens and closes it.
     """
@@ -115,6 +117,12 @@ class BackendABC(abc.ABC):
         after ``tag``, or None when the bus is a real one the runs would share. Default: the
         options as they are (no bus, nothing to isolate)."""
         return dict(options)
+
+    def can_bus_config(self) -> Mapping[str, Any] | None:
+        """``can.Bus`` kwargs of the backend's CAN bus, for a second, passive connection (the
+        recording's bus monitor); asked before :meth:`open` (to log the boot) and, for a
+        ``socketcand`` hub the backend may start, after it. Default None: no CAN bus."""
+        return None
 
     # ------------------------------------------------------------------ context manager
     def __enter__(self) -> "BackendABC":

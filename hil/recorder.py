@@ -17,6 +17,11 @@ asammdf, an independent MDF reader), never through a copy kept in memory. Column
 registry's (``joint1.q_rad``); the old bench names (``q1``, ``accel_x``, ``plant.tcp_x_m``) are
 accepted through :data:`hil.signals.LEGACY_NAMES` — deprecated, to be removed in the next release.
 
+Bus traffic: on a CAN backend the bench attaches a passive bus monitor
+(:meth:`BenchRecorder.attach_can`, :class:`hil.recording.canbus.CanMonitor`); its frames go
+into a standard CAN bus-logging channel group of the same file (``CAN_DataFrame.ID``, ...), read
+back with :func:`hil.recording.convert.read_can_frames` or asammdf's bus-logging functions.
+
 Determinism: the loop's wall-clock values (``loop.lateness_s``, ``loop.work_s``) are written in
 a channel group of their own, so the data channel group of a virtual-time run is bit-identical
 run to run.
@@ -29,13 +34,14 @@ import os
 import shutil
 import tempfile
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from hil.plain_data import plain
+from hil.recording.canbus import CanMonitor
 from hil.recording.captures import CaptureSpec
 from hil.recording.stream import StreamRecorder, StreamReport
 from hil.signals import LEGACY_NAMES, Registry, Selection
@@ -178,6 +184,7 @@ class BenchRecorder:
         self.captures: list[CaptureSpec] = []
         self._tmp: str | None = None
         self._stream: StreamRecorder | None = None
+        self.can: CanMonitor | None = None   # the bus monitor (a CAN backend), see attach_can
         self._events: list[Event] = []
         self._rows = 0
         self.report: StreamReport | None = None
@@ -210,6 +217,15 @@ class BenchRecorder:
             raise RuntimeError("the recording has started: add captures before the first run")
         self.captures.append(spec)
 
+    def attach_can(self, monitor: CanMonitor) -> None:
+        """Record a started bus monitor's frames into the file's CAN group (before the first
+        recorded tick; frames it received before the file opened are kept in its ring). The
+        recorder stops it when it finishes."""
+        if self._stream is not None or self.report is not None:
+            monitor.stop()
+            raise RuntimeError("the recording has started: attach the CAN monitor before the first run")
+        self.can = monitor
+
     def start(self) -> None:
         """Open the file and the writer thread (the bench does it at its first tick)."""
         if self._stream is not None or self.report is not None:
@@ -224,7 +240,8 @@ class BenchRecorder:
         sep = [n for n in WALL_CLOCK_SIGNALS if n in self.selection.names]
         self._stream = StreamRecorder(self.path, self.selection, period_s=self.period_s,
                                       ring_s=self.ring_s, chunk_s=self.chunk_s, metadata=meta,
-                                      captures=self.captures, separate=sep).start()
+                                      captures=self.captures, separate=sep,
+                                      can=self.can).start()
         self.record = self._lossless_record if self.lossless else self._stream.record
 
     def _lossless_record(self, tick: int, row: np.ndarray) -> bool:
@@ -317,6 +334,9 @@ class BenchRecorder:
             self.start()
             extra = {k: _meta_value(v) for k, v in (metadata or {}).items()}
             stream = self._stream
+            if self.can is not None:
+                self.can.stop()   # its last frames are written by close()
+                extra["can_dropped_frames"] = self.can.dropped
             self.report = stream.close(metadata={**extra, "dropped_rows": stream.ring.dropped})
             self._stream = None
             self.record = self._start_and_record
@@ -331,9 +351,7 @@ class BenchRecorder:
                     shutil.move(str(c), to)
                     caps.append(to)
                 self.path = dest
-                self.report = StreamReport(dest, self.report.rows, self.report.dropped,
-                                           self.report.first_drop_tick, self.report.inexact,
-                                           tuple(caps))
+                self.report = replace(self.report, path=dest, captures=tuple(caps))
                 self._cache = None
         return self.report
 
@@ -341,6 +359,8 @@ class BenchRecorder:
         """Finalise, and remove the private temporary directory if the file is still in it."""
         if self._stream is not None:
             self.finish()
+        if self.can is not None:
+            self.can.stop()
         if self._tmp is not None and self.path is not None and \
                 str(self.path).startswith(self._tmp):
             shutil.rmtree(self._tmp, ignore_errors=True)

@@ -71,7 +71,7 @@ from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
 from controller.task import State
 from hil.bench import (Bench, BenchConfig, BenchFileError, Home, MoveJoint, MoveLinear, Step, bench_from_dict,
-                       load_bench, override)
+                       load_bench, override, recording_table)
 from hil.analysis.report import REPORT_KEYS
 from hil.recording.captures import KINDS as TRIGGER_KINDS
 from hil.recording.captures import CaptureSpec, Trigger
@@ -205,9 +205,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     for key in data:
-        if key not in ("scenario", "bench", "steps", "expect", "capture"):
+        if key not in ("scenario", "bench", "steps", "expect", "capture", "recording"):
             raise ScenarioError(f"{src}: key '{key}': unknown key; known: scenario, bench, steps, "
-                                "expect, capture")
+                                "expect, capture, recording")
     meta = data.get("scenario", {})
     _check_table(meta, {"name": str, "description": str}, "scenario", src)
     bench_tab = dict(data.get("bench", {}))
@@ -223,6 +223,9 @@ def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: P
             cfg = bench_from_dict(bench_tab, f"{src} [bench]", base_dir)
     except BenchFileError as exc:
         raise ScenarioError(str(exc)) from None
+    if "recording" in data:  # what the run records, in place of the bench's [recording]
+        cfg = override(cfg, recording=recording_table(data["recording"], src, ScenarioError,
+                                                      cfg.backend))
     steps = data.get("steps")
     if not isinstance(steps, list) or not steps:
         raise ScenarioError(f"{src}: key 'steps': at least one [[steps]] table is required")

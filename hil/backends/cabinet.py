@@ -546,6 +546,10 @@ class CabinetBackend(BackendABC):
             self._tmp.cleanup()
             self._tmp = None
 
+    def can_bus_config(self) -> dict[str, Any] | None:
+        """The ``can`` options of the bus (for the recording's passive bus monitor)."""
+        return dict(self.options.can)
+
 
 class DrivesBackend(CabinetBackend):
     """Backend ``drives``: the same client pointed at real CiA 402 drives (see the README)."""

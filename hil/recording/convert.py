@@ -4,7 +4,8 @@ CSV: one file per channel group (``<stem>.csv``; ``<stem>.g<N>.csv`` when the re
 several decimation groups), header ``name [unit]`` with the master ``time [s]`` first, values
 with ``%.17g`` (every finite float64 round-trips bit-exactly). NPZ: one array per channel
 (float64 for float channels, the stored integer type otherwise) and ``<name>@time`` with its
-timestamps.
+timestamps. The CAN bus-logging group (bus traffic) is not a signal group: it is skipped here
+and read with :func:`read_can_frames` (or asammdf's bus-logging functions).
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_groups", "to_csv", "to_npz", "convert"]
+__all__ = ["read_groups", "read_can_frames", "to_csv", "to_npz", "convert"]
+
+_CG_BUS_EVENT = 1 << 1
 
 
 def read_groups(path: Path | str) -> list[tuple[list[str], list[str], np.ndarray, list[np.ndarray]]]:
@@ -23,6 +26,8 @@ def read_groups(path: Path | str) -> list[tuple[list[str], list[str], np.ndarray
     out = []
     with MDF(str(path)) as mdf:
         for gi, grp in enumerate(mdf.groups):
+            if grp.channel_group.flags & _CG_BUS_EVENT:
+                continue   # bus traffic: read_can_frames
             names, units, cols = [], [], []
             t = None
             for ci, ch in enumerate(grp.channels):
@@ -36,6 +41,25 @@ def read_groups(path: Path | str) -> list[tuple[list[str], list[str], np.ndarray
             if t is not None:
                 out.append((names, units, np.asarray(t, dtype=np.float64), cols))
     return out
+
+
+def read_can_frames(path: Path | str) -> dict[str, np.ndarray] | None:
+    """The CAN bus-logging group's frames as arrays ``time`` (s), ``ID``, ``IDE``, ``DLC``,
+    ``DataLength``, ``Dir``, ``BusChannel``, ``DataBytes`` (rows of bytes); None without one."""
+    from asammdf import MDF
+
+    with MDF(str(path)) as mdf:
+        for gi, grp in enumerate(mdf.groups):
+            if not grp.channel_group.flags & _CG_BUS_EVENT or \
+                    "CAN_DataFrame" not in [ch.name for ch in grp.channels]:
+                continue
+            out: dict[str, np.ndarray] = {}
+            for m in ("BusChannel", "ID", "IDE", "DLC", "DataLength", "Dir", "DataBytes"):
+                s = mdf.get(f"CAN_DataFrame.{m}", group=gi)
+                out[m] = np.asarray(s.samples)
+                out["time"] = np.asarray(s.timestamps, dtype=np.float64)
+            return out
+    return None
 
 
 def to_csv(path: Path | str, out: Path | str | None = None) -> list[Path]:

@@ -16,6 +16,14 @@ Layout, in file order::
     DT   ONE data block, the last block of the file while recording: every chunk of records is
          appended to it and flushed to the OS (a SIGKILL keeps what the OS has).
 
+A :class:`CanGroup` is a CAN bus-logging channel group as the ASAM MDF 4 bus-logging standard
+lays it out: CG flagged "bus event" with an acquisition source (SI) of type bus, bus type CAN,
+path separator ``.``; its master ``time`` then the structure channel ``CAN_DataFrame`` (a byte
+array whose composition is the member channels ``CAN_DataFrame.BusChannel``, ``.ID`` (29 bits
+used), ``.IDE``, ``.DLC``, ``.DataLength``, ``.Dir`` (0 Rx, 1 Tx) and ``.DataBytes`` (a fixed
+byte array, ``DataLength`` of them valid)), every CN flagged "bus event". Bus-logging readers
+(asammdf's ``extract_bus_logging``, vendor tools) recognise it as CAN traffic.
+
 On :meth:`Mf4Stream.close` the EV blocks (markers) are appended after the data, the DT length,
 the cycle counters and the HD event link are patched, the file is fsync'ed and only then the ID
 becomes ``"MDF     "`` with no unfinalised flags. A file left unfinalised (SIGKILL, crash) is
@@ -41,7 +49,8 @@ import numpy as np
 
 from hil.signals import Signal
 
-__all__ = ["ChannelGroup", "Mf4Stream", "MASTER_NAME", "EV_MARKER", "EV_TRIGGER"]
+__all__ = ["ChannelGroup", "CanGroup", "Mf4Stream", "MASTER_NAME", "EV_MARKER", "EV_TRIGGER",
+           "can_frame_dtype"]
 
 MASTER_NAME = "time"
 EV_TRIGGER = 5
@@ -51,6 +60,24 @@ _ID_SIZE = 64
 _HD_ADDR = 0x40
 _COMMON = struct.Struct("<4s4xQQ")  # id, reserved, length, link count
 _DT_ORDER = {"f": 4, "u": 0, "i": 2}  # numpy kind → MDF4 data type (little endian)
+_DT_BYTES = 10                    # MDF4 data type: byte array
+_CG_BUS_EVENT = 1 << 1            # CG flag: the group holds bus events
+_CN_BUS_EVENT = 1 << 10           # CN flag: the channel is part of a bus event
+_SI_BUS, _SI_BUS_CAN = 2, 2       # SI source type bus, bus type CAN
+#: the members of ``CAN_DataFrame``: (name suffix, field, unit, description)
+_CAN_MEMBERS = (("BusChannel", "bus", "", "bus channel (1: the bench's bus)"),
+                ("ID", "id", "", "identifier (11 or 29 bit)"),
+                ("IDE", "ide", "", "identifier extension (1: 29-bit identifier)"),
+                ("DLC", "dlc", "", "data length code"),
+                ("DataLength", "len", "", "data bytes in the frame"),
+                ("Dir", "dir", "", "direction seen by the logger (0 Rx, 1 Tx)"),
+                ("DataBytes", "data", "", "data bytes (the first DataLength are valid)"))
+
+
+def can_frame_dtype(data_bytes: int = 8) -> np.dtype:
+    """Packed record of one CAN frame: ``t`` (f8, s) then the ``CAN_DataFrame`` members."""
+    return np.dtype([("t", "<f8"), ("bus", "u1"), ("id", "<u4"), ("ide", "u1"), ("dlc", "u1"),
+                     ("len", "u1"), ("dir", "u1"), ("data", "u1", (int(data_bytes),))])
 
 
 @dataclass(frozen=True)
@@ -61,6 +88,19 @@ class ChannelGroup:
 
     name: str
     signals: tuple[Signal, ...]
+
+
+@dataclass(frozen=True)
+class CanGroup:
+    """A CAN bus-logging channel group (see the module doc): frames appended with
+    :meth:`Mf4Stream.append_frames` as :func:`can_frame_dtype` records.
+
+    ``name``: the group's acquisition name; ``source``: the acquisition source's name (the bus,
+    e.g. ``"virtual robot-hil"``); ``data_bytes``: the DataBytes width (8 classic, 64 CAN FD)."""
+
+    name: str = "CAN"
+    source: str = "CAN"
+    data_bytes: int = 8
 
 
 def _block(kind: bytes, links: Sequence[int], data: bytes) -> bytes:
@@ -112,7 +152,7 @@ class Mf4Stream:
 
     def __init__(self, path: Path | str, groups: Sequence[ChannelGroup], *, comment: str = "",
                  metadata: Mapping[str, object] | None = None) -> None:
-        if not groups or any(not g.signals for g in groups):
+        if not groups or any(isinstance(g, ChannelGroup) and not g.signals for g in groups):
             raise ValueError("an MF4 stream needs at least one channel group with signals")
         self.path = Path(path)
         self.groups = tuple(groups)
@@ -127,7 +167,12 @@ class Mf4Stream:
         self._write_head(comment, self._metadata)
 
     # ------------------------------------------------------------------ layout
-    def _record_dtype(self, g: ChannelGroup) -> np.dtype:
+    def _record_dtype(self, g: ChannelGroup | CanGroup) -> np.dtype:
+        if isinstance(g, CanGroup):
+            frame = can_frame_dtype(g.data_bytes)
+            fields = ([("rid", "u1")] if self._rid else []) + [
+                (n, frame.fields[n][0]) for n in frame.names]
+            return np.dtype(fields)
         names, formats = (["rid"], ["u1"]) if self._rid else ([], [])
         names.append("t")
         formats.append("<f8")
@@ -155,19 +200,27 @@ class Mf4Stream:
         cg_addrs = []
         self._cg_addr: list[int] = []
         for gi, g in enumerate(self.groups):
-            cn_first = self._write_channels(out, g, self._dtypes[gi])
+            if isinstance(g, CanGroup):
+                cn_first = self._write_can_channels(out, self._dtypes[gi])
+                si = out.put(_block(b"##SI", (out.text(b"##TX", g.source), 0, 0),
+                                    struct.pack("<BBB5x", _SI_BUS, _SI_BUS_CAN, 0)))
+                flags, sep = _CG_BUS_EVENT, ord(".")
+            else:
+                cn_first = self._write_channels(out, g, self._dtypes[gi])
+                si = flags = sep = 0
             acq = out.text(b"##TX", g.name)
-            cg_addrs.append((cn_first, acq, gi))
+            cg_addrs.append((cn_first, acq, gi, si, flags, sep))
         # channel groups (each links to the next one: write them in reverse to know the link)
         nxt = 0
         cg_blocks = []
-        for cn_first, acq, gi in reversed(cg_addrs):
+        for cn_first, acq, gi, si, flags, sep in reversed(cg_addrs):
             rec = self._dtypes[gi].itemsize - (1 if self._rid else 0)
-            cg_blocks.append((gi, cn_first, acq, rec))
+            cg_blocks.append((gi, cn_first, acq, rec, si, flags, sep))
         cg_first = 0
-        for gi, cn_first, acq, rec in cg_blocks:
-            block = _block(b"##CG", (nxt, cn_first, acq, 0, 0, 0),
-                           struct.pack("<QQHH4xII", gi + 1 if self._rid else 0, 0, 0, 0, rec, 0))
+        for gi, cn_first, acq, rec, si, flags, sep in cg_blocks:
+            block = _block(b"##CG", (nxt, cn_first, acq, si, 0, 0),
+                           struct.pack("<QQHH4xII", gi + 1 if self._rid else 0, 0, flags, sep,
+                                       rec, 0))
             nxt = cg_first = out.put(block)
             self._cg_addr.insert(0, nxt)
         self._dt_addr = out.pos
@@ -201,6 +254,36 @@ class Mf4Stream:
                                d.itemsize * 8, 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             nxt = first = out.put(_block(b"##CN", (nxt, 0, tx, 0, 0, 0, un, md), data))
         return first
+
+    def _write_can_channels(self, out: _Out, dt: np.dtype) -> int:
+        """Write the CN chain of a CAN group: ``time``, then ``CAN_DataFrame`` whose
+        composition links to its members; returns the first CN's address."""
+        base = 1 if self._rid else 0
+
+        def cn(links: tuple[int, ...], cn_type: int, sync: int, dtype: int, off: int,
+               bits: int, flags: int) -> bytes:
+            data = struct.pack("<4BIIIIBBH6d", cn_type, sync, dtype, 0, off - base, bits, flags,
+                               0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            return _block(b"##CN", links, data)
+
+        nxt = 0
+        for suffix, fld, unit, desc in reversed(_CAN_MEMBERS):
+            ftype, off = dt.fields[fld][:2]
+            kind = _DT_BYTES if ftype.subdtype is not None else _DT_ORDER[ftype.kind]
+            texts = (out.text(b"##TX", f"CAN_DataFrame.{suffix}"), out.text(b"##TX", unit),
+                     out.text(b"##TX", desc))
+            nxt = out.put(cn((nxt, 0, texts[0], 0, 0, 0, texts[1], texts[2]), 0, 0, kind, off,
+                             ftype.itemsize * 8, _CN_BUS_EVENT))
+        first_member = nxt
+        off0 = dt.fields["bus"][1]
+        size = dt.itemsize - off0
+        frame = out.put(cn((0, first_member, out.text(b"##TX", "CAN_DataFrame"), 0, 0, 0, 0,
+                            out.text(b"##TX", "one CAN data frame on the bus")),
+                           0, 0, _DT_BYTES, off0, size * 8, _CN_BUS_EVENT))
+        time_cn = cn((frame, 0, out.text(b"##TX", MASTER_NAME), 0, 0, 0, out.text(b"##TX", "s"),
+                      out.text(b"##TX", "time the frame was received, on the run's time base")),
+                     2, 1, _DT_ORDER["f"], dt.fields["t"][1], 64, _CN_BUS_EVENT)
+        return out.put(time_cn)
 
     def _hd_block(self, ev_first: int) -> bytes:
         dg_addr, fh, md_hd, now_ns = self._hd
@@ -236,6 +319,22 @@ class Mf4Stream:
                 r = np.rint(col)
                 self.inexact += int(np.count_nonzero(r != col))
                 rec[f"c{j}"] = r
+        self._f.write(rec.tobytes())
+        self._data_bytes += rec.nbytes
+        self.cycles[group] += n
+        if flush:
+            self._f.flush()
+
+    def append_frames(self, group: int, frames: np.ndarray, *, flush: bool = True) -> None:
+        """Append CAN frames (:func:`can_frame_dtype` records) to the :class:`CanGroup` ``group``."""
+        n = int(frames.shape[0])
+        if n == 0:
+            return
+        rec = np.empty(n, dtype=self._dtypes[group])
+        if self._rid:
+            rec["rid"] = group + 1
+        for name in frames.dtype.names:
+            rec[name] = frames[name]
         self._f.write(rec.tobytes())
         self._data_bytes += rec.nbytes
         self.cycles[group] += n

@@ -9,6 +9,10 @@ writes each decimation group's rows into its channel group of the :class:`Mf4Str
 decimation rate), flushes to the OS and hands the chunk to the triggered captures. Memory is
 the ring and the chunk buffers, whatever the run length. Drops are written into the file as an
 event (``"ring full: N rows dropped"``) and reported by :meth:`StreamRecorder.close`.
+
+With a :class:`~hil.recording.canbus.CanMonitor`, the writer also drains the monitor's frames
+into a CAN bus-logging channel group (:class:`~hil.recording.mf4.CanGroup`) of the same file,
+separate from the data groups (which stay bit-identical run to run in virtual time).
 """
 
 from __future__ import annotations
@@ -21,8 +25,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from hil.recording.canbus import CanMonitor, bus_label
 from hil.recording.captures import Capture, CaptureSpec
-from hil.recording.mf4 import EV_MARKER, ChannelGroup, Mf4Stream
+from hil.recording.mf4 import EV_MARKER, CanGroup, ChannelGroup, Mf4Stream
 from hil.recording.ring import RowRing
 from hil.signals import Selection
 
@@ -40,6 +45,8 @@ class StreamReport:
     first_drop_tick: int | None
     inexact: int
     captures: tuple[Path, ...]
+    can_frames: int = 0      # CAN frames written into the CAN group
+    can_dropped: int = 0     # CAN frames lost to the monitor's full ring
 
 
 class StreamRecorder:
@@ -62,7 +69,8 @@ class StreamRecorder:
     def __init__(self, path: Path | str, selection: Selection, *, period_s: float,
                  ring_s: float = 2.0, chunk_s: float = 0.25,
                  metadata: Mapping[str, object] | None = None, comment: str = "",
-                 captures: Sequence[CaptureSpec] = (), separate: Sequence[str] = ()) -> None:
+                 captures: Sequence[CaptureSpec] = (), separate: Sequence[str] = (),
+                 can: CanMonitor | None = None) -> None:
         if not selection.signals:
             raise ValueError("nothing selected to record")
         self.path = Path(path)
@@ -92,6 +100,11 @@ class StreamRecorder:
                                                tuple(selection.signals[i] for i in part)))
                     self._rates.append(d)
                     self._pos.append(np.asarray(part, dtype=np.intp))
+        self.can = can
+        self._can_group = len(groups)
+        self._can_frames = 0
+        if can is not None:
+            groups.append(CanGroup("CAN", bus_label(can.config), can.data_bytes))
         self._lock = threading.Lock()   # writer thread vs sync() from another thread
         self._file = Mf4Stream(self.path, groups, comment=comment, metadata=metadata)
         self._marks: collections.deque[tuple[int, str]] = collections.deque()
@@ -138,6 +151,12 @@ class StreamRecorder:
 
     def _drain(self) -> int:
         total = 0
+        if self.can is not None:
+            frames = self.can.drain()
+            if frames.size:
+                self._file.append_frames(self._can_group, frames, flush=False)
+                self._can_frames += int(frames.size)
+                self._file.flush()
         while True:
             n = self.ring.drain(self._ticks, self._rows)
             marks = []
@@ -183,7 +202,8 @@ class StreamRecorder:
             raise RuntimeError(f"MF4 writer of {self.path} failed: {self.error}") from self.error
         return StreamReport(self.path, self.ring.pushed, self.ring.dropped,
                             self.ring.first_drop_tick, self._file.inexact,
-                            tuple(p for c in self.captures for p in c.files))
+                            tuple(p for c in self.captures for p in c.files),
+                            self._can_frames, self.can.dropped if self.can is not None else 0)
 
     def __enter__(self) -> "StreamRecorder":
         return self.start()

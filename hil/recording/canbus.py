@@ -1,0 +1,112 @@
+"""A passive CAN bus monitor (like ``candump``) feeding the recording's CAN bus-logging group.
+
+:class:`CanMonitor` opens its own python-can connection to the bench's bus (the backend's
+``can`` options, :meth:`hil.io.BackendABC.can_bus_config`): on ``virtual`` a second bus on the
+same channel sees every other bus's frames, on the socketcand hub a second client, on
+``socketcan`` a second socket; real drives the same. A python-can listener (the notifier's
+thread) copies each data frame into a preallocated ring of :func:`hil.recording.mf4.can_frame_dtype`
+records, never blocking; a full ring drops the frame and counts it (:attr:`CanMonitor.dropped`).
+The recording's writer thread drains the ring (:meth:`CanMonitor.drain`) into the file's CAN group.
+
+Time stamps: ``clock(receive_time_s)`` maps the frame's python-can time stamp (s, wall clock)
+onto the run's time base (s); the bench gives, in real time, the receive time on the loop's time
+axis and, in virtual time, the time of the bench slot current at receipt (see :mod:`hil.bench`).
+Error and remote frames are not logged (data frames only).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from hil.recording.mf4 import can_frame_dtype
+
+__all__ = ["CanMonitor", "bus_label"]
+
+
+def bus_label(config: Mapping[str, Any]) -> str:
+    """A short name of the bus (the CAN group's acquisition source), e.g. ``virtual robot-hil``."""
+    where = config.get("channel", "")
+    if config.get("interface") == "socketcand":
+        where = f"{config.get('host', '')}:{config.get('port', '')} {where}".strip()
+    return f"{config.get('interface', 'can')} {where}".strip()
+
+
+class CanMonitor:
+    """Log every data frame on a CAN bus into a ring (see the module doc).
+
+    Args:
+        config: kwargs for ``can.Bus`` (the backend's ``can`` options).
+        clock: maps a frame's receive time stamp (s) to the run's time (s).
+        capacity: frames the ring holds (how far the writer may fall behind).
+    """
+
+    def __init__(self, config: Mapping[str, Any], clock: Callable[[float], float], *,
+                 capacity: int = 1 << 16) -> None:
+        self.config = dict(config)
+        self.data_bytes = 64 if self.config.get("fd") else 8
+        self.clock = clock
+        self.capacity = int(capacity)
+        self._ring = np.zeros(self.capacity, dtype=can_frame_dtype(self.data_bytes))
+        self._head = 0       # frames pushed (listener thread only)
+        self._tail = 0       # frames drained (writer thread only)
+        self.dropped = 0     # listener thread only
+        self._bus: Any = None
+        self._notifier: Any = None
+
+    @property
+    def received(self) -> int:
+        """Frames logged so far (dropped ones not counted)."""
+        return self._head
+
+    def start(self) -> "CanMonitor":
+        """Open the monitor's own connection to the bus and start listening."""
+        import can
+
+        self._bus = can.Bus(**self.config)
+        self._notifier = can.Notifier(self._bus, [self.on_message_received], timeout=0.05)
+        return self
+
+    # ------------------------------------------------------------------ listener thread
+    def on_message_received(self, msg: Any) -> None:
+        """Copy one frame into the ring (a python-can listener callback)."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        head = self._head
+        if head - self._tail >= self.capacity:
+            self.dropped += 1
+            return
+        r = self._ring[head % self.capacity]
+        n = min(len(msg.data), self.data_bytes)
+        r["t"] = self.clock(float(msg.timestamp))
+        r["bus"] = 1
+        r["id"] = msg.arbitration_id
+        r["ide"] = 1 if msg.is_extended_id else 0
+        r["dlc"] = msg.dlc
+        r["len"] = n
+        r["dir"] = 0 if msg.is_rx else 1
+        d = r["data"]
+        d[:n] = np.frombuffer(bytes(msg.data[:n]), dtype=np.uint8)
+        d[n:] = 0
+        self._head = head + 1
+
+    # ------------------------------------------------------------------ writer thread
+    def drain(self) -> np.ndarray:
+        """The frames received since the last drain (a copy), oldest first."""
+        tail, head = self._tail, self._head
+        if head == tail:
+            return self._ring[:0].copy()
+        idx = np.arange(tail, head) % self.capacity
+        out = self._ring[idx]
+        self._tail = head
+        return out
+
+    def stop(self) -> None:
+        """Stop listening and close the monitor's connection (idempotent)."""
+        if self._notifier is not None:
+            self._notifier.stop()
+            self._notifier = None
+        if self._bus is not None:
+            self._bus.shutdown()
+            self._bus = None
