@@ -4,9 +4,11 @@
 ``can`` options, :meth:`hil.io.BackendABC.can_bus_config`): on ``virtual`` a second bus on the
 same channel sees every other bus's frames, on the socketcand hub a second client, on
 ``socketcan`` a second socket; real drives the same. A python-can listener (the notifier's
-thread) copies each data frame into a preallocated ring of :func:`hil.recording.mf4.can_frame_dtype`
-records, never blocking; a full ring drops the frame and counts it (:attr:`CanMonitor.dropped`).
-The recording's writer thread drains the ring (:meth:`CanMonitor.drain`) into the file's CAN group.
+thread) keeps each frame and its run time in a preallocated ring (a reference and a float
+store, about 0.4 us: the loop shares the GIL with it), never blocking; a full ring drops the
+frame and counts it (:attr:`CanMonitor.dropped`). The recording's writer thread drains the ring
+(:meth:`CanMonitor.drain`), packing the frames into :func:`hil.recording.mf4.can_frame_dtype`
+records (about 1 us a frame) for the file's CAN group.
 
 Time stamps: ``clock(receive_time_s)`` maps the frame's python-can time stamp (s, wall clock)
 onto the run's time base (s); the bench gives, in real time, the receive time on the loop's time
@@ -48,7 +50,11 @@ class CanMonitor:
         self.data_bytes = 64 if self.config.get("fd") else 8
         self.clock = clock
         self.capacity = int(capacity)
-        self._ring = np.zeros(self.capacity, dtype=can_frame_dtype(self.data_bytes))
+        self._dtype = can_frame_dtype(self.data_bytes)
+        # the listener stores the frame object and its run time only (cheap: the loop shares
+        # the GIL with it); the writer thread packs them into records
+        self._msgs: list[Any] = [None] * self.capacity
+        self._t = np.zeros(self.capacity, dtype=np.float64)
         self._head = 0       # frames pushed (listener thread only)
         self._tail = 0       # frames drained (writer thread only)
         self.dropped = 0     # listener thread only
@@ -70,36 +76,44 @@ class CanMonitor:
 
     # ------------------------------------------------------------------ listener thread
     def on_message_received(self, msg: Any) -> None:
-        """Copy one frame into the ring (a python-can listener callback)."""
-        if msg.is_error_frame or msg.is_remote_frame:
-            return
+        """Keep one frame in the ring (a python-can listener callback)."""
         head = self._head
         if head - self._tail >= self.capacity:
             self.dropped += 1
             return
-        r = self._ring[head % self.capacity]
-        n = min(len(msg.data), self.data_bytes)
-        r["t"] = self.clock(float(msg.timestamp))
-        r["bus"] = 1
-        r["id"] = msg.arbitration_id
-        r["ide"] = 1 if msg.is_extended_id else 0
-        r["dlc"] = msg.dlc
-        r["len"] = n
-        r["dir"] = 0 if msg.is_rx else 1
-        d = r["data"]
-        d[:n] = np.frombuffer(bytes(msg.data[:n]), dtype=np.uint8)
-        d[n:] = 0
+        i = head % self.capacity
+        self._t[i] = self.clock(msg.timestamp)
+        self._msgs[i] = msg
         self._head = head + 1
 
     # ------------------------------------------------------------------ writer thread
     def drain(self) -> np.ndarray:
-        """The frames received since the last drain (a copy), oldest first."""
+        """The data frames received since the last drain as :func:`~hil.recording.mf4.can_frame_dtype`
+        records, oldest first (error and remote frames left out)."""
         tail, head = self._tail, self._head
-        if head == tail:
-            return self._ring[:0].copy()
         idx = np.arange(tail, head) % self.capacity
-        out = self._ring[idx]
+        msgs = [self._msgs[i] for i in idx]
+        t = self._t[idx]
+        for i in idx:
+            self._msgs[i] = None
         self._tail = head
+        keep = [k for k, m in enumerate(msgs) if not (m.is_error_frame or m.is_remote_frame)]
+        if len(keep) != len(msgs):
+            msgs, t = [msgs[k] for k in keep], t[keep]
+        n = len(msgs)
+        out = np.zeros(n, dtype=self._dtype)
+        if n == 0:
+            return out
+        w = self.data_bytes
+        out["t"] = t
+        out["bus"] = 1
+        out["id"] = np.fromiter((m.arbitration_id for m in msgs), np.uint32, n)
+        out["ide"] = np.fromiter((m.is_extended_id for m in msgs), np.uint8, n)
+        out["dlc"] = np.fromiter((m.dlc for m in msgs), np.uint8, n)
+        out["len"] = np.fromiter((min(len(m.data), w) for m in msgs), np.uint8, n)
+        out["dir"] = np.fromiter((not m.is_rx for m in msgs), np.uint8, n)
+        raw = b"".join(bytes(m.data[:w]).ljust(w, b"\0") for m in msgs)
+        out["data"] = np.frombuffer(raw, dtype=np.uint8).reshape(n, w)
         return out
 
     def stop(self) -> None:
