@@ -4,6 +4,7 @@ Truth: asammdf reads the file (an independent MDF reader) and a plain python-can
 the same virtual bus sees the same frames; the selection is the registry's glob match."""
 
 import time
+from dataclasses import replace
 
 import can
 import numpy as np
@@ -155,3 +156,43 @@ def test_recording_table_of_a_bench_file_is_the_default_selection(tmp_path):
     _, path = _run(cfg, tmp_path, "b")
     rec = load_recording(path)
     assert set(rec.signals) == {n for n in Bench(cfg).registry.names if n.startswith("joint2.")}
+
+
+def _seq(ids, data, n):
+    return [(int(i), bytes(d[:k])) for i, d, k in zip(ids, data, n)]
+
+
+def test_socketcand_hub_a_second_client_logs_the_traffic(hub_config, tmp_path):
+    cfg = hub_config(channel="vcan-rec")
+    c = cfg.backend_options["can"]
+    listener = can.Bus(interface="socketcand", host=c["host"], port=c["port"], channel=c["channel"])
+    frames = []
+    notifier = can.Notifier(listener, [frames.append])
+    try:
+        b, path = _run(cfg, tmp_path, "hub", lambda: time.sleep(0.3))
+        time.sleep(0.2)
+    finally:
+        notifier.stop()
+        listener.shutdown()
+    got = read_can_frames(path)
+    assert got is not None and got["ID"].size > 10 * b.tick
+    mine = _seq(got["ID"], got["DataBytes"], got["DataLength"])
+    theirs = [(m.arbitration_id, bytes(m.data)) for m in frames]
+    # the monitor joins the hub after the backend started it: a contiguous part of the traffic
+    starts = [k for k in range(len(theirs) - len(mine) + 1) if theirs[k:k + len(mine)] == mine]
+    assert starts, "the logged frames are not a contiguous run of the listener's"
+
+
+def test_real_time_frames_are_on_the_run_time_axis(cabinet_config, tmp_path):
+    cfg = replace(cabinet_config(), realtime=True, period_s=4e-3)   # a bus that fits
+    b, path = _run(cfg, tmp_path, "rt")
+    got = read_can_frames(path)
+    t, ids = got["time"], got["ID"]
+    end = b.slot * b.period_s
+    run = t > 0
+    assert run.sum() > 5 * b.tick   # the run's traffic is stamped inside the run
+    assert np.all(t[run] <= end + 0.05)
+    # SYNC (0x80) goes out once a tick: its times advance with the loop's
+    sync = t[(ids == 0x80) & run]
+    assert sync.size >= 0.5 * b.tick
+    assert np.median(np.diff(sync)) == pytest.approx(b.period_s, rel=0.25)
