@@ -87,6 +87,19 @@ def test_can_frames_in_the_file_equal_a_plain_listener_on_the_same_bus(cabinet_c
     # our own reader agrees with asammdf
     own = read_can_frames(path)
     assert own["ID"].tolist() == ids.tolist() and own["time"].tolist() == t.tolist()
+    # asammdf's bus-logging decoder (a DBC) decodes the frames of one identifier
+    cob = max({m.arbitration_id for m in ref if m.dlc == 8},
+              key=lambda i: sum(m.arbitration_id == i for m in ref))
+    dbc = tmp_path / "one.dbc"
+    dbc.write_text(f'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: N\n\nBO_ {cob} F: 8 N\n'
+                   ' SG_ lo : 0|32@1+ (1,0) [0|0] "" Vector__XXX\n'
+                   ' SG_ hi : 32|32@1+ (1,0) [0|0] "" Vector__XXX\n\n')
+    with MDF(str(path)) as mdf:
+        out = mdf.extract_bus_logging({"CAN": [(str(dbc), 0)]})
+        lo, hi = out.get("lo").samples, out.get("hi").samples
+    want = [bytes(m.data) for m in ref if m.arbitration_id == cob]
+    assert lo.tolist() == [int.from_bytes(d[:4], "little") for d in want]
+    assert hi.tolist() == [int.from_bytes(d[4:], "little") for d in want]
 
 
 def test_the_data_group_is_the_same_with_and_without_the_can_group(cabinet_config, tmp_path):
