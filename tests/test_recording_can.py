@@ -198,7 +198,12 @@ def test_socketcand_hub_a_second_client_logs_the_traffic(hub_config, tmp_path):
 
 def test_real_time_frames_are_on_the_run_time_axis(cabinet_config, tmp_path):
     cfg = replace(cabinet_config(), realtime=True, period_s=4e-3)   # a bus that fits
-    b, path = _run(cfg, tmp_path, "rt")
+    with Bench(cfg) as b:   # the run's result is not the point (a loaded machine may fault it)
+        b.record_to(tmp_path, "rt")
+        b.power_on()
+        b.run(_move(b))
+        (path,) = b.write_recording(tmp_path, "rt")
+    assert b.tick > 20
     got = read_can_frames(path)
     t, ids = got["time"], got["ID"]
     end = b.slot * b.period_s

@@ -123,7 +123,7 @@ def table_from_bench(backend: Mapping[str, Any], period_s: float, source: str) -
 
 #: the top-level keys of a bench file (the bench's own schema; a test keeps the two equal)
 BENCH_FILE_KEYS = frozenset({"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s",
-                             "live"})
+                             "live", "recording"})
 
 
 def read_bench_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
