@@ -8,6 +8,10 @@ Controller.step(t) → backend.write → record``. Recording: the tick's row (th
 the ring of a streaming MF4 recorder (:class:`hil.recorder.BenchRecorder`), written to disk by a
 writer thread while the run goes; :meth:`Bench.write_recording` (and :meth:`Bench.close`)
 finalises the file, at the end *and* on any fault, exception, Ctrl-C, SIGTERM or SIGHUP.
+What is recorded: the config's ``[recording]`` table (:mod:`hil.recording.table`). On a CAN
+backend (:meth:`hil.io.BackendABC.can_bus_config`) a passive bus monitor, opened before the
+backend (after it for a socketcand hub the backend starts) and stopped before it closes, logs
+the bus traffic into the file's CAN bus-logging group (:mod:`hil.recording.canbus`).
 
 Time: the bench's time is the loop's, ``t = slot * period_s`` where ``slot`` is the loop's slot
 index plus the slots of the bench's earlier runs. In virtual time every slot is executed, so
@@ -484,7 +488,7 @@ class Bench:
         into the recording's CAN group (:mod:`hil.recording.canbus`)."""
         bus = self.backend.can_bus_config()
         if bus is None or not self.config.recording.can or self.recorder.can is not None \
-                or self.recorder.finished:
+                or self.recorder.started:
             return
         from hil.recording.canbus import CanMonitor
 

@@ -296,6 +296,11 @@ class BenchRecorder:
     def finished(self) -> bool:
         return self.report is not None
 
+    @property
+    def started(self) -> bool:
+        """The file is open (or finished)."""
+        return self._stream is not None or self.report is not None
+
     # ------------------------------------------------------------------ read back
     def sync(self) -> None:
         """Write what the ring holds now (between runs; never from the loop)."""
