@@ -700,6 +700,10 @@ class CabinetBackend(BackendABC):
             shutil.rmtree(self._tmp, ignore_errors=True)  # the guarded child may have removed it
             self._tmp = None
 
+    def can_bus_config(self) -> dict[str, Any] | None:
+        """The ``can`` options of the bus (for the recording's passive bus monitor)."""
+        return dict(self.options.can)
+
 
 class DrivesBackend(CabinetBackend):
     """Backend ``drives``: the same client pointed at real CiA 402 drives (see the README)."""
