@@ -30,7 +30,8 @@ def read_groups(path: Path | str, rows: tuple[int, int] | None = None
 
     out = []
     with MDF(str(path)) as mdf:
-        most = max((g.channel_group.cycles_nr for g in mdf.groups), default=0)
+        most = max((g.channel_group.cycles_nr for g in mdf.groups  # bus traffic has more records
+                    if not g.channel_group.flags & _CG_BUS_EVENT), default=0)
         for gi, grp in enumerate(mdf.groups):
             if grp.channel_group.flags & _CG_BUS_EVENT:
                 continue   # bus traffic: read_can_frames
