@@ -316,7 +316,9 @@ def test_killed_bench_leaves_no_cabinet_process_or_temp_dir(tmp_path, sig):
     import sys
 
     bench = tmp_path / "bench.toml"
-    bench.write_text(Path("hil/benches/cabinet_hub.toml").read_text().replace("port = 29536", "port = 0"))
+    shipped = Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_hub.toml"
+    text = shipped.read_text().replace("port = 29536", "port = 0")  # the shipped bench: CSV, bus file
+    bench.write_text(text.replace('bus = "cabinet.bus.toml"', f'bus = "{shipped.parent / "cabinet.bus.toml"}"'))
     scen = tmp_path / "long.scenario.toml"
     scen.write_text('[scenario]\nname = "long"\n\n[[steps]]\ndo = "enable"\n\n[[steps]]\ndo = "wait"\nseconds = 600\n')
     run = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(scen), "--bench", str(bench),
@@ -491,16 +493,27 @@ def _demo_report(tmp_path, name: str, bench_text: str | None) -> dict:
     return json.loads((tmp_path / name / "report.json").read_text())
 
 
+DEMO_METRIC_REL = 5e-3
+"""CSV against the FMU backend: each amplitude metric of the demo within 0.5 %. The joint angles
+agree to one motor encoder count (test above); a count at the motor is 2π/10 000/ratio rad at
+the joint, tens of µm at the tool, against tool accelerations of m/s²: measured, the metrics
+differ by <= 0.2 % (demo, hub, CSV: peak-to-peak of the S-curve +0.18 %), 0.5 % leaves room."""
+
+
 def check_demo_on_the_master(fmu: dict, rep: dict, mode: str) -> None:
-    """CSV: the paper's numbers as on the FMU backend, to the DA / 0x60FF quantisation (<= 0.1
-    percentage point of reduction, <= 0.5 % of each metric); CSP (the drive closes its own
-    position loop): the S-curve still reduces the vibration."""
+    """CSV: the paper's numbers as on the FMU backend, to the DA / 0x60FF quantisation: each
+    metric within DEMO_METRIC_REL, each reduction 100·(1 − S/T) within what that allows,
+    100·(S/T)·2·DEMO_METRIC_REL percentage points (S and T off by DEMO_METRIC_REL in opposite
+    directions; ~0.6 points at S/T ≈ 0.6, measured <= 0.1); CSP (the drive closes its own position
+    loop): the S-curve still reduces the vibration."""
     assert rep["config"]["backend"] == "cabinet"
     if mode == "csv":  # the amplitude metrics (skewness and kurtosis amplify a count's difference)
         for key in ("abs_mean", "peak_to_peak", "rms", "sqrt_amplitude", "band_10_30_max"):
-            assert rep["reduction_pct"][key] == pytest.approx(fmu["reduction_pct"][key], abs=0.1), key
             for curve in ("t_curve", "s_curve"):
-                assert rep[curve][key] == pytest.approx(fmu[curve][key], rel=5e-3), (curve, key)
+                assert rep[curve][key] == pytest.approx(fmu[curve][key], rel=DEMO_METRIC_REL), (curve, key)
+            ratio = fmu["s_curve"][key] / fmu["t_curve"][key]
+            tol_pts = 100.0 * ratio * 2 * DEMO_METRIC_REL / (1 - DEMO_METRIC_REL)
+            assert rep["reduction_pct"][key] == pytest.approx(fmu["reduction_pct"][key], abs=tol_pts), key
     else:
         for key in ("abs_mean", "rms", "band_10_30_max"):
             assert rep["reduction_pct"][key] > 10.0, key
@@ -519,3 +532,20 @@ bus = "{bus}"
 can = {{ interface = "socketcand", host = "127.0.0.1", port = {hub.port}, channel = "demo-{mode}-{time.monotonic_ns()}" }}
 """)
     check_demo_on_the_master(fmu, rep, mode)
+
+
+def test_a_window_of_a_recording_with_its_can_traffic_is_that_window(cabinet_config):
+    """The CAN log holds more records than the every-tick groups: a window still reads those
+    rows only (the demo's analysis windows on a cabinet bench)."""
+    from hil.recording.convert import read_can_frames
+
+    with Bench(cabinet_config(bus=BUS_CSV)) as b:
+        b.power_on()
+        assert b.run([Enable(), Wait(0.1)]).ok
+        w = b.recorder.window(20, 49)
+        full = b.recorder.recording()
+        frames = read_can_frames(b.recorder.path)
+    assert frames is not None and frames["ID"].size > full.data.shape[0]
+    assert w.data.shape == (30, full.data.shape[1])
+    for name in ("q_set1", "q1", "accel_z"):
+        assert np.array_equal(w.column(name), full.column(name)[20:50]), name

@@ -173,10 +173,13 @@ def test_pytest_plugin_fixture_and_scenario_items(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_experiment", "faults"])
 def test_examples_pass_on_cabinet_over_the_hub(name, tmp_path, hub_config):
+    """As the shipped hub bench runs them: the drives booted as CiA 402 (CSV) from the bus file
+    (the private PDO set in a thread: test_examples_pass_on_cabinet_backend)."""
     from hil.scenario import ScenarioRunner
 
     sc = load_scenario(EXAMPLES / f"{name}.scenario.toml")
-    res = ScenarioRunner(sc, bench_config=hub_config(), log=None).run()
+    res = ScenarioRunner(sc, bench_config=hub_config(bus=str(EXAMPLES.parent / "benches" / "cabinet.bus.toml")),
+                         log=None).run()
     assert res.ok, [s.failure_text() for s in res.steps if not s.ok]
 
 

@@ -151,7 +151,11 @@ def test_cli_grid_file(tmp_path):
 @pytest.mark.slow
 def test_grid_on_cabinet_benches_in_parallel_matches_fmu(tmp_path):
     """Runs side by side on a CAN bench get buses of their own (a private hub each, or their own
-    virtual channel): same numbers as the in-process FMU backend, none failing."""
+    virtual channel), none failing. The shipped hub bench boots the drives as CiA 402 (CSV): its
+    numbers are the FMU backend's to the DA code / 0x60FF quantisation (the joint angles agree to
+    one motor encoder count, tests/test_cabinet.py), i.e. within 0.5 % of each metric (as the demo
+    check on the master, ``check_demo_on_the_master``); the cabinet in a thread without a bus file
+    speaks the private "analog velocity" PDO set in lockstep: the same numbers, bit for bit."""
     from dataclasses import replace
 
     from hil.bench import BenchConfig, load_bench
@@ -162,7 +166,15 @@ def test_grid_on_cabinet_benches_in_parallel_matches_fmu(tmp_path):
     ref = run_grid(axes, fixed, mode="serial", **quiet)
     hub_bench = load_bench(Path(__file__).resolve().parent.parent / "hil" / "benches" / "cabinet_hub.toml")
     thread_bench = replace(BenchConfig(), backend="cabinet")  # cabinet in a thread on a virtual bus
-    for bench, mode in ((hub_bench, "processes"), (thread_bench, "processes")):
-        res = run_grid(axes, fixed, bench_config=bench, mode=mode, workers=2, **quiet)
+    assert hub_bench.backend_options["bus"].endswith("cabinet.bus.toml")  # CSV, the standard path
+    for bench, bit_identical in ((hub_bench, False), (thread_bench, True)):
+        res = run_grid(axes, fixed, bench_config=bench, mode="processes", workers=2, **quiet)
         assert all(r["ok"] for r in res["rows"]), [r["error"] for r in res["rows"]]
-        assert [r["metrics"] for r in res["rows"]] == [r["metrics"] for r in ref["rows"]]
+        got, want = [r["metrics"] for r in res["rows"]], [r["metrics"] for r in ref["rows"]]
+        if bit_identical:
+            assert got == want
+            continue
+        for g, w in zip(got, want):
+            assert g.keys() == w.keys()
+            for k in ("abs_mean", "peak_to_peak", "rms", "sqrt_amplitude", "band_10_30_max"):
+                assert g[k] == pytest.approx(w[k], rel=5e-3), k

@@ -40,25 +40,37 @@ def _vcan0_required():
         pytest.fail(f"ROBOT_HIL_REQUIRE_VCAN=1 but no vcan0 here: {_NEEDS}")
 
 
-def test_demo_over_vcan0_matches_in_process_backend(tmp_path):
+BUS_LINE = 'bus = "cabinet.bus.toml"'
+
+
+def _private(text: str) -> str:
+    """The shipped bench without its bus file: the private "analog velocity" PDO set."""
+    assert BUS_LINE in text
+    return text.replace(BUS_LINE, "", 1)
+
+
+def test_demo_over_vcan0_private_pdo_set_matches_in_process_backend(tmp_path):
     from hil.cli import main
 
+    bench = tmp_path / "private.toml"
+    bench.write_text(_private(BENCH.read_text()))
     common = ["--settle", "0.4", "--no-progress"]
     assert main(["demo", "--out", str(tmp_path / "fmu"), *common]) == 0
-    assert main(["demo", "--bench", str(BENCH), "--out", str(tmp_path / "vcan"), *common]) == 0
+    assert main(["demo", "--bench", str(bench), "--out", str(tmp_path / "vcan"), *common]) == 0
     a = json.loads((tmp_path / "fmu" / "report.json").read_text())
     b = json.loads((tmp_path / "vcan" / "report.json").read_text())
     assert b["config"]["backend"] == "cabinet"
     for key in ("t_curve", "s_curve", "reduction_pct"):
-        assert a[key] == b[key], key  # lockstep: the same numbers, bit for bit
+        assert a[key] == b[key], key  # lockstep, the DA code on the wire: the same numbers, bit for bit
 
 
 def test_killed_cabinet_is_detected_and_drives_stopped():
+    """The private PDO set (the shipped bench without its bus file; CSV/CSP: below)."""
     from hil.bench import Bench, Enable, Wait, load_bench
 
     cfg = load_bench(BENCH)
-    cfg = replace(cfg, backend_options={**cfg.backend_options, "tpdo_timeout_cycles": 5,
-                                        "lockstep_timeout_s": 0.1})
+    opts = {k: v for k, v in cfg.backend_options.items() if k != "bus"}
+    cfg = replace(cfg, backend_options={**opts, "tpdo_timeout_cycles": 5, "lockstep_timeout_s": 0.1})
     with Bench(cfg) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.1)]).ok
@@ -103,7 +115,8 @@ def test_demo_over_vcan0_on_the_canopen_master(tmp_path, mode):
     from test_cabinet import BUS_CSP, BUS_CSV, _demo_report, check_demo_on_the_master
 
     fmu = _demo_report(tmp_path, "fmu", None)
-    text = BENCH.read_text().replace('name = "cabinet"\n', f'name = "cabinet"\nbus = "{BUS_CSV if mode == "csv" else BUS_CSP}"\n')
+    assert BUS_LINE in BENCH.read_text()  # the shipped bench: CSV through the bus file
+    text = BENCH.read_text().replace(BUS_LINE, f'bus = "{BUS_CSV if mode == "csv" else BUS_CSP}"', 1)
     check_demo_on_the_master(fmu, _demo_report(tmp_path, mode, text), mode)
 
 
