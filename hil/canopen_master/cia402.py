@@ -16,35 +16,11 @@ reports the state it is stuck in.
 
 from __future__ import annotations
 
-import enum
+from hil.wire.cia402 import Command, state_from_statusword
+from hil.wire.cia402 import State as DriveState
 
-SHUTDOWN, SWITCH_ON, ENABLE_OPERATION, DISABLE_VOLTAGE, FAULT_RESET = 0x06, 0x07, 0x0F, 0x00, 0x80
-
-
-class DriveState(enum.Enum):
-    """CiA 402 drive states."""
-
-    NOT_READY_TO_SWITCH_ON = "not ready to switch on"
-    SWITCH_ON_DISABLED = "switch on disabled"
-    READY_TO_SWITCH_ON = "ready to switch on"
-    SWITCHED_ON = "switched on"
-    OPERATION_ENABLED = "operation enabled"
-    QUICK_STOP_ACTIVE = "quick stop active"
-    FAULT_REACTION_ACTIVE = "fault reaction active"
-    FAULT = "fault"
-
-
-#: (mask, value, state) of the CiA 402 statusword table, first match wins
-STATUSWORD_TABLE = (
-    (0x4F, 0x00, DriveState.NOT_READY_TO_SWITCH_ON),
-    (0x4F, 0x40, DriveState.SWITCH_ON_DISABLED),
-    (0x6F, 0x21, DriveState.READY_TO_SWITCH_ON),
-    (0x6F, 0x23, DriveState.SWITCHED_ON),
-    (0x6F, 0x27, DriveState.OPERATION_ENABLED),
-    (0x6F, 0x07, DriveState.QUICK_STOP_ACTIVE),
-    (0x4F, 0x0F, DriveState.FAULT_REACTION_ACTIVE),
-    (0x4F, 0x08, DriveState.FAULT),
-)
+SHUTDOWN, SWITCH_ON, ENABLE_OPERATION = Command.SHUTDOWN, Command.SWITCH_ON, Command.ENABLE_OPERATION
+DISABLE_VOLTAGE, FAULT_RESET = Command.DISABLE_VOLTAGE, Command.FAULT_RESET
 
 _ENABLE_STEP = {
     DriveState.NOT_READY_TO_SWITCH_ON: DISABLE_VOLTAGE,  # the drive gets there by itself
@@ -57,18 +33,11 @@ _ENABLE_STEP = {
 }
 
 
-def _decode(statusword: int) -> DriveState:
-    for mask, value, state in STATUSWORD_TABLE:
-        if statusword & mask == value:
-            return state
-    return DriveState.NOT_READY_TO_SWITCH_ON
-
-
-_BY_LOW_BYTE = tuple(_decode(b) for b in range(256))  # the table only looks at bits 0-6
+_BY_LOW_BYTE = tuple(state_from_statusword(b) for b in range(256))  # the table only looks at bits 0-6
 
 
 def state_of(statusword: int) -> DriveState:
-    """The drive state a statusword reports (CiA 402 masks 0x4F / 0x6F)."""
+    """The drive state a statusword reports (CiA 402 masks 0x4F / 0x6F, :mod:`hil.wire.cia402`)."""
     return _BY_LOW_BYTE[statusword & 0xFF]
 
 

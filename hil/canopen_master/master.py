@@ -418,7 +418,7 @@ class CanopenMaster:
     def enable_problems(self) -> list[str]:
         """One line per drive whose enable sequence ran past ``enable_timeout_ticks``."""
         return [f"node {nd.node_id} ('{nd.name}'): not operation enabled after {s.waiting_ticks} ticks "
-                f"(stuck in {s.state.value})" for nd, s in zip(self.nodes, self.sequencers) if s.timed_out]
+                f"(stuck in {s.state.name.lower().replace('_', ' ')})" for nd, s in zip(self.nodes, self.sequencers) if s.timed_out]
 
     def heartbeat_late(self, limit_s: float) -> list[int]:
         """Node IDs whose last heartbeat is older than ``limit_s``."""
