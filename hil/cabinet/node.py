@@ -26,6 +26,7 @@ getter serves SDO reads and TPDOs with a live value, a setter takes SDO writes a
 from __future__ import annotations
 
 import logging
+import struct
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -79,6 +80,7 @@ class EmulatedNode:
         self.syncs = 0
         self.rpdo_seen = False
         self.malformed = 0
+        self.sdo_malformed = 0  # SDO requests ignored (not 8 bytes, or unparsable)
         self.emcy_sent: list[int] = []
         self._rpdos: list[tuple[int, Callable]] = []
         self.tpdos: list[list] = []  # [cob_id, transmission type, Layout, getters, last data]
@@ -207,8 +209,18 @@ class EmulatedNode:
             self.node.nmt.send_command(cmd)
 
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if self.state in ("PRE-OPERATIONAL", "OPERATIONAL"):
+        """An SDO request; one that is not 8 bytes (CiA 301) or that canopen's server cannot
+        parse (e.g. a segment with no transfer open) is ignored and counted (``sdo_malformed``)."""
+        if self.state not in ("PRE-OPERATIONAL", "OPERATIONAL"):
+            return
+        if len(data) != 8:
+            self.sdo_malformed += 1
+            return
+        try:
             self.node.sdo.on_request(can_id, data, timestamp)
+        except (struct.error, TypeError, AttributeError, KeyError, ValueError) as exc:
+            self.sdo_malformed += 1
+            log.warning("node %d: SDO request %s ignored: %s", self.node_id, bytes(data).hex(" "), exc)
 
     # ------------------------------------------------------------------ heartbeat consumer
     def _arm_consumer(self, value: int) -> None:
