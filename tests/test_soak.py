@@ -1,11 +1,14 @@
-"""Soak test (slow): a long seeded random sequence of valid steps and injected faults on the FMU
-backend, one bench. Every fault must be detected within its bound and leave the drives
-stopped; memory (tracemalloc) and open file descriptors must stay flat. On a failure the seed
-and the step list so far are printed, so that the sequence can be replayed
-(``SOAK_SEED=<seed> python -m pytest tests/test_soak.py``)."""
+"""Soak tests (slow): a long seeded random sequence of valid steps and injected faults on the FMU
+backend (one bench), and on the cabinet backend with the cabinet in its own process over the
+hub (a few benches in a row, each ended by a CAN TPDO drop). Every fault must be detected
+within its bound and leave the drives stopped; memory (tracemalloc, this process) and open file
+descriptors must stay flat. On a failure the seed and the step list so far are printed, so
+that the sequence can be replayed (``SOAK_SEED=<seed> python -m pytest tests/test_soak.py``)."""
 
 from __future__ import annotations
 
+import gc
+import math
 import os
 import random
 import tracemalloc
@@ -13,6 +16,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from hil.backends.rs232_client import read_absolute
 from hil.bench import Bench, BenchConfig, override
 from hil.scenario import Scenario, ScenarioRunner
 
@@ -20,6 +24,8 @@ pytestmark = pytest.mark.slow
 
 SEED = int(os.environ.get("SOAK_SEED", "20261215"))
 ROUNDS = int(os.environ.get("SOAK_ROUNDS", "30"))
+HUB_BENCHES = int(os.environ.get("SOAK_HUB_BENCHES", "3"))
+HUB_ROUNDS = int(os.environ.get("SOAK_HUB_ROUNDS", "5"))  # per bench, before its closing can_drop
 
 #: fault -> (parameters, detection bound in ticks, what the fault message names)
 FAULTS = {
@@ -34,7 +40,7 @@ def _open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
 
 
-def _random_steps(r: random.Random, robot) -> list[dict]:
+def _random_steps(r: random.Random, robot, faults: dict = FAULTS) -> list[dict]:
     """One round: small moves and waits, maybe a fault (expected within its bound) and a reset."""
     steps: list[dict] = [{"do": "enable"}]
     for _ in range(r.randint(1, 3)):
@@ -51,8 +57,8 @@ def _random_steps(r: random.Random, robot) -> list[dict]:
             steps.append({"do": "move_linear", "by_xyz_m": [r.uniform(-0.01, 0.01) for _ in range(3)],
                           "profile": r.choice(["T", "S"])})
     if r.random() < 0.6:
-        name = r.choice(sorted(FAULTS))
-        params, bound, text = FAULTS[name]
+        name = r.choice(sorted(faults))
+        params, bound, text = faults[name]
         steps.append({"do": "inject", "fault": name, "params": params(r),
                       "expect": {"fault_within_ticks": bound, "fault_contains": text}})
     steps += [{"do": "wait", "seconds": 0.02}, {"do": "reset_fault"}, {"do": "wait", "seconds": 0.06}]
@@ -101,3 +107,71 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
     # events and marks: about 1 kB a step, measured with tracemalloc snapshots), not the plant's,
     # the plans' or the recording's memory (a ring of 5 s)
     assert mem1 - mem0 < 2000 * len(done), (mem0, mem1)
+
+
+def _absolute_q(bench: Bench) -> np.ndarray:
+    """The joints (rad) from the cabinet's absolute encoders, read over its RS232 pty."""
+    robot = bench.robot
+    got, _ = read_absolute(bench.backend.serial_port, list(range(1, 7)), timeout_s=0.5)
+    turns = np.array([a.multi_turn + a.single_turn / (1 << robot.abs_single_turn_bits) for a in got])
+    return turns * 2 * math.pi / np.asarray(robot.reducer_ratio)
+
+
+def test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub(hub_config):
+    """The same random rounds on the cabinet backend, the cabinet in its own process over the
+    hub; sensor and drive faults in the rounds, and each bench ended by a ``can_drop`` (the link
+    is lost for good: detected within ``tpdo_timeout_cycles``, then a new bench and cabinet).
+    After each round the controller's joints equal the cabinet's absolute encoders (its plant)."""
+    r = random.Random(SEED + 1)
+    cfg = override(hub_config(), record_capacity_s=5.0)
+    done: list[dict] = []
+    fds0 = mem0 = None
+    tracemalloc.start()
+    try:
+        for b in range(HUB_BENCHES):
+            with Bench(cfg) as bench:
+                bench.power_on()
+                runner = ScenarioRunner(Scenario("soak-hub", "<soak>", cfg, [], {}), log=None)
+                bound = bench.backend.options.tpdo_timeout_cycles
+                for k in range(HUB_ROUNDS + 1):
+                    if k < HUB_ROUNDS:
+                        steps = _random_steps(r, bench.robot)
+                    else:  # the bench's last round: a TPDO drop loses the link
+                        steps = [{"do": "enable"}, {"do": "move_joint", "by_deg": [r.uniform(-2, 2) for _ in range(6)]},
+                                 {"do": "inject", "fault": "can_drop",
+                                  "params": {"axis": r.randint(1, 6), "frames": r.randint(bound + 5, 200)},
+                                  "expect": {"fault_within_ticks": bound, "fault_contains": "link"}}]
+                    try:
+                        results = runner.execute(bench, steps)
+                        bad = [x.failure_text() for x in results if not x.ok]
+                        assert not bad, bad
+                        assert np.isfinite(bench.controller.q).all()
+                        if k < HUB_ROUNDS:
+                            assert bench.controller.fault is None and bench.controller.state.value != "fault"
+                            # the plant is the cabinet's: its absolute encoders (a step of 2^-bits turn)
+                            assert np.abs(bench.controller.q - _absolute_q(bench)).max() < 1e-3
+                        else:
+                            assert bench.controller.fault is not None and "link" in bench.controller.fault
+                    except Exception:
+                        print(f"\nsoak reproducer: SOAK_SEED={SEED} SOAK_HUB_BENCHES={b + 1}; failing bench {b} "
+                              f"round {k}: {steps}\nearlier: {len(done)} steps")
+                        raise
+                    done += steps
+                    runner.results.clear()
+                    runner._by_label.clear()
+                del runner
+            del bench
+            gc.collect()
+            if b == 0:  # after warm-up (imports, caches, the first cabinet process)
+                fds0, mem0 = _open_fds(), tracemalloc.get_traced_memory()[0]
+                steps0 = len(done)
+        fds1, mem1 = _open_fds(), tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    injected = sum(1 for s in done if s["do"] == "inject")
+    print(f"soak over the hub: seed {SEED + 1}, {HUB_BENCHES} benches x {HUB_ROUNDS + 1} rounds, {len(done)} steps, "
+          f"{injected} faults, memory {mem0 / 1e6:.2f} -> {mem1 / 1e6:.2f} MB, fds {fds0} -> {fds1}")
+    assert injected >= HUB_BENCHES
+    assert fds1 <= fds0, (fds0, fds1)
+    # each bench closed and gone: what stays is caches, not a bench's log or recording
+    assert mem1 - mem0 < 2000 * (len(done) - steps0), (mem0, mem1)
