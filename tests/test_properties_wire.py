@@ -331,3 +331,72 @@ def test_random_rs232_bytes_into_the_responder(responder, stream):
         assert responder.requests - before == len(want) // R.RESPONSE_LEN
     finally:
         os.close(fd)
+
+
+# ---------------------------------------------------------------------------- CAN: the master's receive path
+BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet.bus.toml")
+
+
+@pytest.fixture(scope="module")
+def master_on_bus():
+    """(bench, a plain bus on its channel): the cabinet backend on its bus-file CiA 402 master
+    (the cabinet in a thread on a virtual bus), booted and powered on, no cycle running."""
+    from hil.bench import Bench, BenchConfig
+
+    can_cfg = {"interface": "virtual", "channel": f"wire-master-{time.monotonic_ns()}"}
+    cfg = replace(BenchConfig(), backend="cabinet",
+                  backend_options={"can": can_cfg, "cabinet": "thread", "bus": BUS_CSV})
+    errors = _Errors()
+    loggers = [logging.getLogger(n) for n in ("canopen.network", "robot_hil.canopen_master")]
+    for lg in loggers:  # canopen's listener logs a callback's exception as an error
+        lg.addHandler(errors)
+    b = Bench(cfg)
+    b.open()
+    b.power_on()
+    bus = can.Bus(**can_cfg)
+    try:
+        yield b, bus, errors
+    finally:
+        bus.shutdown()
+        b.close()
+        for lg in loggers:
+            lg.removeHandler(errors)
+
+
+def _quiet_cabinet(m: can.Message) -> bool:
+    """Frames that leave the cabinet silent on the TPDO IDs: no standard NMT or SYNC data frame
+    (those would make it send TPDOs, or be a second SYNC producer, which loses the link)."""
+    return m.is_extended_id or m.is_remote_frame or m.arbitration_id not in (P.NMT, P.SYNC)
+
+
+@SETTINGS
+@given(stream=st.lists(frames().filter(_quiet_cabinet), max_size=40))
+def test_random_can_frames_into_the_master(master_on_bus, stream):
+    """Random frames into the master's bus (through its python-can bus and 11-bit filter): no
+    callback raises (canopen's listener would log it as an error), and the TPDO-mapped feedback (``master.inputs``) ends exactly
+    as an independent model says: only standard data frames on a configured TPDO COB-ID with at
+    least the mapped length (CiA 301: surplus bytes ignored) set it, last one wins."""
+    b, bus, errors = master_on_bus
+    n_err = len(errors.records)
+    m = b.backend.client.master
+    by_cob = {p.cob_id: (i, p) for i, nd in enumerate(m.nodes) for p in nd.tpdo}
+    want = {k: list(v) for k, v in m.inputs.items()}
+    for f in stream:
+        if f.is_extended_id or f.is_remote_frame or f.arbitration_id not in by_cob:
+            continue
+        i, p = by_cob[f.arbitration_id]
+        if len(f.data) < p.layout.size:
+            continue
+        for o, v in zip(p.objects, p.layout.unpack_from(bytes(f.data))):
+            want[o.key][i] = v
+    # a last well-formed TPDO with fresh values: once it is in, every earlier frame is too
+    i, p = by_cob[min(by_cob)]
+    last = p.layout.pack(*(((want[o.key][i] + 1) & 0x7FFF) for o in p.objects))
+    stream.append(can.Message(arbitration_id=p.cob_id, is_extended_id=False, data=last))
+    for o, v in zip(p.objects, p.layout.unpack_from(last)):
+        want[o.key][i] = v
+    for f in stream:
+        bus.send(f)
+    assert wait_for(lambda: {k: list(v) for k, v in m.inputs.items()} == want, 3.0), \
+        ({k: list(v) for k, v in m.inputs.items()}, want)
+    assert [r.getMessage() for r in errors.records[n_err:]] == []

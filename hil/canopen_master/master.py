@@ -140,6 +140,10 @@ class CanopenMaster:
             node = canopen.RemoteNode(nd.node_id, self.file.od[nd.node_id])
             node.sdo.RESPONSE_TIMEOUT = self.file.master.sdo_timeout_s
             self.network.add_node(node)
+            # the master's own heartbeat and EMCY callbacks below take frames of any length;
+            # canopen's consumers raise on a short one, which stops the master's from running
+            self.network.unsubscribe(0x700 + nd.node_id, node.nmt.on_heartbeat)
+            self.network.unsubscribe(0x080 + nd.node_id, node.emcy.on_emcy)
             self.remote.append(node)
             self.network.subscribe(0x700 + nd.node_id, self._heartbeat_cb(i))
             self.network.subscribe(0x080 + nd.node_id, self._emcy_cb(i))
