@@ -154,8 +154,8 @@ def test_random_can_frames_into_the_cabinet(cabinet_on_bus, stream, commands, st
     drive's RPDO / SDO-request COB-ID) into a running cabinet: nothing is logged as an error out
     of its receive path, it still boots on NMT reset and answers a well-formed SYNC, and when no
     frame could carry a controlword to a drive the plant's joint angles (motor side, rad) are
-    exactly unchanged. ``started``: the stream begins with NMT start (all nodes), so that the
-    SYNCs in it step the drives and the plant."""
+    exactly unchanged. ``started``: the stream begins with NMT start (all nodes) and ends with
+    three SYNCs (DLC 0), so that the SYNCs in it step the drives and the plant."""
     cab, bus, errors = cabinet_on_bus
     if not commands:
         stream = [m for m in stream if not _commands_a_drive(m)]
@@ -164,6 +164,7 @@ def test_random_can_frames_into_the_cabinet(cabinet_on_bus, stream, commands, st
     n_err = len(errors.records)
     if started:
         stream = [can.Message(arbitration_id=P.NMT, is_extended_id=False, data=bytes((P.NMT_START, 0)))] + stream
+        stream += [can.Message(arbitration_id=P.SYNC, is_extended_id=False, data=b"") for _ in range(3)]
     for m in stream:
         bus.send(m)
     _reset_and_wait_boot(bus, NODES + (ACCEL,))
