@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import sys
 import time
 import typing
 from dataclasses import dataclass, field, fields, replace
@@ -550,7 +551,11 @@ class Bench:
         if self.config.live is not None:
             from hil.live.session import LiveSession
 
-            self.live = LiveSession(self, self.config.live).start()
+            try:
+                self.live = LiveSession(self, self.config.live).start()
+            except BaseException:  # no live view: nothing may stay up behind the error
+                self.close()
+                raise
         return self
 
     def _start_can_monitor(self) -> None:
@@ -604,8 +609,11 @@ class Bench:
         through :attr:`recorder`)."""
         try:
             if self.live is not None:
-                self.live.stop()
-                self.live = None
+                live, self.live = self.live, None
+                try:
+                    live.stop()
+                except Exception as exc:  # the drives are disabled whatever the live view does
+                    print(f"robot-hil: warning: the live view did not stop cleanly: {exc}", file=sys.stderr)
             if self.recorder.can is not None:
                 self.recorder.can.stop()  # before the bus goes (its frames are in the ring)
             if self._opened:
@@ -738,8 +746,9 @@ class Bench:
             if not state["backend_dead"]:
                 try:
                     self._safe_stop()
-                except BackendError:
-                    pass
+                except BackendError as exc:  # said, and in the recording: the drives may still be on
+                    self.recorder.mark(self.tick, f"FAULT: safe stop failed: {exc}")
+                    print(f"robot-hil: warning: safe stop failed: {exc}", file=sys.stderr)
             self.recorder.mark(self.tick, "stopped: interrupted")
             raise
         finally:

@@ -35,3 +35,17 @@ def test_run_with_live_serves_on_loopback_and_cleans_up(tmp_path, capsys):
     assert not (out / "live.json").exists()  # removed when the bench closed
     events = load_recording(out / "short" / "recording.mf4").events
     assert "param position_loop.kp_1_s.j2 40 → 30" in [e.label for e in events]
+
+
+def test_a_taken_live_port_is_one_line_and_leaves_nothing_running(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        bench = tmp_path / "b.toml"
+        bench.write_text(f"[live]\nport = {port}\n")
+        assert main(["demo", "--bench", str(bench), "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert f"cannot start the live view on 127.0.0.1:{port}" in err and "Traceback" not in err

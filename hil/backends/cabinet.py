@@ -366,15 +366,18 @@ class CabinetBackend(BackendABC):
         ready = Path(self._tmp) / "ready"
         from hil.backends.child_guard import guarded_popen
 
-        # the cabinet never outlives this process (parent-death signal, pipe watchdog, temp dir removed)
-        self._proc, self._guard_w = guarded_popen(
-            ["hil.cabinet.cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
-            remove=self._tmp, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        # the cabinet never outlives this process (parent-death signal, pipe watchdog, temp dir removed);
+        # its log goes to a file in its temp dir: a pipe nobody reads would block it after 64 KiB
+        log_path = Path(self._tmp) / "cabinet.log"
+        with open(log_path, "w") as log_file:
+            self._proc, self._guard_w = guarded_popen(
+                ["hil.cabinet.cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
+                remove=self._tmp, stdout=log_file, stderr=subprocess.STDOUT)
         atexit.register(self._at_exit)
         deadline = time.monotonic() + o.bringup_timeout_s
         while not ready.exists():
             if self._proc.poll() is not None:
-                out = self._proc.stdout.read() if self._proc.stdout else ""
+                out = log_path.read_text(errors="replace") if log_path.exists() else ""
                 raise BackendError(f"the cabinet process exited ({self._proc.returncode}) during start-up:\n{out[-2000:]}")
             if time.monotonic() > deadline:
                 self._kill()

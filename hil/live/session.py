@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from controller.errors import RobotHilError, RunError
 from hil.live.config import LiveConfig
 from hil.live.pose import link_points, link_transforms, quaternion
 from hil.live.ring import LiveRing
@@ -80,6 +81,10 @@ class _Listener(_listener_base()):  # type: ignore[misc]
                     self.s.server.publish_status(str(exc), foxglove.StatusLevel.Warning)
         # the reply is the value that will be in force (pending if accepted)
         return self.s.foxglove_params(names, pending=True)
+
+
+class LiveError(RunError):
+    """The live view could not start (a port taken, the server failed); the message says why."""
 
 
 class LiveSession:
@@ -142,6 +147,21 @@ class LiveSession:
         return f"ws://{self.cfg.host}:{self.port}"
 
     def start(self) -> "LiveSession":
+        """Start the servers and the publisher thread; on a failure part-way, what was started is
+        stopped again before the error goes on."""
+        try:
+            return self._start()
+        except RobotHilError:
+            self.stop()
+            raise
+        except Exception as exc:  # e.g. the port is taken: one line, nothing left running
+            self.stop()
+            raise LiveError(f"cannot start the live view on {self.cfg.host}:{self.cfg.port}: {exc}") from None
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self) -> "LiveSession":
         import foxglove
         from foxglove import Capability, Channel, Context
         from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
@@ -185,7 +205,11 @@ class LiveSession:
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
-        self._publish()  # the last rows and events
+        try:
+            if self.server is not None:
+                self._publish()  # the last rows and events
+        except Exception as exc:  # the servers below are stopped whatever happens here
+            print(f"live: publisher error: {exc}", file=sys.stderr)
         sys.setswitchinterval(getattr(self, "_switch", sys.getswitchinterval()))
         if self.param_server is not None:
             self.param_server.stop()
