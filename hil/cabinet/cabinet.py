@@ -440,7 +440,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"robot-hil cabinet: RS232 on {cab.serial.port}; CAN {dict(cab.config.can)}; "
           f"nodes {list(cab.config.node_ids)}", flush=True)
     if args.ready_file:
-        Path(args.ready_file).write_text(cab.serial.port)
+        ready = Path(args.ready_file)  # written whole, then renamed: whoever sees it sees the path
+        tmp = ready.with_name(ready.name + ".tmp")
+        tmp.write_text(cab.serial.port)
+        tmp.replace(ready)
     try:
         while not stop.wait(0.2):
             pass
