@@ -89,17 +89,16 @@ def test_listener_on_vcan0_sees_nmt_sync_and_pdos():
 
     seen: set[int] = set()
     listener = can.Bus(interface="socketcan", channel="vcan0")
+    # read while the bench runs: the CiA 402 boot's SDO traffic alone would fill a socket queue
+    # that is only read afterwards, and the later SYNC and PDO frames would be dropped
+    notifier = can.Notifier(listener, [lambda msg: seen.add(msg.arbitration_id)])
     try:
         with Bench(load_bench(BENCH)) as b:
             b.power_on()
             assert b.run([Enable(), Wait(0.05)]).ok
-            deadline = time.monotonic() + 5.0
-            while time.monotonic() < deadline:
-                msg = listener.recv(0.2)
-                if msg is None:
-                    break
-                seen.add(msg.arbitration_id)
+        time.sleep(0.5)
     finally:
+        notifier.stop()
         listener.shutdown()
     assert 0x000 in seen, "NMT (the master's start command at bring-up)"
     assert any(0x701 <= i <= 0x706 for i in seen), "boot-up / heartbeats"
