@@ -5,16 +5,23 @@ it has the right type, is finite and lies in its range, and raise ``error`` (def
 :class:`~controller.errors.UserError`) with one line naming the key, the range, the unit and
 the value otherwise. The config dataclasses call them in ``__post_init__``; the file readers
 prefix the file and table. Every bound is listed in docs/INPUTS.md.
+
+:func:`checked_dataclass` is the one table → dataclass checker of the project's files (bench,
+scenario steps, ...): unknown keys, types (from the dataclass's type hints) and the
+dataclass's own ``__post_init__`` checks, each refused with one line naming the file and key.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+import typing
+from dataclasses import fields
+from typing import Any, Collection, Mapping
 
+from controller.config_file import did_you_mean, type_problem
 from controller.errors import UserError
 
-__all__ = ["number", "integer", "positive", "numbers"]
+__all__ = ["number", "integer", "positive", "numbers", "checked_dataclass"]
 
 
 def _range(lo: float, hi: float, unit: str, lo_open: bool) -> str:
@@ -59,3 +66,44 @@ def numbers(xs: Any, name: str, n: int, lo: float = -math.inf, hi: float = math.
     if isinstance(xs, (str, bytes)) or not hasattr(xs, "__len__") or len(xs) != n:
         raise error(f"{name} must be {n} numbers in {_range(lo, hi, unit, lo_open)}, got {xs!r}")
     return tuple(number(x, f"{name}[{i}]", lo, hi, unit, lo_open=lo_open, error=error) for i, x in enumerate(xs))
+
+
+def checked_dataclass(cls: type, table: Any, where: str, source: str, error: type[Exception] = UserError, *,
+                      keys: Collection[str] | None = None) -> Any:
+    """``cls(**table)`` for a dataclass ``cls`` and a table read from a file, or ``error`` with one
+    line ``"{source}: key '{where}.{key}': ..."`` naming the key (``where`` "" : the top level).
+
+    Checks, in order: ``table`` is a table; every key is a field (or in ``keys``, the fields a
+    file may set; default all) — an unknown one is named with a did-you-mean and the known keys;
+    every value fits its field's type hint (:func:`~controller.config_file.type_problem`; TOML
+    arrays become tuples); then the dataclass's own ``__post_init__`` checks: a ``TypeError`` /
+    ``ValueError`` whose message starts with a field name (``"kp_1_s[2] must be ..."``, the
+    form of :func:`number`, or ``"field: ..."``) is reported at that key, any other at the
+    table."""
+    def at(key: str) -> str:
+        return f"{where}.{key}" if where else key
+
+    if not isinstance(table, Mapping):
+        raise error(f"{source}: key '{where}': must be a table, got {table!r}")
+    names = [f.name for f in fields(cls) if f.init]
+    known = list(keys) if keys is not None else names
+    for key in table:
+        if key not in known:
+            raise error(f"{source}: key '{at(key)}': unknown key{did_you_mean(key, known)} "
+                        f"(known: {', '.join(sorted(known))})")
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for key, v in table.items():
+        must = type_problem(v, hints.get(key, Any))
+        if must is not None:
+            raise error(f"{source}: key '{at(key)}': must be {must}, got {v!r}")
+        kwargs[key] = tuple(v) if isinstance(v, list) else v
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc)
+        head, _, rest = msg.partition(" ")
+        head = head.removesuffix(":")
+        if head.split("[")[0] in names:  # "<field>[i] must be ..." (checks.py), "<field>: ..."
+            raise error(f"{source}: key '{at(head)}': {rest}") from None
+        raise error(f"{source}: {'table ' + repr(where) if where else 'the file'}: {msg}") from None

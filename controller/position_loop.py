@@ -49,11 +49,19 @@ class PositionLoop:
     following_axis: int = -1
 
     def __post_init__(self) -> None:
-        self._kp = np.array(self.config.kp_1_s)
-        self._lim = np.array(self.config.following_error_limit_rad)
+        self.reconfigure(self.config)
         self._ratio = np.asarray(self.robot.reducer_ratio, dtype=float)
         self._wmax = np.asarray(self.robot.motor_max_speed_rad_s, dtype=float)
         self._tmp = np.zeros(6)
+
+    def reconfigure(self, config: PositionLoopConfig) -> None:
+        """Use ``config`` (gains, feed-forward, following-error limits) from the next
+        :meth:`step` on; the caller applies it between ticks (the bench: at the start of one)."""
+        if not isinstance(config, PositionLoopConfig):
+            raise TypeError(f"a PositionLoopConfig, got {type(config).__name__}")
+        self.config = config
+        self._kp = np.array(config.kp_1_s)
+        self._lim = np.array(config.following_error_limit_rad)
 
     def step(self, q_set: np.ndarray, qd_set: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Motor speed command (rad/s) for setpoint ``q_set``/``qd_set`` and feedback ``q``."""

@@ -101,7 +101,7 @@ def cmd_kin_ik(args: argparse.Namespace) -> int:
 
 
 def _bench_config(args: argparse.Namespace):
-    from hil.bench import BenchConfig, load_bench, override
+    from hil.bench_config import BenchConfig, load_bench, override
 
     cfg = load_bench(args.bench) if args.bench else BenchConfig()
     return override(cfg, robot=getattr(args, "robot", None) or None,
@@ -163,7 +163,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         out = Path(args.out) / sc.name
         cfg = None
         if args.bench or args.backend or args.trace or args.live is not None:
-            from hil.bench import load_bench, override
+            from hil.bench_config import load_bench, override
 
             base = load_bench(args.bench) if args.bench else sc.bench
             cfg = override(base, backend=args.backend or None, trace=args.trace or None,
@@ -234,7 +234,8 @@ def cmd_canhub(args: argparse.Namespace) -> int:
 
 
 def cmd_signals(args: argparse.Namespace) -> int:
-    from hil.bench import Bench, BenchConfig, load_bench, override
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig, load_bench, override
 
     cfg = load_bench(args.bench) if args.bench else BenchConfig()
     cfg = override(cfg, backend=args.backend)

@@ -25,7 +25,9 @@ import numpy as np
 from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
 from controller.profiles import SCurve, TCurve
-from hil.bench import Bench, BenchConfig, Enable, Home, Mark, MoveJoint, MoveLinear, Wait, override
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, override
+from hil.steps import Enable, Home, Mark, MoveJoint, MoveLinear, Wait
 from hil.plain_data import plain
 from hil.analysis.report import REPORT_KEYS, format_table, reduction_pct, write_report
 from hil.analysis.vibration import gravity_in_tool, vibration_metrics

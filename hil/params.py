@@ -9,10 +9,16 @@ the queue atomically at the start of its next tick (:meth:`ParamRegistry.apply_p
 every change becomes an event ``param NAME old → new`` in the recording at that tick (writes
 queued between runs are applied at the start of the next run, before it plans and records).
 
-Besides the position loop, the registry holds the bench's defaults: what a step or a fault
-injection uses when it does not name its own value (:class:`MotionDefaults`, ``fault.*``; a
-write changes the next step that reads it, never the running one), and ``record.signals``, the
-recording's selection (a list parameter, before the recording starts).
+Besides the position loop, the registry holds the bench's defaults — it owns them, the bench
+reads them (:attr:`ParamRegistry.defaults`, :attr:`ParamRegistry.fault_defaults`): what a step
+or a fault injection uses when it does not name its own value (:class:`MotionDefaults`,
+``fault.*``; a write changes the next step that reads it, never the running one) — and
+``record.signals``, the recording's selection (a list parameter, before the recording starts).
+
+The registry never sees the bench: :func:`bench_params` is given the objects it tunes (the
+controller, whose position loop takes a write through ``PositionLoop.reconfigure``, the robot
+for the ranges, the recorder for ``record.signals``), and :meth:`ParamRegistry.apply_pending`
+reports each change to a function (the bench's event stream).
 """
 
 from __future__ import annotations
@@ -20,15 +26,12 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from controller.errors import UserError
 from controller.motion import JOG_MAX_SPEED_M_S, JOG_MAX_SPEED_RAD_S, CartesianLimits
-
-if TYPE_CHECKING:  # pragma: no cover
-    from hil.bench import Bench
 
 __all__ = ["FAULT_PARAMS", "PARAM_NAMES", "MotionDefaults", "Param", "ParamError", "ParamRegistry",
            "bench_params", "motion_bounds", "value_text"]
@@ -75,6 +78,10 @@ class ParamRegistry:
         self._moving = moving
         #: every applied change: (tick, name, old, new)
         self.changes: list[tuple[int, str, float, float]] = []
+        #: the step defaults in force (replaced, a new object, by every write of one)
+        self.defaults = MotionDefaults()
+        #: fault -> {key: value}: the defaults of the next injections (hil.faults)
+        self.fault_defaults: dict[str, dict[str, Any]] = {}
 
     def add(self, p: Param) -> Param:
         if p.name in self._params:
@@ -162,8 +169,9 @@ class ParamRegistry:
     def pending(self) -> int:
         return len(self._pending)
 
-    def apply_pending(self, bench: "Bench") -> None:
-        """Apply the queued writes (loop thread, start of a tick); each change is an event."""
+    def apply_pending(self, tick: int, emit: Callable[[int, str], None]) -> None:
+        """Apply the queued writes (loop thread, start of tick ``tick``); each change (or a
+        refusal) is an event ``emit(tick, text)``."""
         if not self._pending:  # the hot path: one attribute read when nothing is queued
             return
         with self._lock:
@@ -179,10 +187,10 @@ class ParamRegistry:
             except ParamError as exc:  # its state changed since the request (e.g. recording)
                 marks.append(f"param {p.name} refused: {exc}")
                 continue
-            self.changes.append((bench.tick, p.name, old, v))
+            self.changes.append((tick, p.name, old, v))
             marks.append(f"param {p.name} {value_text(old)} → {value_text(v)}")
         for label in marks:
-            bench.recorder.mark(bench.tick, label)
+            emit(tick, label)
 
 
 def value_text(v: Any) -> str:
@@ -267,23 +275,40 @@ def _fault_check(fault: str, key: str) -> Callable[[float], None]:
 
 
 # ---------------------------------------------------------------------------- the bench's set
-def _loop_setter(ctl: Any, key: str, index: int | None) -> Callable[[float], None]:
+class Tuned(Protocol):
+    """What :func:`bench_params` tunes of a controller: ``idle`` (not moving) and ``loop``, a
+    position loop with ``config`` and ``reconfigure(config)``."""
+
+    idle: bool
+    loop: Any
+
+
+class Recorded(Protocol):
+    """What ``record.signals`` needs of a recorder: its ``registry`` (the row's signals),
+    ``started`` and the ``selection`` it will record."""
+
+    registry: Any
+    started: bool
+    selection: Any
+
+
+def _loop_setter(ctl: Tuned, key: str, index: int | None) -> Callable[[float], None]:
     def set_(v: float) -> None:
         loop = ctl.loop
         cur = getattr(loop.config, key)
         new = v if index is None else tuple(v if i == index else c for i, c in enumerate(cur))
-        loop.config = replace(loop.config, **{key: new})  # validated by the config itself
-        loop.__post_init__()  # refresh the loop's arrays from the new config (between ticks)
+        loop.reconfigure(replace(loop.config, **{key: new}))  # validated by the config itself
     return set_
 
 
-def _defaults_param(bench: "Bench", name: str, key: str, unit: str, lo: float, hi: float, doc: str) -> Param:
+def _defaults_param(reg: ParamRegistry, name: str, key: str, unit: str, lo: float, hi: float,
+                    doc: str) -> Param:
     def set_(v: float) -> None:
-        bench.defaults = replace(bench.defaults, **{key: v})
-    return Param(name, unit, lo, hi, lambda: float(getattr(bench.defaults, key)), set_, doc=doc)
+        reg.defaults = replace(reg.defaults, **{key: v})
+    return Param(name, unit, lo, hi, lambda: float(getattr(reg.defaults, key)), set_, doc=doc)
 
 
-def _fault_param(bench: "Bench", fault: str, key: str, unit: str) -> Param:
+def _fault_param(reg: ParamRegistry, fault: str, key: str, unit: str) -> Param:
     from hil.faults import PARAMETERS
 
     default = PARAMETERS[fault][key][0]
@@ -295,22 +320,20 @@ def _fault_param(bench: "Bench", fault: str, key: str, unit: str) -> Param:
         lo, hi = (-(1 << 31) if key == "counts" else 0.0), float((1 << 31) - 1)
 
     def get() -> float:
-        return bench.fault_defaults.get(fault, {}).get(key, default)
+        return reg.fault_defaults.get(fault, {}).get(key, default)
 
     def set_(v: float) -> None:
-        bench.fault_defaults = {**bench.fault_defaults,
-                                fault: {**bench.fault_defaults.get(fault, {}), key: v}}
+        reg.fault_defaults = {**reg.fault_defaults, fault: {**reg.fault_defaults.get(fault, {}), key: v}}
     kind = float if isinstance(default, float) else int
     return Param(f"fault.{fault}.{key}", unit, float(lo), hi, get, set_, kind=kind,
                  check=_fault_check(fault, key),
                  doc=f"{fault}'s '{key}' at its next injection that does not name it")
 
 
-def bench_params(bench: "Bench") -> ParamRegistry:
-    """The tunable parameters of ``bench``: its controller's position loop, the defaults of its
-    steps (:class:`MotionDefaults`, ranges within the robot file's :func:`motion_bounds`) and
-    of its fault injections."""
-    ctl = bench.controller
+def bench_params(ctl: Tuned, robot: Any, recorder: Recorded) -> ParamRegistry:
+    """The tunable parameters of a bench: its controller ``ctl``'s position loop, the defaults
+    of its steps (:class:`MotionDefaults`, ranges within ``robot``'s :func:`motion_bounds`), of
+    its fault injections and the signals its ``recorder`` records."""
     reg = ParamRegistry(moving=lambda: not ctl.idle)
     for j in range(6):
         reg.add(Param(f"position_loop.kp_1_s.j{j + 1}", "1/s", 0.1, 1000.0,
@@ -324,7 +347,7 @@ def bench_params(bench: "Bench") -> ParamRegistry:
                       (lambda j=j: float(ctl.loop.config.following_error_limit_rad[j])),
                       _loop_setter(ctl, "following_error_limit_rad", j), during_motion=False,
                       doc=f"following-error fault limit, joint {j + 1}"))
-    b = motion_bounds(bench.robot)
+    b = motion_bounds(robot)
     for name, key, unit, lo, hi, doc in (
             ("motion.cartesian.v_max_mps", "v_max_mps", "m/s", 1e-3, b["v_mps"],
              "line-move speed limit of moves without their own v_max"),
@@ -344,30 +367,30 @@ def bench_params(bench: "Bench") -> ParamRegistry:
              "speed of a jog along x/y/z without its own speed"),
             ("jog.speed_rad_s", "jog_speed_rad_s", "rad/s", 1e-3, min(b["w_rad_s"], JOG_MAX_SPEED_RAD_S),
              "speed of a jog about rx/ry/rz without its own speed")):
-        reg.add(_defaults_param(bench, name, key, unit, lo, hi, doc))
+        reg.add(_defaults_param(reg, name, key, unit, lo, hi, doc))
     for fault, key, unit in FAULT_PARAMS:
-        reg.add(_fault_param(bench, fault, key, unit))
-    reg.add(_record_param(bench))
+        reg.add(_fault_param(reg, fault, key, unit))
+    reg.add(_record_param(recorder))
     return reg
 
 
-def _record_param(bench: "Bench") -> Param:
+def _record_param(recorder: Recorded) -> Param:
     """``record.signals``: the signals the bench's recording will hold (names / globs of
     ``robot-hil signals``), for a recording not started yet."""
     state = {"globs": "*"}
 
     def check(text: str) -> None:
-        if bench.recorder.started:
+        if recorder.started:
             raise ParamError("record.signals: the recording has started and keeps its signals to "
                              "the end; set it before the bench's first run")
         try:
-            bench.registry.select(text.split(","))
+            recorder.registry.select(text.split(","))
         except ValueError as exc:
             raise ParamError(f"record.signals: {exc}") from None
 
     def set_(text: str) -> None:
         check(text)
-        bench.recorder.selection = bench.registry.select(text.split(","))
+        recorder.selection = recorder.registry.select(text.split(","))
         state["globs"] = text
     return Param("record.signals", "", math.nan, math.nan, lambda: state["globs"], set_, kind=str,
                  during_motion=False, check=check,

@@ -54,9 +54,9 @@ class HilBench:
         return res
 
     def __getattr__(self, name: str):
-        from hil.scenario import ACTIONS  # the one list of step actions (compare: its own method)
+        from hil.steps import ACTIONS  # the one list of step actions (compare: its own method)
 
-        if name in ACTIONS and name != "compare":
+        if name in ACTIONS and ACTIONS[name].in_loop:
             return lambda expect=None, **keys: self.step(name, expect, **keys)
         raise AttributeError(name)
 
@@ -74,13 +74,13 @@ class HilBench:
                 decimation: int = 1, max_count: int = 1) -> None:
         """A triggered capture (keys of a scenario's ``[[capture]]`` table); before the first
         step."""
-        from hil.scenario import _capture_spec
+        from hil.scenario import capture_spec
 
         table = {"name": name, "start": dict(start), "pre_s": float(pre_s), "post_s": float(post_s),
                  "signals": list(signals), "decimation": int(decimation), "max_count": int(max_count)}
         if stop is not None:
             table["stop"] = dict(stop)
-        self.bench.capture(_capture_spec(table, "capture", "<hil_bench>"))
+        self.bench.capture(capture_spec(table, "capture", "<hil_bench>"))
 
     @property
     def controller(self):
@@ -110,7 +110,8 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.fixture
 def hil_bench(request: pytest.FixtureRequest, tmp_path: Path):
-    from hil.bench import Bench, BenchConfig, load_bench, override
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig, load_bench, override
     from hil.scenario import Scenario, ScenarioRunner
 
     bench_file = request.config.getoption("--hil-bench")

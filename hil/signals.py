@@ -144,6 +144,16 @@ class Registry:
         except KeyError:
             raise SignalError(f"unknown signal {name!r}{did_you_mean(name, self._index)}") from None
 
+    def span(self, names: Sequence[str]) -> slice:
+        """The columns of ``names`` as one slice (for binding a row's blocks once, by name);
+        :class:`SignalError` unless they are adjacent and in that order."""
+        cols = [self.index(n) for n in names]
+        if not cols:
+            return slice(0, 0)
+        if cols != list(range(cols[0], cols[0] + len(cols))):
+            raise SignalError(f"signals {names[0]!r}..{names[-1]!r} are not adjacent columns")
+        return slice(cols[0], cols[0] + len(cols))
+
     def match(self, pattern: str) -> list[int]:
         """Columns of the signals an exact name or a glob (``*``, ``?``, ``[...]``) names.
         A glob that matches nothing and an unknown exact name are errors."""

@@ -52,7 +52,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from controller.errors import UserError
-from hil.bench import BenchConfig, override
+from hil.bench_config import BenchConfig, override
 from hil.demo import DemoConfig, LineMove, private_bus, run_line_move
 from hil.plain_data import plain
 from hil.sweep import GridFileError, grid_points, load_grid, print_progress, run_many
@@ -608,7 +608,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _bench_from_args(args: argparse.Namespace) -> BenchConfig:
-    from hil.bench import load_bench
+    from hil.bench_config import load_bench
 
     cfg = load_bench(args.bench) if args.bench else BenchConfig()
     return override(cfg, robot=args.robot or None)

@@ -11,7 +11,8 @@ from typing import Any, Callable, Iterator
 import pytest
 
 from controller.robot import default_robot
-from hil.bench import Bench, BenchConfig
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
 from hil.transport.canhub import CanHub
 
 

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from hil.backends import NotABackend, UnknownBackend, available, backend_class
-from hil.bench import Bench, BenchConfig, BenchFileError, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, BenchFileError
+from hil.steps import Enable, MoveJoint, Wait
 from hil.faults import FaultError
 from hil.io import Backend, BackendABC, BackendError
 

@@ -10,8 +10,9 @@ from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from controller.task import State
 from hil.recorder import load_recording
-from hil.bench import (Bench, BenchConfig, BenchFileError, Enable, MoveJoint, MoveLinear, Step, Wait,
-                       bench_from_dict, load_bench)
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, BenchFileError, bench_from_dict, load_bench
+from hil.steps import Enable, MoveJoint, MoveLinear, Step, Wait
 
 DT = 1e-3
 

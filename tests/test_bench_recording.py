@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from asammdf import MDF
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Wait
 from hil.recorder import load_recording
 from hil.scenario import ScenarioRunner, scenario_from_dict, write_junit
 from hil.signals import LEGACY_NAMES
@@ -183,7 +185,9 @@ def test_hil_bench_capture_in_python(hil_bench, tmp_path):
 CHILD = textwrap.dedent("""
     import ctypes, sys, time
     from dataclasses import replace
-    from hil.bench import Bench, BenchConfig, Enable, Wait, Step
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig
+    from hil.steps import Enable, Wait, Step
 
     class Crash(Step):   # a native plant library that crashes the process (SIGSEGV)
         label = "crash"

@@ -14,7 +14,9 @@ from controller.robot import default_robot
 from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from controller.task import State
-from hil.bench import Bench, BenchConfig, BenchError, Enable, MoveLinear, Wait, load_bench
+from hil.bench import Bench, BenchError
+from hil.bench_config import BenchConfig, load_bench
+from hil.steps import Enable, MoveLinear, Wait
 from hil.backends.cabinet import drive_status
 from hil.backends.rs232_client import SerialLinkError, read_absolute
 from hil.cabinet.serial_link import PtyResponder
@@ -415,7 +417,7 @@ def test_29_bit_frames_with_the_tpdo_numbers_are_not_feedback(cabinet_config):
     ({"mode": "csv"}, "needs a bus file"),
 ])
 def test_bad_link_options_are_refused_in_one_line(cabinet_config, opts, fragment):
-    from hil.bench import BenchFileError
+    from hil.bench_config import BenchFileError
 
     with pytest.raises(BenchFileError, match=fragment):
         Bench(cabinet_config(**opts))
@@ -469,7 +471,7 @@ def test_cabinet_process_over_hub_on_the_master(hub_config, bus):
         b.power_on()
         q0 = b.controller.q.copy()
         goal = q0 + np.radians([10, 5, -5, 20, 10, -15])
-        from hil.bench import MoveJoint
+        from hil.steps import MoveJoint
 
         res = b.run([Enable(), MoveJoint(q_goal=goal), Wait(0.2)])
         assert res.ok, res.message

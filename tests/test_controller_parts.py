@@ -180,7 +180,9 @@ def test_da_non_finite_command_gives_zero_and_is_counted(robot):
 def test_controller_faults_on_nan_setpoint_and_never_drives_it():
     """A NaN reaching the P loop (here: the velocity setpoint) is a fault with zero DA output;
     a NaN joint-velocity command is refused before anything moves."""
-    from hil.bench import Bench, BenchConfig, Enable, Wait
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig
+    from hil.steps import Enable, Wait
     from controller.motion import MotionError
 
     with Bench(BenchConfig()) as b:

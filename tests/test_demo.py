@@ -74,7 +74,9 @@ def test_commanded_acceleration_is_the_profile_along_the_line():
     from controller.kinematics import fk
     from controller.motion import CartesianLimits
     from controller.profiles import TCurve
-    from hil.bench import Bench, BenchConfig, Enable, Mark, MoveLinear
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig
+    from hil.steps import Enable, Mark, MoveLinear
     from hil.demo import commanded_acceleration
 
     with Bench(BenchConfig()) as b:

@@ -15,7 +15,9 @@ import pytest
 
 from cia402_reference import EDS_PATH, ReferenceDriveSet
 from controller.robot import default_robot
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Wait
 from hil.bench import BenchError
 from hil.recorder import load_recording
 
@@ -240,7 +242,7 @@ def test_accelerometer_node_is_part_of_each_cycle(rig):
 
 
 def test_the_drives_backend_refuses_to_run_without_a_bus_file():
-    from hil.bench import BenchFileError
+    from hil.bench_config import BenchFileError
 
     cfg = replace(BenchConfig(), backend="drives", backend_options={"can": {"interface": "virtual", "channel": "x"}})
     with pytest.raises(BenchFileError, match="needs a bus file"):

@@ -48,7 +48,7 @@ def test_every_error_class_is_a_robot_hil_error(module, name):
 
 USER = ["controller.robot.RobotFileError", "controller.kinematics.KinematicsError",
         "controller.motion.MotionError", "controller.profiles.ProfileError", "controller.shaping.ShaperError",
-        "controller.feedback.FeedbackError", "hil.bench.BenchFileError", "hil.scenario.ScenarioError",
+        "controller.feedback.FeedbackError", "hil.bench_config.BenchFileError", "hil.scenario.schema.ScenarioError",
         "hil.faults.FaultError", "hil.backends.UnknownBackend", "hil.sweep.GridFileError",
         "plant_fmu.plant.PortMapError", "hil.cli.UserError"]
 RUN = ["controller.task.ControllerError", "plant_fmu.plant.PlantError", "plant_fmu.build.BuildError",
@@ -92,7 +92,7 @@ def test_exit_codes_and_builtin_catching():
 
 def test_real_user_mistakes_raise_user_errors(tmp_path):
     from controller.robot import Robot
-    from hil.bench import load_bench
+    from hil.bench_config import load_bench
     from hil.sweep import load_grid
     from plant_fmu.plant import load_port_map
 

@@ -10,7 +10,9 @@ import pytest
 
 from controller.kinematics import fk
 from hil.recorder import load_recording
-from hil.bench import Bench, BenchConfig, Enable, Step, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, Step, Wait
 from hil.faults import FaultError
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import tracemalloc
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,9 @@ from controller.position_loop import PositionLoopConfig
 from controller.servo_enable import ServoEnableConfig
 from controller.shaping import ShaperError, make_shaper
 from hil.recorder import load_recording
-from hil.bench import Bench, BenchConfig, BenchFileError, Enable, MoveLinear, Wait, bench_from_dict, load_bench
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, BenchFileError, bench_from_dict, load_bench
+from hil.steps import Enable, MoveLinear, Wait
 from hil.cli import main
 from hil.loop import LoopConfig, LoopConfigError
 from hil.scenario import ScenarioError, load_scenario, run_file, safe_name, scenario_from_dict
@@ -168,16 +170,19 @@ def test_shaper_frequency_bounds():
         make_shaper("ZVDD", 0.1, 0.999)
 
 
-def test_record_capacity_bounds():
-    """Class: a record capacity of hours (or inf, nan) allocated without bound or tracebacked."""
-    for bad in (math.inf, math.nan, -1.0, 0.0, 1e6):
+def test_record_capacity_is_refused_with_a_hint():
+    """``record_capacity_s`` bounded nothing (the recording streams to disk): a bench file that
+    still names it is refused in one line that says why and what to do."""
+    for value in (120.0, math.inf):
         with pytest.raises(BenchFileError) as ei:
-            bench_from_dict({"record_capacity_s": bad}, "b.toml")
-        assert "b.toml: key 'record_capacity_s'" in _one_line(ei.value)
-    # the recording streams to disk: the longest capacity at a fine period allocates nothing for it
+            bench_from_dict({"record_capacity_s": value}, "b.toml")
+        msg = _one_line(ei.value)
+        assert msg.startswith("b.toml: key 'record_capacity_s': unknown key") and "delete the key" in msg, msg
+    assert "record_capacity_s" not in {f.name for f in fields(BenchConfig)}
+    # the recording streams to disk: an hour at a fine period allocates nothing for it
     tracemalloc.start()
     try:
-        with Bench(replace(BenchConfig(), record_capacity_s=3600.0, period_s=1e-4)):
+        with Bench(replace(BenchConfig(), period_s=1e-4)):
             pass
         assert tracemalloc.get_traced_memory()[1] < 50e6  # a buffer for the hour would be 1.8 GB
     finally:
@@ -210,14 +215,14 @@ def test_a_move_planned_for_hours_fails_its_step_with_the_reason(bench):
 def test_a_wait_longer_than_the_default_timeout_passes(tmp_path):
     """Class: a wait longer than about 59 s always failed (its deadline was taken before the
     wait set its own timeout). 61 s at 10 ms per tick."""
-    cfg = bench_from_dict({"period_s": 0.01, "record_capacity_s": 70.0}, "b.toml")
+    cfg = bench_from_dict({"period_s": 0.01}, "b.toml")
     with Bench(cfg) as b:
         b.power_on()
         res = b.run([Wait(61.0)])
         assert res.ok, res.message
         assert b.slot == 6100
     sc = tmp_path / "w.scenario.toml"
-    sc.write_text("[bench]\nperiod_s = 0.01\nrecord_capacity_s = 70.0\n[[steps]]\ndo = 'wait'\nseconds = 61.0\n")
+    sc.write_text("[bench]\nperiod_s = 0.01\n[[steps]]\ndo = 'wait'\nseconds = 61.0\n")
     res = run_file(sc, log=None)
     assert res.ok, [s.failure_text() for s in res.steps]
 

@@ -15,7 +15,9 @@ pytest.importorskip("foxglove")
 from websockets.exceptions import ConnectionClosed  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait, override  # noqa: E402
+from hil.bench import Bench  # noqa: E402
+from hil.bench_config import BenchConfig, override
+from hil.steps import Enable, MoveJoint, Wait
 from hil.live.config import LiveConfig, LiveConfigError, parse_live  # noqa: E402
 from hil.live.pose import link_points, link_transforms, quaternion  # noqa: E402
 from hil.live.ring import LiveRing  # noqa: E402

@@ -9,7 +9,7 @@ from hil.recorder import load_recording
 
 pytest.importorskip("foxglove")
 
-from hil.bench import BenchFileError, bench_from_dict  # noqa: E402
+from hil.bench_config import BenchFileError, bench_from_dict  # noqa: E402
 from hil.cli import main  # noqa: E402
 from hil.live.config import LiveConfig  # noqa: E402
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from hil.bench import BenchConfig, BenchFileError, override
+from hil.bench_config import BenchConfig, BenchFileError, override
 
 CAB = BenchConfig(backend="cabinet", backend_options={"cabinet": "thread", "can": {"interface": "virtual"}})
 
@@ -22,8 +22,8 @@ def test_a_new_backend_drops_the_old_backends_options():
 
 
 def test_other_values_and_the_trace_rule(tmp_path):
-    cfg = override(BenchConfig(), robot="r.toml", realtime=True, record_capacity_s=5.0)
-    assert (cfg.robot, cfg.realtime, cfg.record_capacity_s) == ("r.toml", True, 5.0)
+    cfg = override(BenchConfig(), robot="r.toml", realtime=True)
+    assert (cfg.robot, cfg.realtime) == ("r.toml", True)
     assert override(cfg, realtime=False).realtime is False
     traced = override(CAB, trace=str(tmp_path / "t.asc"))
     assert traced.backend_options["trace"] == str(tmp_path / "t.asc")

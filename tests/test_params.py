@@ -10,7 +10,9 @@ import pytest
 
 from hil.recorder import load_recording
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Wait
 from hil.cli import main
 from hil.param_server import ParamClient, ParamClientError, ParamServer
 from hil.params import PARAM_NAMES, ParamError

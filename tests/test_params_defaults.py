@@ -10,7 +10,9 @@ import pytest
 from controller.kinematics import fk
 from controller.motion import CartesianLimits, homing, joint_move, linear_move
 from controller.shaping import make_shaper
-from hil.bench import Bench, BenchConfig, Enable, Home, MoveJoint, MoveLinear, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, Home, MoveJoint, MoveLinear, Wait
 from hil.faults import PARAMETERS
 from hil.params import FAULT_PARAMS, ParamError, motion_bounds
 from hil.recorder import load_recording

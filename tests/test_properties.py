@@ -20,7 +20,9 @@ from hypothesis import strategies as st
 from controller.errors import RunError, UserError
 from controller.kinematics import fk
 from controller.robot import Robot, RobotFileError, default_robot_path
-from hil.bench import Bench, Wait, load_bench, override
+from hil.bench import Bench
+from hil.bench_config import load_bench, override
+from hil.steps import Wait
 from hil.scenario import ACTIONS, ScenarioError, ScenarioRunner, Scenario, load_scenario
 
 #: examples per property (PROPERTY_EXAMPLES=500 for a deeper search; the suite keeps it short)
@@ -101,7 +103,6 @@ def six(elem: st.SearchStrategy) -> st.SearchStrategy:
 
 BENCH = st.fixed_dictionaries({}, optional={
     "period_s": near(1e-3),
-    "record_capacity_s": near(1.0, 100.0),
     "realtime": st.just(False),
     "controller": st.fixed_dictionaries({}, optional={
         "position_loop": st.fixed_dictionaries({}, optional={
@@ -184,7 +185,7 @@ def scenario_steps(draw):
     steps = []
     for _ in range(draw(st.integers(1, 4))):
         act = draw(st.sampled_from(sorted(ACTIONS)))
-        keys = draw(st.lists(st.sampled_from(sorted(ACTIONS[act]) or ["label"]), unique=True, max_size=5))
+        keys = draw(st.lists(st.sampled_from(sorted(ACTIONS[act].keys())), unique=True, max_size=5))
         step: dict[str, Any] = {"do": act}
         for k in keys:
             step[k] = draw(STEP_VALUES.get(k, st.text(min_size=1, max_size=4)))

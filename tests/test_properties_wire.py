@@ -342,7 +342,8 @@ BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet
 def master_on_bus():
     """(bench, a plain bus on its channel): the cabinet backend on its bus-file CiA 402 master
     (the cabinet in a thread on a virtual bus), booted and powered on, no cycle running."""
-    from hil.bench import Bench, BenchConfig
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig
 
     can_cfg = {"interface": "virtual", "channel": f"wire-master-{time.monotonic_ns()}"}
     cfg = replace(BenchConfig(), backend="cabinet",

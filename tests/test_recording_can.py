@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 from asammdf import MDF
 
-from hil.bench import Bench, BenchConfig, BenchFileError, Enable, MoveJoint, Wait, load_bench, override
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, BenchFileError, load_bench, override
+from hil.steps import Enable, MoveJoint, Wait
 from hil.recorder import load_recording
 from hil.recording.convert import read_can_frames
 from hil.recording.table import RecordingSpec

@@ -107,7 +107,7 @@ def test_impossible_goal_refused_before_motion(tmp_path, capsys):
 
 def test_impossible_step_refused_before_the_bench_starts(tmp_path, monkeypatch):
     """Nothing is started (no hub, no cabinet process, no drives) for a scenario that cannot run."""
-    import hil.scenario as scenario_module
+    import hil.scenario.runner as scenario_module
 
     f = tmp_path / "far.scenario.toml"
     f.write_text('[bench]\nbackend = { name = "cabinet", cabinet = "process", can = { interface = "socketcand", '

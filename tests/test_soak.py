@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from hil.backends.rs232_client import read_absolute
-from hil.bench import Bench, BenchConfig, override
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
 from hil.scenario import Scenario, ScenarioRunner
 
 pytestmark = pytest.mark.slow
@@ -67,7 +68,7 @@ def _random_steps(r: random.Random, robot, faults: dict = FAULTS) -> list[dict]:
 
 def test_soak_random_steps_and_faults_on_the_fmu_backend():
     r = random.Random(SEED)
-    cfg = override(BenchConfig(), record_capacity_s=5.0)  # a ring: the recording must not grow
+    cfg = BenchConfig()  # the recording streams to disk: memory must not grow
     done: list[dict] = []
     fds0 = mem0 = None
     with Bench(cfg) as bench:
@@ -123,7 +124,7 @@ def test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub(hub_config):
     is lost for good: detected within ``tpdo_timeout_cycles``, then a new bench and cabinet).
     After each round the controller's joints equal the cabinet's absolute encoders (its plant)."""
     r = random.Random(SEED + 1)
-    cfg = override(hub_config(), record_capacity_s=5.0)
+    cfg = hub_config()
     done: list[dict] = []
     fds0 = mem0 = None
     tracemalloc.start()

@@ -158,7 +158,7 @@ def test_grid_on_cabinet_benches_in_parallel_matches_fmu(tmp_path):
     speaks the private "analog velocity" PDO set in lockstep: the same numbers, bit for bit."""
     from dataclasses import replace
 
-    from hil.bench import BenchConfig, load_bench
+    from hil.bench_config import BenchConfig, load_bench
 
     cfg = StudyConfig(settle_s=0.3, pre_settle_s=0.3)
     axes, fixed = {"jerk_time_s": [0.02, 0.05]}, {"profile": "S"}

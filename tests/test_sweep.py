@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from hil.bench import BenchConfig
+from hil.bench_config import BenchConfig
 from hil.demo import DemoConfig, LineMove, run_line_move
 from hil.sweep import SweepError, failed, grid_points, load_grid, run_many, succeeded
 

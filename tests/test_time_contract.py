@@ -14,7 +14,9 @@ from controller.frames import DriveStatus, Sensors
 from controller.modes import ModeSwitch, Source
 from controller.motion import CartesianJog, joint_move
 from controller.task import Controller
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint
 
 DT = 1e-3
 

@@ -66,7 +66,9 @@ def test_demo_over_vcan0_private_pdo_set_matches_in_process_backend(tmp_path):
 
 def test_killed_cabinet_is_detected_and_drives_stopped():
     """The private PDO set (the shipped bench without its bus file; CSV/CSP: below)."""
-    from hil.bench import Bench, Enable, Wait, load_bench
+    from hil.bench import Bench
+    from hil.bench_config import load_bench
+    from hil.steps import Enable, Wait
 
     cfg = load_bench(BENCH)
     opts = {k: v for k, v in cfg.backend_options.items() if k != "bus"}
@@ -85,7 +87,9 @@ def test_killed_cabinet_is_detected_and_drives_stopped():
 def test_listener_on_vcan0_sees_nmt_sync_and_pdos():
     import can
 
-    from hil.bench import Bench, Enable, Wait, load_bench
+    from hil.bench import Bench
+    from hil.bench_config import load_bench
+    from hil.steps import Enable, Wait
 
     seen: set[int] = set()
     listener = can.Bus(interface="socketcan", channel="vcan0")
@@ -123,7 +127,9 @@ def test_demo_over_vcan0_on_the_canopen_master(tmp_path, mode):
 def test_killed_cabinet_on_the_canopen_master_is_detected(mode):
     from test_cabinet import BUS_CSP, BUS_CSV
 
-    from hil.bench import Bench, Enable, Wait, load_bench
+    from hil.bench import Bench
+    from hil.bench_config import load_bench
+    from hil.steps import Enable, Wait
 
     cfg = load_bench(BENCH)
     cfg = replace(cfg, backend_options={**cfg.backend_options, "tpdo_timeout_cycles": 5, "lockstep_timeout_s": 0.1,

@@ -364,7 +364,7 @@ def test_the_cabinet_knows_every_key_of_a_cabinet_bench_table():
 
 
 def test_the_cabinet_knows_the_top_level_keys_of_a_bench_file():
-    from hil import bench
+    from hil.bench_config import BENCH_KEYS
     from hil.cabinet.config import BENCH_FILE_KEYS
 
-    assert BENCH_FILE_KEYS == bench._BENCH_KEYS
+    assert BENCH_FILE_KEYS is BENCH_KEYS  # the one list, not a copy

@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bench import Bench, BenchConfig, Enable, Wait, override
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, override
+from hil.steps import Enable, Wait
 from hil.stats import summary
 
 BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet.bus.toml")

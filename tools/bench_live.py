@@ -27,7 +27,9 @@ import time
 
 import numpy as np
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait, override
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, override
+from hil.steps import Enable, MoveJoint, Wait
 from hil.live.config import LiveConfig
 from hil.stats import summary
 

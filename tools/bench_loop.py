@@ -13,7 +13,9 @@ from pathlib import Path
 
 from controller.kinematics import fk
 from controller.motion import CartesianLimits
-from hil.bench import Bench, BenchConfig, Enable, MoveLinear, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveLinear, Wait
 from hil.stats import format_summary, summary
 
 

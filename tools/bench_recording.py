@@ -57,7 +57,9 @@ def _pct(x: np.ndarray) -> str:
 
 def bench_side_by_side(seconds: float) -> None:
     """One virtual-time bench run; tick k records through case k % 3."""
-    from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig
+    from hil.steps import Enable, MoveJoint, Wait
 
     with Bench(BenchConfig()) as b:
         b.power_on()
@@ -92,7 +94,9 @@ def realtime_stall(seconds: float) -> None:
     import threading
     from dataclasses import replace
 
-    from hil.bench import Bench, BenchConfig, Enable, Wait
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig
+    from hil.steps import Enable, Wait
 
     with Bench(replace(BenchConfig(), realtime=True), ring_s=0.2) as b:
         b.power_on()

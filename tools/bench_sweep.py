@@ -20,7 +20,7 @@ import sys
 import time
 from typing import Any, Sequence
 
-from hil.bench import BenchConfig
+from hil.bench_config import BenchConfig
 from hil.demo import DemoConfig, run_line_move
 from hil.sweep import run_many
 

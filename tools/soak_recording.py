@@ -16,7 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Wait
 
 
 def _rss_mb() -> float:

@@ -122,9 +122,7 @@ def table_from_bench(backend: Mapping[str, Any], period_s: float, source: str) -
     return out
 
 
-#: the top-level keys of a bench file (the bench's own schema; a test keeps the two equal)
-BENCH_FILE_KEYS = frozenset({"robot", "period_s", "realtime", "backend", "controller", "loop", "record_capacity_s",
-                             "live", "recording"})
+from hil.bench_config import BENCH_KEYS as BENCH_FILE_KEYS  # noqa: E402 - the bench file's one list of keys
 
 
 def read_bench_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:

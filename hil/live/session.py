@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -27,8 +27,9 @@ from hil.live.config import LiveConfig
 from hil.live.pose import link_points, link_transforms, quaternion
 from hil.live.ring import LiveRing
 
-if TYPE_CHECKING:  # pragma: no cover
-    from hil.bench import Bench
+#: the session's bench (:class:`hil.bench.Bench`: registry, params, events, controller, robot,
+#: config, period_s, time_s); not imported, so that the bench may import this module
+Bench = Any
 
 
 def _nest(names: list[str]) -> list[tuple[str, str]]:
@@ -120,7 +121,7 @@ class LiveSession:
         self._thread: threading.Thread | None = None
         self._pace = (not bench.config.realtime) and cfg.pace == "realtime"
         self._t0: float | None = None
-        self._events_seen = 0
+        self._events = bench.events.subscribe()  # every bench event from now on, once
         self._changes_seen = 0
         self._state: tuple | None = None
         self._log_lock = threading.Lock()
@@ -314,20 +315,9 @@ class LiveSession:
                                    message=text, name="robot-hil"), log_time=int(round(t * 1e9)))
 
     def _publish_events(self) -> None:
-        ev = self.bench.recorder.events
-        if len(ev) < self._events_seen:  # the recorder was cleared (a new run)
-            self._events_seen = 0
-        for e in ev[self._events_seen:]:
-            t = (e.tick if e.tick is not None else e.row) * self.bench.period_s
-            level = "ERROR" if "FAULT" in e.label else "INFO"
-            self.log_event(e.label, level, t_s=t)
-        self._events_seen = len(ev)
-        ctl_ev = self.bench.controller.events
-        if len(ctl_ev) < getattr(self, "_ctl_seen", 0):
-            self._ctl_seen = 0
-        for tick, msg in list(ctl_ev[getattr(self, "_ctl_seen", 0):]):
-            self.log_event(msg, "ERROR" if "FAULT" in msg else "INFO", t_s=tick * self.bench.period_s)
-        self._ctl_seen = len(ctl_ev)
+        """The bench's events since the last call (its event stream: each once)."""
+        for tick, text in self._events.take():
+            self.log_event(text, "ERROR" if "FAULT" in text else "INFO", t_s=tick * self.bench.period_s)
 
     def _publish_state(self, row: np.ndarray | None) -> None:
         ctl = self.bench.controller
