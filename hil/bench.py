@@ -277,7 +277,8 @@ class Bench:
                 self._opened = False
         finally:
             self._flush_events()
-            self.recorder.finish()
+            with self.events.exclusive():
+                self.recorder.finish()
 
     def __enter__(self) -> "Bench":
         return self.open()
@@ -407,7 +408,8 @@ class Bench:
             return True
 
         progress = (lambda n: bar.update(self.time_s)) if bar else None
-        self.recorder.start()  # the file and its writer thread, before the first tick
+        with self.events.exclusive():  # no event marked (from another thread) while the file opens
+            self.recorder.start()  # the file and its writer thread, before the first tick
         try:
             report = self.loop.run(tick, progress=progress, progress_every=200)
         except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (hil.cli): stop the motion, disable
@@ -504,7 +506,8 @@ class Bench:
         meta = dict(metadata or {})
         if self.reports:
             meta["loop_report"] = self.reports[-1].to_dict()
-        rep = self.recorder.finish(Path(out_dir) / f"{stem}.mf4", metadata=meta)
+        with self.events.exclusive():
+            rep = self.recorder.finish(Path(out_dir) / f"{stem}.mf4", metadata=meta)
         return [rep.path, *rep.captures]
 
     def loop_summary(self) -> dict[str, Any]:

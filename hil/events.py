@@ -3,7 +3,8 @@ ends, parameter changes, faults, marks) is put into it once, and each consumer r
 event exactly once.
 
 Two kinds of consumer: a *listener* (:meth:`EventStream.listen`) is called in the putting
-thread at once (the recorder: captures may trigger on an event at its tick); a *subscription*
+thread at once, one event at a time (the recorder: captures may trigger on an event at its
+tick); a *subscription*
 (:meth:`EventStream.subscribe`) reads from another thread what was put since its last
 :meth:`Subscription.take` (the live view's publisher thread). Thread-safe: any thread may put.
 """
@@ -44,6 +45,7 @@ class EventStream:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
+        self._deliver = threading.RLock()  # a listener may put again (re-entrant)
         self._log: list[Event] = []
         self._listeners: list[Callable[[int, str], None]] = []
 
@@ -59,10 +61,16 @@ class EventStream:
     def put(self, tick: int, text: str) -> None:
         """One event before row ``tick``: into the log, then to every listener."""
         ev = Event(int(tick), str(text))
-        with self._lock:
-            self._log.append(ev)
-        for fn in self._listeners:
-            fn(ev.tick, ev.text)
+        with self._deliver:  # one event at a time to the listeners, in the log's order
+            with self._lock:
+                self._log.append(ev)
+            for fn in self._listeners:
+                fn(ev.tick, ev.text)
+
+    def exclusive(self) -> threading.RLock:
+        """``with stream.exclusive():`` no listener runs meanwhile (e.g. while the recorder a
+        listener marks into opens or closes its file)."""
+        return self._deliver
 
     def drain(self, events: list) -> None:
         """Put every ``(tick, text)`` of a producer's list and take them out of it (the producer

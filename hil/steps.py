@@ -118,10 +118,11 @@ class Step:
             ACTIONS[name] = cls
 
     def __post_init__(self) -> None:
+        cls = type(self)  # a plain subclass may set ``label`` / ``timeout_s`` as class attributes
         if not self.label:
-            self.label = self.action or type(self).__name__.lower()
+            self.label = getattr(cls, "label", "") or self.action or cls.__name__.lower()
         if self.timeout_s is None:
-            self.timeout_s = self.default_timeout_s
+            self.timeout_s = getattr(cls, "timeout_s", None) or self.default_timeout_s
         positive(self.timeout_s, "timeout_s", STEP_TIMEOUT_MAX_S, "s", error=StepError)
 
     @classmethod

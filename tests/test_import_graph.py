@@ -64,3 +64,102 @@ def test_the_installed_packages_do_not_include_tools():
     # every package folder with Python code under the three packages is listed (nothing silently left out)
     found = {".".join(p.parent.relative_to(ROOT).parts) for pkg in PACKAGES for p in (ROOT / pkg).rglob("__init__.py")}
     assert found <= set(packages), sorted(found - set(packages))
+
+
+# ------------------------------------------------------------------ no import cycle
+def _module_name(path: Path) -> str:
+    return ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+
+
+def _all_imports(path: Path, modules: set[str]) -> set[str]:
+    """The project modules ``path`` imports anywhere in it: at the top, inside functions (lazy)
+    and under ``if TYPE_CHECKING`` (``from a.b import c`` imports ``a.b``, and ``a.b.c`` when
+    that is a module; relative imports resolved)."""
+    me = _module_name(path)
+    package = me if path.name == "__init__.py" else me.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                parts = parts[:len(parts) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names)
+    return {m for m in out if m in modules and m != me}
+
+
+def _graph() -> dict[str, set[str]]:
+    paths = [p for pkg in PACKAGES for p in _modules(pkg)]
+    modules = {_module_name(p) for p in paths}
+    return {_module_name(p): _all_imports(p, modules) for p in paths}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components with more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+    counter = [0]
+
+    def visit(v: str) -> None:  # iterative enough for this graph's depth (< 50)
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_cycle_finder_finds_a_cycle_and_only_a_cycle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set(), "c": {"a", "b"}}) == []
+
+
+def test_the_graph_sees_lazy_and_type_checking_imports():
+    graph = _graph()
+    assert "hil.bench" in graph["hil.cli"]  # imported inside the command functions only
+    assert "hil.live.session" in graph["hil.bench"]  # imported when a live view starts
+
+
+#: a cycle being removed on another branch (master.py imports its own package's __init__, which
+#: imports master.py): delete this exception when it is merged
+_BEING_REMOVED = "hil.canopen_master"
+
+
+def test_no_import_cycle_lazy_and_type_checking_imports_included():
+    cycles = [c for c in _cycles(_graph()) if not all(m.startswith(_BEING_REMOVED) for m in c)]
+    assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
+
+
+def test_the_cycle_test_would_see_the_old_bench_cycle():
+    """The cycle hil.bench -> hil.live.session -> hil.param_server -> hil.params -> hil.bench
+    (a TYPE_CHECKING import closed it) is one the graph finds."""
+    graph = _graph()
+    graph["hil.params"] = graph["hil.params"] | {"hil.bench"}
+    old = {"hil.bench", "hil.live.session", "hil.param_server", "hil.params"}
+    assert any(old <= set(c) for c in _cycles(graph))

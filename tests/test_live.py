@@ -294,3 +294,63 @@ def test_shipped_layout_names_only_what_the_bench_publishes():
 
 def client_encoding_is_json(topic: str) -> bool:
     return topic not in ("/tf", "/events", "/robot/links")
+
+
+def test_every_event_reaches_the_live_log_and_the_recording_exactly_once(tmp_path):
+    """Events put while the loop runs — by the controller (its list, drained by the bench each
+    tick), by a step and by another thread — are published once each to the live log (the
+    publisher thread, running at the same time) and recorded once each in the MF4 file."""
+    from dataclasses import dataclass
+
+    from hil.recorder import load_recording
+    from hil.steps import Step
+
+    @dataclass
+    class Chatty(Step):
+        """For ``n`` ticks: a controller event and a bench event per tick."""
+
+        n: int = 300
+
+        def start(self, bench):
+            self.k = 0
+
+        def poll(self, bench):
+            bench.controller.events.append((bench.tick, f"ctl {self.k}"))
+            bench.mark(f"step {self.k}")
+            self.k += 1
+            return self.k >= self.n
+
+    live = LiveConfig(rate_hz=50.0, pace="realtime", param_port=-1)  # ~0.3 s: the publisher runs meanwhile
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        logged: list[str] = []
+        publish = bench.live.log_event
+        bench.live.log_event = lambda text, *a, **k: (logged.append(text), publish(text, *a, **k))
+        bench.record_to(tmp_path, "run")
+        bench.power_on()
+        stop = threading.Event()
+
+        def other_thread() -> None:
+            i = 0
+            while not stop.is_set() and i < 200:
+                bench.events.put(bench.tick, f"thread {i}")
+                i += 1
+                time.sleep(0.001)
+
+        th = threading.Thread(target=other_thread)
+        th.start()
+        res = bench.run([Chatty(), Wait(0.05)])
+        stop.set()
+        th.join()
+        published_during_run = len(logged)
+        files = bench.write_recording(tmp_path, "run")
+    assert res.ok, res.message
+    assert 0 < published_during_run  # the publisher thread took events while the loop ran
+    sent = [f"ctl {k}" for k in range(300)] + [f"step {k}" for k in range(300)]
+    sent += [t for t in logged if t.startswith("thread ")]
+    assert len([t for t in logged if t.startswith("thread ")]) > 0
+    recorded = [e.label for e in load_recording(files[0]).events]
+    for text in sent:
+        assert logged.count(text) == 1, text
+        assert recorded.count(text) == 1, text
+    # and nothing else twice: the bench's own events (power on, done: ...) too
+    assert len(logged) == len(set(logged)) and sorted(logged) == sorted(recorded)

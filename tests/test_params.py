@@ -93,7 +93,7 @@ def test_write_applied_at_the_tick_boundary_with_an_event():
     assert bench.controller.loop.config.kp_1_s == (80.0,) + (40.0,) * 5
     # standstill-only parameter at standstill: accepted
     bench.params.request(FE1, 0.02)
-    bench.params.apply_pending(bench)
+    bench.params.apply_pending(bench.tick, bench.events.put)
     assert bench.controller.loop.config.following_error_limit_rad[0] == 0.02
 
 

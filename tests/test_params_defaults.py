@@ -46,16 +46,9 @@ def _run(writes, steps, tmp_path=None):
     return bench, q0
 
 
-class _By(MoveJoint):
+def _By(by, **kw):
     """A joint move by ``by`` (rad) from wherever it starts (known when it is planned)."""
-
-    def __init__(self, by, **kw):
-        super().__init__(**kw)
-        self.by = by
-
-    def prepare(self, bench, q_from):
-        self.q_goal = q_from + self.by
-        return super().prepare(bench, q_from)
+    return MoveJoint(by_deg=tuple(np.degrees(by)), **kw)
 
 
 def test_joint_speed_scale_default_is_what_the_next_move_plans():
@@ -78,13 +71,7 @@ def test_cartesian_limit_defaults_shape_the_next_line_move_and_are_events(tmp_pa
     writes = [("motion.cartesian.v_max_mps", 0.2), ("motion.cartesian.a_max_mps2", 1.0),
               ("motion.cartesian.j_max_mps3", 10.0)]
 
-    class Line(MoveLinear):
-        def prepare(self, bench, q_from):
-            self.goal_pose = fk(bench.robot, q_from)
-            self.goal_pose[:3, 3] += [0.15, 0.05, -0.05]
-            return super().prepare(bench, q_from)
-
-    bench, q0 = _run(writes, [Line()], tmp_path)
+    bench, q0 = _run(writes, [MoveLinear(by_xyz_m=(0.15, 0.05, -0.05))], tmp_path)
     goal = fk(bench.robot, q0)
     goal[:3, 3] += [0.15, 0.05, -0.05]
     plan = linear_move(bench.robot, q0, goal, bench.period_s, "S",
@@ -137,7 +124,7 @@ def test_fault_defaults_apply_at_the_next_injection():
         bench.power_on()
         bench.params.request("fault.encoder_glitch.counts", 7000)
         bench.params.request("fault.overrun_burst.stall_ms", 0.5)
-        bench.params.apply_pending(bench)
+        bench.params.apply_pending(bench.tick, bench.events.put)
         bench.inject("encoder_glitch", axis=2)
         bench.inject("overrun_burst")
         glitch, burst = bench.faults
@@ -174,15 +161,15 @@ def test_bad_default_writes_are_refused_and_nothing_changes(name, value, why):
         before = bench.defaults
         with pytest.raises(ParamError, match=why.replace("[", r"\[")):
             bench.params.request(name, value)
-        bench.params.apply_pending(bench)
+        bench.params.apply_pending(bench.tick, bench.events.put)
         assert bench.defaults is before and bench.params.changes == []
 
 
-class _Poke(_By):
+class _Poke(MoveJoint):
     """A joint move by BY that tries ``writes`` half-way (while the robot moves)."""
 
     def __init__(self, writes, **kw):
-        super().__init__(BY, **kw)
+        super().__init__(by_deg=tuple(np.degrees(BY)), **kw)
         self.writes, self.errors, self._polls = writes, [], 0
 
     def poll(self, bench):

@@ -196,3 +196,33 @@ def test_fmu_realtime_overrun_skips_setpoints_and_the_plant_keeps_the_loops_time
         assert all(round(pt / T) == slot for pt, slot in move.times)
         assert b.backend.plant.time_s == pytest.approx(b.time_s, abs=1e-9)
         np.testing.assert_allclose(b.controller.q, goal, atol=2e-3)
+
+
+# ------------------------------------------------------------------ a wait counts time, in scenarios too
+def test_a_scenario_wait_is_the_bench_wait_and_counts_slots_over_skipped_ones(tmp_path):
+    """A scenario's ``wait`` is a :class:`hil.steps.Wait` and lasts its time in slots: with
+    slots skipped in real time (an overrun burst stalls ticks while it waits) it ends after
+    fewer executed ticks than slots, at the first tick at or past its length."""
+    from hil.recorder import load_recording
+    from hil.scenario import ScenarioRunner, scenario_from_dict
+    from hil.scenario.schema import build_step
+    from hil.steps import ACTIONS, Wait
+
+    assert ACTIONS["wait"] is Wait and type(build_step({"do": "wait", "seconds": 0.2}, 0).step) is Wait
+    sc = scenario_from_dict({"bench": {"realtime": True}, "steps": [
+        {"do": "enable"},
+        {"do": "inject", "fault": "overrun_burst", "params": {"ticks": 12, "stall_ms": 4.0}},
+        {"do": "wait", "seconds": 0.2, "label": "the wait"}]}, "w.scenario.toml")
+    res = ScenarioRunner(sc, out_dir=tmp_path, log=None).run()
+    assert res.ok, [s.failure_text() for s in res.steps]
+    wait = next(s for s in res.steps if s.label == "the wait")
+    rec = load_recording(tmp_path / "recording.mf4")
+    T = rec.period_s
+    slots = np.round(rec.column("loop.t_s") / T).astype(int)
+    first, last = wait.first_tick, wait.last_tick
+    n = int(round(0.2 / T))
+    start = slots[first]  # the wait started before this tick: it ends once slot + 1 >= start + n
+    assert slots[last] + 1 >= start + n > slots[last - 1] + 1  # ended at the first tick past its length
+    rows = last - first + 1
+    assert rows < n  # fewer executed ticks than slots: slots were skipped inside the wait ...
+    assert (slots[last] - start + 1) - rows == int((np.diff(slots[first:last + 1]) - 1).sum()) > 0  # ... counted
