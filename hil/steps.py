@@ -175,6 +175,13 @@ def _prepared(step: Any, key: Any) -> Any:
     return getattr(step, "_plan", None) if getattr(step, "_key", None) == key else None
 
 
+def _plan_key(values: tuple) -> tuple:
+    """What a move's plan depends on — its goal (as bytes: comparable) and the rest of
+    ``values`` — to tell whether a plan made ahead still fits at the start."""
+    goal, *rest = values
+    return (np.asarray(goal, dtype=float).tobytes(), *rest)
+
+
 def _check_profile(profile: Any) -> None:
     if profile not in ("T", "S"):
         raise StepError(f"profile: 'T' or 'S', got {profile!r}")
@@ -340,17 +347,12 @@ class MoveJoint(Step, _Settling):
         return (self.goal_q(q_from), d.joint_speed_scale if self.speed_scale is None else self.speed_scale,
                 hz, zeta)
 
-    @staticmethod
-    def _key_of(values: tuple) -> tuple:
-        goal, *rest = values
-        return (np.asarray(goal, dtype=float).tobytes(), *rest)
-
     def prepare(self, bench: "Bench", q_from: np.ndarray) -> np.ndarray:
         from controller.motion import joint_move
         from controller.task import make_shaper_or_none
 
         values = goal, scale, hz, zeta = self._values(bench, q_from)
-        self._key = self._key_of(values)
+        self._key = _plan_key(values)
         shaper = make_shaper_or_none(self.shaper, hz, zeta)
         self._plan = joint_move(bench.robot, q_from, goal, bench.period_s, self.profile, scale, shaper=shaper)
         return self._plan.goal
@@ -362,7 +364,7 @@ class MoveJoint(Step, _Settling):
         values = goal, scale, hz, zeta = self._values(bench, bench.controller.q_set)
         self.goal = fk(bench.robot, np.asarray(goal, dtype=float))
         bench.controller.move_joint(goal, self.profile, scale, shaper=self.shaper, shaper_hz=hz,
-                                    shaper_zeta=zeta, prepared=_prepared(self, self._key_of(values)))
+                                    shaper_zeta=zeta, prepared=_prepared(self, _plan_key(values)))
 
     def poll(self, bench: "Bench") -> bool:
         return self._settled(bench)
@@ -441,17 +443,12 @@ class MoveLinear(Step, _Settling):
         hz, zeta = bench.defaults.shaper_tuning(self.shaper, self.shaper_hz, self.shaper_zeta)
         return self.goal_of(bench.robot, q_from), self._limits(bench), hz, zeta
 
-    @staticmethod
-    def _key_of(values: tuple) -> tuple:
-        goal, *rest = values
-        return (np.asarray(goal, dtype=float).tobytes(), *rest)
-
     def prepare(self, bench: "Bench", q_from: np.ndarray) -> np.ndarray:
         from controller.motion import linear_move
         from controller.task import make_shaper_or_none
 
         values = goal, lim, hz, zeta = self._values(bench, q_from)
-        self._key = self._key_of(values)
+        self._key = _plan_key(values)
         shaper = make_shaper_or_none(self.shaper, hz, zeta)
         self._plan = linear_move(bench.robot, q_from, goal, bench.period_s, self.profile, lim, shaper)
         return self._plan.goal
@@ -461,7 +458,7 @@ class MoveLinear(Step, _Settling):
         values = goal, lim, hz, zeta = self._values(bench, bench.controller.q_set)
         self.goal = goal
         self.move = bench.controller.move_linear(goal, self.profile, lim, shaper=self.shaper, shaper_hz=hz,
-                                                 shaper_zeta=zeta, prepared=_prepared(self, self._key_of(values)))
+                                                 shaper_zeta=zeta, prepared=_prepared(self, _plan_key(values)))
 
     def poll(self, bench: "Bench") -> bool:
         return self._settled(bench)

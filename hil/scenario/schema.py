@@ -122,36 +122,6 @@ class _StepExpect:
                     raise ScenarioError(f"signal_max_abs: {exc}") from None
 
 
-@dataclass(frozen=True)
-class _Trigger:
-    kind: str | None = None
-    signal: str = ""
-    level: float = 0.0
-    event: str = "*"
-
-    def __post_init__(self) -> None:
-        if self.kind is None:
-            raise ScenarioError(f"kind: required (one of {', '.join(TRIGGER_KINDS)})")
-        number(self.level, "level", error=ScenarioError)
-
-
-@dataclass(frozen=True)
-class _Capture:
-    name: str | None = None
-    start: Mapping[str, Any] | None = None
-    stop: Mapping[str, Any] | None = None
-    pre_s: float = 0.0
-    post_s: float = 0.0
-    signals: tuple[str, ...] = ("*",)
-    decimation: int = 1
-    max_count: int = 1
-
-    def __post_init__(self) -> None:
-        for k in ("name", "start"):
-            if getattr(self, k) is None:
-                raise ScenarioError(f"{k}: required for a capture")
-
-
 # ---------------------------------------------------------------------------- loading
 _NAME_OK = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
 _TOP_KEYS = ("scenario", "bench", "steps", "expect", "capture", "recording")
@@ -221,23 +191,30 @@ def scenario_from_dict(data: Mapping[str, Any], src: str = "<dict>", base_dir: P
 
 
 def _trigger(table: Any, where: str, src: str) -> Trigger:
-    t = checked_dataclass(_Trigger, table, where, src, ScenarioError)
-    try:
-        return Trigger(t.kind, t.signal, float(t.level), t.event)
-    except SignalError as exc:
-        raise ScenarioError(f"{src}: key '{where}': {exc}") from None
+    if isinstance(table, Mapping) and "kind" not in table:
+        raise ScenarioError(f"{src}: key '{where}.kind': required (one of {', '.join(TRIGGER_KINDS)})")
+    return checked_dataclass(Trigger, table, where, src, ScenarioError)
 
 
 def capture_spec(table: Any, where: str, src: str) -> CaptureSpec:
-    """A ``[[capture]]`` table (or a capture step's keys) as a :class:`CaptureSpec`."""
-    c = checked_dataclass(_Capture, table, where, src, ScenarioError)
+    """A ``[[capture]]`` table (or a capture step's keys) as a :class:`CaptureSpec`: its
+    triggers first (tables of their own), then the spec's own keys and checks."""
+    if not isinstance(table, Mapping):
+        raise ScenarioError(f"{src}: key '{where}': must be a table, got {table!r}")
+    for k in ("name", "start"):
+        if k not in table:
+            raise ScenarioError(f"{src}: key '{where}.{k}': required for a capture")
+    spec = dict(table)
+    for k in ("start", "stop"):
+        if k in spec:
+            spec[k] = _trigger(spec[k], f"{where}.{k}", src)
+    sigs = spec.get("signals", ["*"])
     try:
-        bench_registry(extras=True).select([x for x in c.signals if not x.startswith("plant.")] or "*")
-        return CaptureSpec(c.name, _trigger(c.start, f"{where}.start", src),
-                           _trigger(c.stop, f"{where}.stop", src) if c.stop is not None else None,
-                           float(c.pre_s), float(c.post_s), tuple(c.signals), int(c.decimation), int(c.max_count))
+        if isinstance(sigs, list) and all(isinstance(x, str) for x in sigs):
+            bench_registry(extras=True).select([x for x in sigs if not x.startswith("plant.")] or "*")
     except SignalError as exc:
-        raise ScenarioError(f"{src}: key '{where}': {exc}") from None
+        raise ScenarioError(f"{src}: key '{where}.signals': {exc}") from None
+    return checked_dataclass(CaptureSpec, spec, where, src, ScenarioError)
 
 
 def _step_table(st: Mapping[str, Any]) -> dict[str, Any]:
