@@ -23,6 +23,9 @@ from hil.recording.captures import CaptureSpec, Trigger
 from hil.signals import SignalError, bench_registry
 from hil.steps import ACTIONS, Capture, Inject, Step, capture_event
 
+# Step classes defined outside hil.steps register their action when their module is imported:
+# import each such module here (one line each), so that scenario files know its action.
+
 __all__ = ["METRICS", "Scenario", "ScenarioError", "ScenarioStep", "build_step", "capture_spec", "load_scenario",
            "safe_name", "scenario_from_dict", "validate_step"]
 
