@@ -201,7 +201,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_cabinet(args: argparse.Namespace) -> int:
-    from hil.cabinet.cabinet import main as cabinet_main
+    from hil.emulator.virtual_cabinet import main as cabinet_main
 
     return cabinet_main(args.rest)
 

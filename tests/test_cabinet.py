@@ -17,7 +17,7 @@ from controller.task import State
 from hil.bench import Bench, BenchConfig, BenchError, Enable, MoveLinear, Wait, load_bench
 from hil.backends.cabinet import drive_status
 from hil.backends.rs232_client import SerialLinkError, read_absolute
-from hil.cabinet.serial_link import PtyResponder
+from hil.emulator.rs232_responder import PtyResponder
 from hil.wire import canopen_frames as P
 from hil.wire import rs232
 from hil.wire.cia402 import State as Ds
@@ -230,7 +230,7 @@ def test_bus_cycle_a_multiple_of_the_control_period(cabinet_config):
 
 
 def test_cabinet_cli_flags_override_single_can_keys():
-    from hil.cabinet.cabinet import cabinet_from_bench
+    from hil.emulator.virtual_cabinet import cabinet_from_bench
 
     hub_bench = Path(__file__).resolve().parent.parent / "hil" / "benches" / "cabinet_hub.toml"
     cab = cabinet_from_bench(str(hub_bench), {"can": {"port": 29998}})
@@ -242,8 +242,8 @@ def test_cabinet_cli_flags_override_single_can_keys():
 
 
 def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
-    from hil.cabinet.cabinet import cabinet_from_bench
-    from hil.cabinet.config import CabinetConfigError
+    from hil.emulator.virtual_cabinet import cabinet_from_bench
+    from hil.emulator.cabinet_config import CabinetConfigError
 
     bench = tmp_path / "b.toml"
     bench.write_text("period_s = 0.002\n[backend]\nname = 'cabinet'\ncabinet = 'process'\nbus_cycle_ticks = 3\n"
@@ -267,7 +267,7 @@ def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
 
 
 def test_cabinet_without_its_bus_is_one_clear_error(capsys):
-    from hil.cabinet.cabinet import main as cabinet_main
+    from hil.emulator.virtual_cabinet import main as cabinet_main
 
     rc = cabinet_main(["--interface", "socketcan", "--channel", "nope0"])
     err = capsys.readouterr().err

@@ -13,9 +13,9 @@ import canopen
 import pytest
 
 from controller.robot import default_robot
-from hil.cabinet.cabinet import Cabinet
-from hil.cabinet.config import CabinetConfig
-from hil.cabinet.drive import wrap32
+from hil.emulator.virtual_cabinet import Cabinet
+from hil.emulator.cabinet_config import CabinetConfig
+from hil.emulator.cia402_drive import wrap32
 from hil.wire import canopen_frames as P
 
 _channels = itertools.count()

@@ -53,7 +53,7 @@ USER = ["controller.robot.RobotFileError", "controller.kinematics.KinematicsErro
         "plant_fmu.plant.PortMapError", "hil.cli.UserError"]
 RUN = ["controller.task.ControllerError", "plant_fmu.plant.PlantError", "plant_fmu.build.BuildError",
        "hil.io.BackendError", "hil.bench.BenchError", "hil.demo.DemoError", "hil.sweep.SweepError",
-       "hil.cabinet.cabinet.CabinetError", "hil.backends.rs232_client.SerialLinkError",
+       "hil.emulator.virtual_cabinet.CabinetError", "hil.backends.rs232_client.SerialLinkError",
        "hil.wire.rs232.FrameError", "hil.transport.canhub.CanHubError", "hil.analysis.study_model.StudyError"]
 
 

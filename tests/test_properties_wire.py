@@ -23,9 +23,9 @@ from hypothesis import strategies as st
 
 from controller.robot import default_robot
 from hil.backends.rs232_client import SerialLinkError, read_absolute
-from hil.cabinet.cabinet import Cabinet
-from hil.cabinet.config import CabinetConfig
-from hil.cabinet.serial_link import PtyResponder
+from hil.emulator.virtual_cabinet import Cabinet
+from hil.emulator.cabinet_config import CabinetConfig
+from hil.emulator.rs232_responder import PtyResponder
 from hil.wire import canopen_frames as P
 from hil.wire import rs232 as R
 

@@ -13,7 +13,7 @@ import pytest
 from controller.feedback import Feedback
 from controller.frames import AbsolutePosition
 from controller.robot import default_robot
-from hil.emulation.encoders import AbsoluteEncoder, IncrementalEncoder
+from hil.emulator.encoders import AbsoluteEncoder, IncrementalEncoder
 from hil.wire import canopen_frames as F
 from hil.wire import cia402, rs232
 
@@ -87,7 +87,7 @@ def test_rs232_request_and_error_frames():
 def test_cabinet_rs232_responder_sends_the_literal_bytes_over_a_pty():
     import serial
 
-    from hil.cabinet.serial_link import PtyResponder
+    from hil.emulator.rs232_responder import PtyResponder
 
     enc = AbsoluteEncoder(17, 16)
     angles = {axis: angle for axis, angle, _ in RS232_RESPONSES}
@@ -185,7 +185,7 @@ def test_command_values_a_master_sends():
 
 
 def _analog_drive(quick_stop_cycles=200):
-    from hil.cabinet.drive import DriveEmulator
+    from hil.emulator.cia402_drive import DriveEmulator
 
     d = DriveEmulator(1, quick_stop_cycles=quick_stop_cycles)
     d.set_mode(-1)  # the manufacturer-specific analog velocity mode: the private dialect's
@@ -239,7 +239,7 @@ def test_emulated_drive_error_codes_of_the_plant_fault_codes():
 
 
 def _enabled_drive(mode):
-    from hil.cabinet.drive import DriveEmulator
+    from hil.emulator.cia402_drive import DriveEmulator
 
     d = DriveEmulator(1)
     d.update(1, 0, 1e-3)
@@ -336,27 +336,27 @@ def _under(names: set[str], *prefixes: str) -> set[str]:
 
 
 def test_the_wire_and_the_emulations_import_neither_end_nor_the_controller():
-    for folder in ("wire", "emulation"):
-        for path in sorted((ROOT / "hil" / folder).glob("*.py")):
-            names = _imports(path) - {"controller.errors", "controller.errors.RunError", "controller.errors.UserError"}
-            assert not _under(names, "hil.cabinet", "hil.backends", "hil.bench", "controller"), path  # errors: a leaf
+    for path in sorted((ROOT / "hil" / "wire").glob("*.py")) + [ROOT / "hil" / "emulator" / "encoders.py"]:
+        names = _imports(path) - {"controller.errors", "controller.errors.RunError", "controller.errors.UserError"}
+        assert not _under(names, "hil.emulator", "hil.backends", "hil.bench", "controller"), path  # errors: a leaf
 
 
 def test_the_emulator_and_the_client_do_not_import_each_other():
-    for path in sorted((ROOT / "hil" / "cabinet").glob("*.py")):
+    for path in sorted((ROOT / "hil" / "emulator").glob("*.py")):
         names = _imports(path)
         assert not _under(names, "hil.backends.cabinet", "hil.backends.rs232_client", "hil.bench",
                           "controller.feedback", "controller.frames.DriveStatus"), path
     for name in ("cabinet.py", "rs232_client.py", "fmu.py"):
         names = _imports(ROOT / "hil" / "backends" / name)
-        assert _under(names, "hil.cabinet") <= {"hil.cabinet.cabinet", "hil.cabinet.cabinet.Cabinet",
-                                                "hil.cabinet.cabinet.CabinetError"}, name
+        assert _under(names, "hil.emulator") <= {"hil.emulator.virtual_cabinet", "hil.emulator.virtual_cabinet.Cabinet",
+                                                 "hil.emulator.virtual_cabinet.CabinetError",
+                                                 *_under(names, "hil.emulator.encoders")}, name
         assert not _under(names, "controller.feedback"), name
 
 
 def test_the_cabinet_knows_every_key_of_a_cabinet_bench_table():
     from hil.backends.cabinet import CabinetBackendOptions
-    from hil.cabinet.config import BENCH_KEYS, CLIENT_KEYS
+    from hil.emulator.cabinet_config import BENCH_KEYS, CLIENT_KEYS
 
     backend_keys = {f.name for f in fields(CabinetBackendOptions)} | {"name"}
     assert BENCH_KEYS | CLIENT_KEYS | {"bus_cycle_ticks"} == backend_keys
@@ -365,6 +365,6 @@ def test_the_cabinet_knows_every_key_of_a_cabinet_bench_table():
 
 def test_the_cabinet_knows_the_top_level_keys_of_a_bench_file():
     from hil import bench
-    from hil.cabinet.config import BENCH_FILE_KEYS
+    from hil.emulator.cabinet_config import BENCH_FILE_KEYS
 
     assert BENCH_FILE_KEYS == bench._BENCH_KEYS

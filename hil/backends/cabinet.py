@@ -1,6 +1,6 @@
 """The cabinet backend: the controller-side client of a CiA 402 servo cabinet over CAN + RS232.
 
-The same class drives the virtual cabinet (``hil.cabinet``) and real drives (backend name
+The same class drives the virtual cabinet (``hil.emulator``) and real drives (backend name
 ``drives``): nothing here assumes the emulator is on the other end (what both ends share is
 :mod:`hil.wire`; the emulator is only started from here, configured by its own table). The CAN side is a python-can
 configuration passed through to ``can.Bus`` (``socketcan`` on ``vcan0``/``can0``, ``virtual``
@@ -155,7 +155,7 @@ class CabinetBackendOptions:
 
     def cabinet_table(self, period_s: float) -> dict[str, Any]:
         """The configuration table of a virtual cabinet this backend starts (the cabinet's own
-        keys, plain values; see :mod:`hil.cabinet.config`); ``period_s``: the control period."""
+        keys, plain values; see :mod:`hil.emulator.cabinet_config`); ``period_s``: the control period."""
         table = {"can": dict(self.can), "node_ids": list(self.node_ids),
                  "bus_cycle_s": period_s * self.bus_cycle_ticks,
                  "serial_link": self.serial_port if self.cabinet != "external" else None,
@@ -238,7 +238,7 @@ class CabinetBackend(BackendABC):
         self._check_bus_load()
         self._ensure_hub()
         if o.cabinet == "thread":
-            from hil.cabinet.cabinet import Cabinet, CabinetError
+            from hil.emulator.virtual_cabinet import Cabinet, CabinetError
 
             try:
                 self.cabinet = Cabinet.from_table(self.robot, o.cabinet_table(self.period_s)).start()
@@ -371,7 +371,7 @@ class CabinetBackend(BackendABC):
         log_path = Path(self._tmp) / "cabinet.log"
         with open(log_path, "w") as log_file:
             self._proc, self._guard_w = guarded_popen(
-                ["hil.cabinet.cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
+                ["hil.emulator.virtual_cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
                 remove=self._tmp, stdout=log_file, stderr=subprocess.STDOUT)
         atexit.register(self._at_exit)
         deadline = time.monotonic() + o.bringup_timeout_s

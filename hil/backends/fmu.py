@@ -4,7 +4,7 @@ Each tick: DA codes → volts → ``drive{i}.command_V``; enables → ``drive{i}
 communication step of the loop period; the motor angles come back as quantised incremental
 encoder counts (the 32-bit counter starts at an arbitrary offset and wraps) and, once at power-on,
 as the absolute encoder reading (multi-turn + single-turn counts) that the RS232 link would give
-(both encoders emulated by :mod:`hil.emulation.encoders`).
+(both encoders emulated by :mod:`hil.emulator.encoders`).
 Deterministic: the same inputs give bit-identical outputs.
 """
 
@@ -20,7 +20,7 @@ from controller.checks import integer, numbers
 from controller.errors import UserError
 from controller.frames import AbsolutePosition, Actuators, Sensors
 from controller.robot import Robot
-from hil.emulation.encoders import AbsoluteEncoder, IncrementalEncoder
+from hil.emulator.encoders import AbsoluteEncoder, IncrementalEncoder
 from hil.io import BackendABC, BackendError
 
 N = 6

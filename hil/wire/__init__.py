@@ -5,5 +5,5 @@ drive's object dictionary (``drive.eds``: a CiA 402 servo drive) and the end acc
 (``accelerometer.eds``).
 
 Imported by the controller-side client (:mod:`hil.backends.cabinet`) and by the emulated cabinet
-(:mod:`hil.cabinet`); imports neither of them, nor the controller.
+(:mod:`hil.emulator`); imports neither of them, nor the controller.
 """

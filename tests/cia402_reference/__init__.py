@@ -2,7 +2,7 @@
 
 A generic servo drive's EDS written from the public CiA 301 / CiA 402 object list
 (``cia402_servo.eds``) and a slave on canopen's ``LocalNode`` with its own CiA 402 state machine
-and a simple axis. It shares nothing with robot-hil's emulator (``hil/cabinet``): it is the
+and a simple axis. It shares nothing with robot-hil's emulator (``hil/emulator``): it is the
 "other vendor's drive" the master must work with.
 """
 

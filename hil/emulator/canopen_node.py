@@ -12,7 +12,7 @@ its SDO server), with the rest of CiA 301 done here:
   0x1003 pre-defined error field (newest first, sub 0 the count, writing 0 clears it, any other
   value is refused), EMCY (0x1014) on each error and the error reset EMCY (code 0x0000).
 * PDOs: four RPDOs / TPDOs at most, laid out once at NMT start from their communication and
-  mapping parameters (:mod:`hil.cabinet.pdo`); mapping changes are refused while the PDO is
+  mapping parameters (:mod:`hil.emulator.pdo_engine`); mapping changes are refused while the PDO is
   valid. RPDOs of transmission type 0..240 are applied at the next SYNC, 254/255 at once;
   TPDOs are sent by :meth:`send_tpdos` (type n: every n-th SYNC; 254/255: when their data
   changed, looked at on each SYNC and at NMT start). Not emulated: inhibit time (sub 3) and event
@@ -34,7 +34,7 @@ from typing import Any, Callable, Mapping
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError
 
-from hil.cabinet.pdo import (ABORT_INVALID_VALUE, COB_INVALID, Layout, PdoRefused, check_mapping_entry,
+from hil.emulator.pdo_engine import (ABORT_INVALID_VALUE, COB_INVALID, Layout, PdoRefused, check_mapping_entry,
                              check_pdo_write, compile_layout)
 
 log = logging.getLogger("robot_hil.cabinet")

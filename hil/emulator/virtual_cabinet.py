@@ -3,9 +3,9 @@ end accelerometer (its own node) on CAN, plus the RS232 absolute-position respon
 in its own process (``robot-hil cabinet``) or, on a ``virtual`` bus, in a thread of the
 controller's process.
 
-Each drive is an :class:`hil.cabinet.node.EmulatedNode` (CiA 301: NMT, SDO, heartbeat producer
+Each drive is an :class:`hil.emulator.canopen_node.EmulatedNode` (CiA 301: NMT, SDO, heartbeat producer
 and consumer, EMCY, error register and history, PDOs laid out from their mapping at NMT start)
-with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.cabinet.drive.DriveEmulator`
+with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.emulator.cia402_drive.DriveEmulator`
 (CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode). On each SYNC
 the cabinet applies the synchronous RPDOs, steps every drive and the plant one bus cycle and sends
 the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does.
@@ -22,7 +22,7 @@ minus its offset (``floor(motor angle × counts_per_rev / 2π)``, wrapped to 32 
 increments/s; a velocity command of v increments/s is the plant's command voltage for the motor
 speed ``v × 2π / counts_per_rev`` rad/s (``drive.full_scale_V`` = the motor's maximum speed).
 
-``dialect`` (:class:`hil.cabinet.config.CabinetConfig`): ``"cia402"`` the drives boot with the
+``dialect`` (:class:`hil.emulator.cabinet_config.CabinetConfig`): ``"cia402"`` the drives boot with the
 CiA 402 default PDO set (see ``drive.eds``) in mode 0; ``"private"`` (the controller-side client
 of today) they boot with RPDO1 = controlword, DA code 0x2001, cycle counter 0x2002, 16 dummy bits
 and TPDO1 = statusword, counter 0x6063, error code 0x603F, the other PDOs disabled, in the
@@ -52,11 +52,11 @@ from controller.errors import RunError
 from controller.frames import Actuators, Sensors
 from controller.robot import Robot
 from hil.backends.fmu import FmuBackend
-from hil.cabinet.config import CabinetConfig, CabinetConfigError, read_bench_file
-from hil.cabinet.drive import MODE_ANALOG_VELOCITY, DriveEmulator, wrap32
-from hil.cabinet.node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
-from hil.cabinet.pdo import COB_INVALID
-from hil.cabinet.serial_link import PtyResponder
+from hil.emulator.cabinet_config import CabinetConfig, CabinetConfigError, read_bench_file
+from hil.emulator.cia402_drive import MODE_ANALOG_VELOCITY, DriveEmulator, wrap32
+from hil.emulator.canopen_node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
+from hil.emulator.pdo_engine import COB_INVALID
+from hil.emulator.rs232_responder import PtyResponder
 from hil.io import BackendError
 from hil.wire import canopen_frames as P
 
@@ -374,7 +374,7 @@ class Cabinet:
 def cabinet_from_bench(bench_path: str | None, overrides: Mapping[str, Any] | None = None,
                        config_json: str | None = None) -> Cabinet:
     """Build a cabinet from a bench file whose backend is ``cabinet`` (its plant and CAN keys,
-    :func:`hil.cabinet.config.read_bench_file`), or from the JSON a spawning backend writes
+    :func:`hil.emulator.cabinet_config.read_bench_file`), or from the JSON a spawning backend writes
     (``robot``: robot file or None, ``cabinet``: the cabinet's own table). ``overrides``: keys of
     the cabinet's own table (``can`` overrides single keys of the file's ``can`` table)."""
     import json

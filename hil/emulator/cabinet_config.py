@@ -33,7 +33,7 @@ class CabinetConfig:
     ``heartbeat_ms``: the nodes' heartbeat period (ms); ``quick_stop_cycles``: bus cycles a quick
     stop holds zero speed (analog velocity mode); ``dialect``: the PDO set and mode the drives boot
 with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configures them) or
-``"private"`` (today's controller-side client: see :mod:`hil.cabinet.cabinet`);
+``"private"`` (today's controller-side client: see :mod:`hil.emulator.virtual_cabinet`);
 ``accel_node_id``: the end accelerometer's node ID. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
     ``parameters`` as the ``fmu`` backend takes them (:class:`hil.backends.fmu.FmuBackendOptions`)."""
 
