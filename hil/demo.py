@@ -75,8 +75,8 @@ class DemoConfig:
 def _vibration_signal(bench: Bench, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(accelerometer xyz, gravity reading at the measured pose) over ticks first..first+n."""
     rec = bench.recorder.window(first, first + n - 1)  # read from the file, that window only
-    acc = np.column_stack([rec.column(c) for c in ("accel_x", "accel_y", "accel_z")])
-    q = np.column_stack([rec.column(f"q{i}") for i in range(1, 7)])
+    acc = np.column_stack([rec.column(c) for c in ("tool.accel_x_m_s2", "tool.accel_y_m_s2", "tool.accel_z_m_s2")])
+    q = np.column_stack([rec.column(f"joint{i}.q_rad") for i in range(1, 7)])
     rot = np.array([fk(bench.robot, qq)[:3, :3] for qq in q])
     return acc, gravity_in_tool(rot)
 
@@ -116,7 +116,7 @@ def commanded_acceleration(bench: Bench, first: int, n: int) -> np.ndarray:
     gravity apart)."""
     lo = max(first - 1, 0)
     rec = bench.recorder.window(lo, first + n)  # the file's rows lo .. first+n (fewer at its end)
-    q = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    q = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
     poses = [fk(bench.robot, qq) for qq in q]
     p = np.array([t[:3, 3] for t in poses])
     a = np.zeros_like(p)

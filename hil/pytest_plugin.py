@@ -10,7 +10,7 @@ collection of ``*.scenario.toml`` files as test items.
           step = hil_bench.move_linear(by_xyz_m=[0, 0.1, 0], profile="S",
                                        expect={"tracking_error_max_rad": 0.005})
           assert step.metrics["band_10_30_max"] < 5.0
-          q = hil_bench.column("q2", step)
+          q = hil_bench.column("joint2.q_rad", step)
 
   A failing expectation raises :class:`HilExpectationError` naming the signal, the bound and
   the tick. Column names are the signal names of ``robot-hil signals`` (old names like ``q2``

@@ -14,8 +14,7 @@ last chunk (``chunk_s``, 0.25 s) and reads back. CSV and NPZ are exports
 
 Read-back (:meth:`BenchRecorder.column`, :func:`load_recording`) goes through the file (read by
 asammdf, an independent MDF reader), never through a copy kept in memory. Column names are the
-registry's (``joint1.q_rad``); the old bench names (``q1``, ``accel_x``, ``plant.tcp_x_m``) are
-accepted through :data:`hil.signals.LEGACY_NAMES` — deprecated, to be removed in the next release.
+registry's (``joint1.q_rad``).
 
 Bus traffic: on a CAN backend the bench attaches a passive bus monitor
 (:meth:`BenchRecorder.attach_can`, :class:`hil.recording.canbus.CanMonitor`); its frames go
@@ -44,7 +43,7 @@ from hil.plain_data import plain
 from hil.recording.canbus import CanMonitor
 from hil.recording.captures import CaptureSpec
 from hil.recording.stream import StreamRecorder, StreamReport
-from hil.signals import LEGACY_NAMES, Registry, Selection
+from hil.signals import Registry, Selection
 
 __all__ = ["Event", "Recording", "BenchRecorder", "load_recording", "WALL_CLOCK_SIGNALS"]
 
@@ -61,10 +60,6 @@ class Event:
     tick: int | None
     label: str
     row: int
-
-
-def _name(name: str) -> str:
-    return LEGACY_NAMES.get(name, name)
 
 
 @dataclass(frozen=True)
@@ -101,8 +96,8 @@ class Recording:
         return int(self.metadata.get("dropped_rows", 0) or 0)
 
     def column(self, name: str) -> np.ndarray:
-        """One signal (registry name; old names through LEGACY_NAMES) of any channel group."""
-        n = _name(name)
+        """One signal (registry name) of any channel group."""
+        n = name
         if n in self.signals:
             return self.data[:, self.signals.index(n)]
         for g in self.groups:

@@ -34,8 +34,7 @@ import numpy as np
 
 from controller.config_file import did_you_mean
 
-__all__ = ["Signal", "Registry", "Selection", "SignalError", "bench_registry", "LEGACY_NAMES",
-           "N_JOINTS"]
+__all__ = ["Signal", "Registry", "Selection", "SignalError", "bench_registry", "N_JOINTS"]
 
 N_JOINTS = 6
 _NAME = re.compile(r"^[a-z][a-z0-9_]*(\.[a-z0-9_]+)+$")
@@ -206,11 +205,11 @@ def _joint_signals() -> list[Signal]:
 def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
                    extras: bool = False) -> Registry:
     """The bench's registry, in the column order of the row ``hil.bench.Bench._tick`` fills today
-    (``t``, ``source``, 7 per-joint blocks, 3 accelerations, then the backend's monitor signals,
-    renamed by :data:`LEGACY_NAMES`).
+    (``t``, ``source``, 7 per-joint blocks, 3 accelerations, then the backend's monitor signals).
 
     Args:
-        monitor_signals: the backend's ``(old name, unit)`` pairs (``backend.monitor_signals``).
+        monitor_signals: the backend's ``(name, unit)`` pairs (``backend.monitor_signals``), named
+            in the scheme (e.g. ``plant.joint1.link_rad``).
         extras: also append the columns the bench fills last in its row (``hil.bench.Bench``
             uses them): ``joint{i}.follow_err_rad`` (setpoint − measured), ``loop.lateness_s``
             (NaN in virtual time and outside a loop run) and ``loop.work_s``.
@@ -225,12 +224,8 @@ def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
                    "i8") for i in range(1, N_JOINTS + 1)]
     sig += [Signal(f"tool.accel_{a}_m_s2", "m/s^2", f"tool accelerometer, {a} axis")
             for a in "xyz"]
-    for old, unit in monitor_signals:
-        new = LEGACY_NAMES.get(old)
-        if new is None:
-            raise SignalError(f"monitor signal {old!r} has no name in the scheme (add it to "
-                              "hil.signals.LEGACY_NAMES)")
-        sig.append(Signal(new, unit, _MONITOR_DESCRIPTIONS.get(new, f"plant port {old}")))
+    for name, unit in monitor_signals:
+        sig.append(Signal(name, unit, _MONITOR_DESCRIPTIONS.get(name, f"plant port {name}")))
     if extras:
         sig += [Signal(f"joint{i}.follow_err_rad", "rad", f"joint {i}: following error "
                        "(setpoint - measured)") for i in range(1, N_JOINTS + 1)]
@@ -238,27 +233,6 @@ def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
                 Signal("loop.work_s", "s", "time the tick's work took")]
     return Registry(tuple(sig))
 
-
-def _legacy() -> dict[str, str]:
-    m = {"t": "loop.t_s", "source": "ctl.source"}
-    for old, new in (("q_set", "q_set_rad"), ("qd_set", "qd_set_rad_s"), ("q", "q_rad"),
-                     ("da_code", "da_code"), ("enable", "enable"), ("counts", "counts")):
-        for i in range(1, N_JOINTS + 1):
-            m[f"{old}{i}"] = f"joint{i}.{new}"
-    for i in range(1, N_JOINTS + 1):
-        m[f"status{i}"] = f"drive{i}.status"
-        m[f"plant.joint{i}_rad"] = f"plant.joint{i}.link_rad"
-        m[f"joint{i}.angle_rad"] = f"plant.joint{i}.link_rad"  # the FMU's own port name
-    for a in "xyz":
-        m[f"accel_{a}"] = f"tool.accel_{a}_m_s2"
-        m[f"plant.tcp_{a}_m"] = f"plant.tcp.{a}_m"
-        m[f"tcp.{a}_m"] = f"plant.tcp.{a}_m"
-    return m
-
-
-#: Old column names (bench CSV ``q1``, backend ``plant.joint1_rad``, FMU ``joint1.angle_rad``)
-#: → the name in the scheme.
-LEGACY_NAMES: Mapping[str, str] = _legacy()
 
 _MONITOR_DESCRIPTIONS = {
     **{f"plant.joint{i}.link_rad": f"plant: joint {i} link angle (behind the gear elasticity)"

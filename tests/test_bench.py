@@ -24,8 +24,8 @@ def test_enable_sequence_on_plant(bench):
     res = bench.run([Enable()])
     assert res.ok, res.message
     rec = bench.recorder
-    enable = np.column_stack([rec.column(f"enable{i}") for i in range(1, 7)])
-    status = np.column_stack([rec.column(f"status{i}") for i in range(1, 7)])
+    enable = np.column_stack([rec.column(f"joint{i}.enable") for i in range(1, 7)])
+    status = np.column_stack([rec.column(f"drive{i}.status") for i in range(1, 7)])
     first_on = int(np.argmax(enable.all(axis=1)))
     assert not enable[:first_on].any()  # nothing enabled before the request was served
     assert (status[-1] == 2).all()  # DriveStatus.ENABLED from the FMU
@@ -36,10 +36,10 @@ def test_feedback_matches_plant_motor_angle_across_wrap(bench):
     res = bench.run([Enable(), MoveJoint(q_goal=q_goal), Wait(0.3)])
     assert res.ok, res.message
     rec = bench.recorder
-    counts = np.column_stack([rec.column(f"counts{i}") for i in range(1, 7)])
+    counts = np.column_stack([rec.column(f"joint{i}.counts") for i in range(1, 7)])
     assert (np.diff(counts, axis=0) < -2**31).any() or (np.diff(counts, axis=0) > 2**31).any(), \
         "the run should cross the 32-bit counter wrap"
-    q = np.column_stack([rec.column(f"q{i}") for i in range(1, 7)])
+    q = np.column_stack([rec.column(f"joint{i}.q_rad") for i in range(1, 7)])
     # plant truth: the motor angle / ratio is the encoder-side joint angle; one count of
     # quantisation plus the absolute encoder's own resolution
     motor = bench.backend.plant.outputs()[:6]
@@ -54,8 +54,8 @@ def test_joint_move_tracking_error_bound(bench):
     res = bench.run([Enable(), MoveJoint(q_goal=q_goal, speed_scale=0.5), Wait(0.5)])
     assert res.ok, res.message
     rec = bench.recorder
-    qs = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
-    q = np.column_stack([rec.column(f"q{i}") for i in range(1, 7)])
+    qs = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
+    q = np.column_stack([rec.column(f"joint{i}.q_rad") for i in range(1, 7)])
     err = np.abs(qs - q).max()
     assert err < 5e-3, f"max tracking error {err:.2e} rad"
     assert np.abs(q[-1] - q_goal).max() < 1e-3
@@ -77,13 +77,13 @@ def test_line_move_stays_on_line(bench):
         return np.linalg.norm(rel - np.outer(rel @ d, d), axis=1)
 
     # the controller's view (FK of the motor-encoder joints) tracks the line closely
-    q = np.column_stack([rec.column(f"q{i}") for i in range(1, 7)])
+    q = np.column_stack([rec.column(f"joint{i}.q_rad") for i in range(1, 7)])
     p_enc = np.array([fk(bench.robot, qq)[:3, 3] for qq in q[::5]])
     assert off_line(p_enc).max() < 0.5e-3, f"encoder view off the line by {off_line(p_enc).max() * 1e3:.2f} mm"
     assert np.linalg.norm(p_enc[-1] - p1) < 0.1e-3
     # the real tool (plant truth) adds the joints' elastic deflection under gravity and inertia,
     # which motor encoders cannot see: a few millimetres on this arm
-    tcp = np.column_stack([rec.column(c) for c in ("plant.tcp_x_m", "plant.tcp_y_m", "plant.tcp_z_m")])
+    tcp = np.column_stack([rec.column(c) for c in ("plant.tcp.x_m", "plant.tcp.y_m", "plant.tcp.z_m")])
     assert off_line(tcp).max() < 4e-3, f"tool off the line by {off_line(tcp).max() * 1e3:.2f} mm"
     assert np.linalg.norm(tcp[-1] - p1) < 3e-3
 
@@ -115,9 +115,9 @@ def test_unreachable_target_refused_before_motion(bench):
     goal[0, 3] += 1.5
     res = bench.run([Enable(), MoveLinear(goal, "S")])
     assert not res.ok and "refused" in res.message and "workspace" in res.message
-    q = np.column_stack([bench.recorder.column(f"q_set{i}") for i in range(1, 7)])
+    q = np.column_stack([bench.recorder.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
     assert np.abs(q - q[0]).max() < 1e-3  # no motion commanded
-    enable = bench.recorder.column("enable1")
+    enable = bench.recorder.column("joint1.enable")
     assert enable[-1] == 0  # drives stopped and disabled afterwards
 
 
@@ -134,7 +134,7 @@ def test_following_error_faults_and_disables(tmp_path):
         res = b.run([Enable(), MoveJoint(q_goal=b.robot.home + np.radians([40, 0, 0, 0, 0, 0]))])
         assert not res.ok and "following error" in res.message
         assert b.controller.state is State.FAULT
-        assert b.recorder.column("enable2")[-1] == 0
+        assert b.recorder.column("joint2.enable")[-1] == 0
         files = b.write_recording(tmp_path, "fault")
         events = load_recording(files[0]).events
         assert any("FAULT" in e.label for e in events), events
@@ -166,10 +166,10 @@ def test_plant_error_stops_with_clear_message(tmp_path):
         # every tick up to the failing step was kept, the fault is detected the tick after the
         # plant failed, and the safe stop's rows (quick stop, then the enables dropped) follow
         k = b.controller.fault_tick
-        assert 0.05 <= b.recorder.column("t")[k] <= 0.05 + 2e-3  # the failing step's time (fail_at_s)
+        assert 0.05 <= b.recorder.column("loop.t_s")[k] <= 0.05 + 2e-3  # the failing step's time (fail_at_s)
         stop_ticks = b.controller.config.servo_enable.quick_stop_ticks + 5
         assert b.recorder.ticks == k + 1 + stop_ticks
-        enables = np.column_stack([b.recorder.column(f"enable{i}") for i in range(1, 7)])
+        enables = np.column_stack([b.recorder.column(f"joint{i}.enable") for i in range(1, 7)])
         assert enables[49].all() and not enables[-1].any()
 
 

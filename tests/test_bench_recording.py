@@ -16,7 +16,6 @@ from asammdf import MDF
 from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
 from hil.recorder import load_recording
 from hil.scenario import ScenarioRunner, scenario_from_dict, write_junit
-from hil.signals import LEGACY_NAMES
 
 
 def _move(b):
@@ -47,13 +46,6 @@ def test_file_reads_back_bit_exact_in_asammdf_with_names_units_and_metadata(tmp_
     np.testing.assert_array_equal(rec.column("loop.t_s"), np.arange(rec.ticks) * b.period_s)
     np.testing.assert_array_equal(rec.column("joint2.follow_err_rad"),
                                   rec.column("joint2.q_set_rad") - rec.column("joint2.q_rad"))
-
-
-def test_old_column_names_still_read_through_legacy_names(bench):
-    assert bench.run([Enable(), Wait(0.02)]).ok
-    rec = bench.recorder
-    for old in ("q1", "q_set6", "accel_x", "status3", "plant.tcp_x_m"):
-        np.testing.assert_array_equal(rec.column(old), rec.column(LEGACY_NAMES[old]))
 
 
 def test_memory_of_a_long_virtual_run_is_the_ring_not_the_run(tmp_path):

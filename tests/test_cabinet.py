@@ -108,7 +108,7 @@ def test_drive_fault_over_can_stops_safely(cabinet_config):
         res = b.run([Wait(0.5)])
         assert not res.ok and "axis 3" in res.message and "FAULT_OVERSPEED" in res.message
         assert b.controller.state is State.FAULT
-        enable = np.column_stack([b.recorder.column(f"enable{i}") for i in range(1, 7)])
+        enable = np.column_stack([b.recorder.column(f"joint{i}.enable") for i in range(1, 7)])
         assert not enable[-1].any()  # every drive disabled at the end
         assert (3, 0x8400) in b.backend.emcy
 
@@ -201,7 +201,7 @@ def test_killed_cabinet_process_detected_then_restarted_one_brought_up(hub_confi
         res = b.run([Wait(2.0)])
         assert not res.ok and "link" in res.message
         assert b.controller.fault_tick - t_kill <= 6
-        assert not np.column_stack([b.recorder.column(f"enable{i}") for i in range(1, 7)])[-1].any()
+        assert not np.column_stack([b.recorder.column(f"joint{i}.enable") for i in range(1, 7)])[-1].any()
     with Bench(cfg) as b:  # a new cabinet process on the same hub comes up normally
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
@@ -427,7 +427,7 @@ BUS_CSP = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet
 
 
 def _motion_start(rec) -> int:
-    q_set = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    q_set = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
     return int(np.argmax(np.abs(np.diff(q_set, axis=0)).max(axis=1) > 0))
 
 
@@ -453,13 +453,13 @@ def test_csv_on_the_master_matches_the_fmu_backend_within_one_encoder_count(cabi
     n = min(a.ticks - sa, c.ticks - sc)
     robot = default_robot()
     count_rad = 2 * np.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
-    q_a = np.column_stack([a.column(f"q{i}")[sa:sa + n] for i in range(1, 7)])
-    q_c = np.column_stack([c.column(f"q{i}")[sc:sc + n] for i in range(1, 7)])
+    q_a = np.column_stack([a.column(f"joint{i}.q_rad")[sa:sa + n] for i in range(1, 7)])
+    q_c = np.column_stack([c.column(f"joint{i}.q_rad")[sc:sc + n] for i in range(1, 7)])
     assert (np.abs(q_a - q_c) <= count_rad * (1 + 1e-9)).all(), np.abs(q_a - q_c).max(axis=0) / count_rad
     assert np.abs(q_a - q_c).max() > 0  # two different command paths: not the same numbers
-    for k in ("q_set1", "q_set6"):  # the same plan, sampled at the same motion times
+    for k in ("joint1.q_set_rad", "joint6.q_set_rad"):  # the same plan, sampled at the same motion times
         assert np.array_equal(a.column(k)[sa:sa + n], c.column(k)[sc:sc + n])
-    assert np.abs(c.column("da_code2")).max() > 0  # the DA code is still computed and recorded
+    assert np.abs(c.column("joint2.da_code")).max() > 0  # the DA code is still computed and recorded
 
 
 @pytest.mark.slow
@@ -547,5 +547,5 @@ def test_a_window_of_a_recording_with_its_can_traffic_is_that_window(cabinet_con
         frames = read_can_frames(b.recorder.path)
     assert frames is not None and frames["ID"].size > full.data.shape[0]
     assert w.data.shape == (30, full.data.shape[1])
-    for name in ("q_set1", "q1", "accel_z"):
+    for name in ("joint1.q_set_rad", "joint1.q_rad", "tool.accel_z_m_s2"):
         assert np.array_equal(w.column(name), full.column(name)[20:50]), name

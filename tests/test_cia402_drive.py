@@ -110,7 +110,7 @@ def _configure(node):
 
 
 def _motor_inc(cab, i):
-    y = cab.plant.plant.outputs()
+    y = cab.plant.outputs()
     return wrap32(math.floor(y[i] * cab.robot.incremental_counts_per_rev / (2 * math.pi)))
 
 

@@ -192,6 +192,6 @@ def test_controller_faults_on_nan_setpoint_and_never_drives_it():
         b.controller.modes.qd_set[:] = np.nan  # bypassing the command check
         res = b.run([Wait(0.05)])
         assert not res.ok and "non-finite" in res.message
-        da = np.column_stack([b.recorder.column(f"da_code{i}") for i in range(1, 7)])
+        da = np.column_stack([b.recorder.column(f"joint{i}.da_code") for i in range(1, 7)])
         k = b.controller.fault_tick
         assert not da[k:].any()

@@ -88,7 +88,7 @@ def test_commanded_acceleration_is_the_profile_along_the_line():
         prof = TCurve(0.2, 0.5, 2.0)
         n = int(prof.duration / b.period_s) - 2
         a = commanded_acceleration(b, first + 1, n)
-        q_set = np.column_stack([b.recorder.column(f"q_set{i}") for i in range(1, 7)])
+        q_set = np.column_stack([b.recorder.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
         t0, t1 = fk(b.robot, q_set[first]), fk(b.robot, q_set[-1])
         r = t0[:3, :3]  # the tool orientation is constant on this line
         u_tool = r.T @ ((t1[:3, 3] - t0[:3, 3]) / np.linalg.norm(t1[:3, 3] - t0[:3, 3]))

@@ -118,7 +118,7 @@ def test_drives_backend_boots_the_reference_slaves_and_moves_the_joints(rig, mod
         count_rad = 2 * math.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
         assert (np.abs(b.controller.q - q_drive) <= count_rad).all()
         # the DA code is still computed and recorded
-        assert np.abs(b.recorder.column("da_code1")).max() > 0
+        assert np.abs(b.recorder.column("joint1.da_code")).max() > 0
 
 
 def test_drive_fault_emcy_text_reaches_the_fault_and_the_recording(rig, tmp_path):
@@ -229,9 +229,9 @@ def test_accelerometer_node_is_part_of_each_cycle(rig):
             b.power_on()
             assert b.run([Enable(), Wait(0.05)]).ok
             # lockstep: each tick reads the answer to the previous tick's SYNC, none skipped or repeated
-            x = b.recorder.column("accel_x")
+            x = b.recorder.column("tool.accel_x_m_s2")
             assert x[-1] == acc.syncs - 1 and np.all(np.diff(x[-20:]) == 1.0)
-            assert b.recorder.column("accel_y")[-1] == -9.81
+            assert b.recorder.column("tool.accel_y_m_s2")[-1] == -9.81
             acc.answering = False
             res = b.run([Wait(0.5)])
             assert not res.ok and "node(s) [7]" in res.message, res.message

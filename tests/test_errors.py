@@ -50,10 +50,10 @@ USER = ["controller.robot.RobotFileError", "controller.kinematics.KinematicsErro
         "controller.motion.MotionError", "controller.profiles.ProfileError", "controller.shaping.ShaperError",
         "controller.feedback.FeedbackError", "hil.bench.BenchFileError", "hil.scenario.ScenarioError",
         "hil.faults.FaultError", "hil.backends.UnknownBackend", "hil.sweep.GridFileError",
-        "plant_fmu.plant.PortMapError", "hil.cli.UserError"]
+        "plant_fmu.plant.PortMapError", "hil.cli.UserError", "hil.emulator.plant_host.PlantOptionsError"]
 RUN = ["controller.task.ControllerError", "plant_fmu.plant.PlantError", "plant_fmu.build.BuildError",
        "hil.io.BackendError", "hil.bench.BenchError", "hil.demo.DemoError", "hil.sweep.SweepError",
-       "hil.emulator.virtual_cabinet.CabinetError", "hil.backends.rs232_client.SerialLinkError",
+       "hil.emulator.virtual_cabinet.CabinetError", "hil.emulator.plant_host.PlantStartError", "hil.backends.rs232_client.SerialLinkError",
        "hil.wire.rs232.FrameError", "hil.transport.canhub.CanHubError", "hil.analysis.study_model.StudyError"]
 
 

@@ -84,9 +84,9 @@ def test_fault_reaction(backend, fault, params, bound, fragment, tmp_path, reque
         assert fragment in res.message, res.message
         assert ctl.fault_tick is not None and ctl.fault_tick - t_inject <= bound, (ctl.fault_tick, t_inject)
         rec = b.recorder
-        enable = np.column_stack([rec.column(f"enable{i}") for i in range(1, 7)])
+        enable = np.column_stack([rec.column(f"joint{i}.enable") for i in range(1, 7)])
         assert not enable[-1].any(), "drives must end disabled"
-        q_set = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+        q_set = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
         steps = np.abs(np.diff(q_set, axis=0)).max(axis=1)
         k = ctl.fault_tick
         # no setpoint jump: continuous up to the fault, then the setpoint holds still
@@ -143,7 +143,7 @@ def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
             if delay_us:  # the delay really acted: a sleep of delay_us sits in every cycle since
                 last = be.cycle_ns[(be.cycles - 100) & 0xFFFF:be.cycles & 0xFFFF] / 1e3  # µs, SYNC -> TPDOs
                 assert np.median(last) >= delay_us, np.median(last)
-            recs.append({k: b.recorder.column(k).copy() for k in ("da_code1", "da_code4", "counts2", "accel_x", "q_set3")})
+            recs.append({k: b.recorder.column(k).copy() for k in ("joint1.da_code", "joint4.da_code", "joint2.counts", "tool.accel_x_m_s2", "joint3.q_set_rad")})
     for k in recs[0]:
         assert np.array_equal(recs[0][k], recs[1][k]), k
 

@@ -55,6 +55,16 @@ def test_the_leaf_modules_import_nothing_of_the_project():
         assert not {_top(n) for n in _imports(ROOT / leaf)} & {"controller", "hil", "plant_fmu", "tools"}, leaf
 
 
+def test_the_emulator_imports_no_backend_nor_the_bench():
+    """The emulator stands alone: nothing under hil/emulator imports the client side (lazy and
+    TYPE_CHECKING imports included: every import statement of the file is read)."""
+    files = _modules("hil/emulator")
+    assert files
+    for path in files:
+        names = _imports(path)
+        assert not {n for n in names if n.split(".")[:2] in (["hil", "backends"], ["hil", "io"], ["hil", "bench"])}, path
+
+
 def test_the_installed_packages_do_not_include_tools():
     import tomllib
 

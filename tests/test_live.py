@@ -82,8 +82,8 @@ def _expected_da(bench: Bench, rec, k: int, kp: float, j: int = 0) -> int:
     """The DA code of joint ``j`` at row ``k`` from the position-loop law with gain ``kp``."""
     r = bench.robot
     ff = bench.controller.loop.config.velocity_feedforward
-    e = rec.column(f"q_set{j + 1}")[k] - rec.column(f"q{j + 1}")[k]
-    w = r.reducer_ratio[j] * (kp * e + ff * rec.column(f"qd_set{j + 1}")[k])
+    e = rec.column(f"joint{j + 1}.q_set_rad")[k] - rec.column(f"joint{j + 1}.q_rad")[k]
+    w = r.reducer_ratio[j] * (kp * e + ff * rec.column(f"joint{j + 1}.qd_set_rad_s")[k])
     wmax = r.motor_max_speed_rad_s[j]
     cmax = (1 << (r.da_bits - 1)) - 1
     return int(np.rint(np.clip(w, -wmax, wmax) * cmax / wmax))
@@ -126,11 +126,11 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
         k = int(round(msg["t_s"] / period))
         assert k % every == 0
         assert log_time == int(round(msg["t_s"] * 1e9))
-        assert msg["t_s"] == rec.column("t")[k]
+        assert msg["t_s"] == rec.column("loop.t_s")[k]
         for i in range(1, 7):
-            assert msg[f"joint{i}"]["q_rad"] == rec.column(f"q{i}")[k]
-            assert msg[f"joint{i}"]["da_code"] == rec.column(f"da_code{i}")[k]
-            assert msg[f"joint{i}"]["follow_err_rad"] == rec.column(f"q_set{i}")[k] - rec.column(f"q{i}")[k]
+            assert msg[f"joint{i}"]["q_rad"] == rec.column(f"joint{i}.q_rad")[k]
+            assert msg[f"joint{i}"]["da_code"] == rec.column(f"joint{i}.da_code")[k]
+            assert msg[f"joint{i}"]["follow_err_rad"] == rec.column(f"joint{i}.q_set_rad")[k] - rec.column(f"joint{i}.q_rad")[k]
         assert set(msg) == {"t_s"} | {f"joint{i}" for i in range(1, 7)}
     # the parameter: answered with the new value, applied at one tick, an event there; a
     # client subscribed to it is told once it is in force
@@ -142,9 +142,9 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
     assert [e.label for e in events] == [f"param {KP} 40 → 120"]
     t_applied = events[0].tick
     assert bench.params.changes == [(t_applied, KP, 40.0, 120.0)]
-    moving = np.abs(rec.column("qd_set1")) > 0
+    moving = np.abs(rec.column("joint1.qd_set_rad_s")) > 0
     assert moving[t_applied - 1] and moving[t_applied], "the gain was meant to change during the move"
-    da = rec.column("da_code1")
+    da = rec.column("joint1.da_code")
     # the position-loop law with the old gain holds up to the tick before, the new one from it on
     for k in range(t_applied - 5, t_applied):
         assert da[k] == _expected_da(bench, rec, k, 40.0)
@@ -177,7 +177,7 @@ def test_a_stalled_client_does_not_change_the_run():
     res, rec, _ = _run(live, stalled_client=True)
     assert ref.ok and res.ok, (ref.message, res.message)
     assert rec.ticks == ref_rec.ticks
-    for name in ("q1", "da_code1", "q6", "accel_x"):
+    for name in ("joint1.q_rad", "joint1.da_code", "joint6.q_rad", "tool.accel_x_m_s2"):
         np.testing.assert_array_equal(rec.column(name), ref_rec.column(name))
 
 

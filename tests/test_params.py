@@ -74,7 +74,7 @@ def test_refused_writes_move_nothing_and_the_run_goes_on():
     assert not [ev for ev in bench.recorder.events if ev.label.startswith("param")]
     # nothing moved differently: the run is bit-identical to the one without the writes
     assert bench.recorder.ticks == ref.recorder.ticks
-    for name in ("q1", "da_code1", "q_set3", "accel_z"):
+    for name in ("joint1.q_rad", "joint1.da_code", "joint3.q_set_rad", "tool.accel_z_m_s2"):
         np.testing.assert_array_equal(bench.recorder.column(name), ref.recorder.column(name))
 
 

@@ -22,7 +22,7 @@ FAR = np.radians([120, -30, 30, 0, 0, 90])  # long enough for the speed limit to
 def _q_set(bench, label):
     """The recorded joint setpoints (rad) over the ticks of step ``label``."""
     [(first, last)] = [(f, e) for name, f, e in bench.step_ticks if name == label]
-    rec = np.column_stack([bench.recorder.column(f"q_set{j}") for j in range(1, 7)])
+    rec = np.column_stack([bench.recorder.column(f"joint{j}.q_set_rad") for j in range(1, 7)])
     return rec[first:last + 1]
 
 
@@ -108,7 +108,7 @@ def test_shaper_default_tuning_and_a_shaper_without_any_frequency_is_refused():
         q_start = b2.controller.q_set.copy()
         res = b2.run([Enable(), MoveJoint(q_goal=q_start + BY, shaper="ZV")])
         assert not res.ok and "shaper_hz is required" in res.message
-        np.testing.assert_array_equal(b2.recorder.column("q_set1"), q_start[0])
+        np.testing.assert_array_equal(b2.recorder.column("joint1.q_set_rad"), q_start[0])
 
 
 def test_jog_speed_default_in_a_scenario(tmp_path):
@@ -203,7 +203,7 @@ def test_refused_default_writes_during_a_run_move_nothing():
     assert len(poke.errors) == len(bad) and all(bad[i][0] in e for i, e in enumerate(poke.errors))
     assert bench.params.changes == [] and bench.params.pending == 0
     assert bench.recorder.ticks == ref.recorder.ticks
-    for name in ("q_set1", "q1", "da_code2"):
+    for name in ("joint1.q_set_rad", "joint1.q_rad", "joint2.da_code"):
         np.testing.assert_array_equal(bench.recorder.column(name), ref.recorder.column(name))
 
 

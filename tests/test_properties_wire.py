@@ -144,7 +144,7 @@ def _answers_sync(bus: can.BusABC) -> bool:
 
 def _joints(cab: Cabinet) -> np.ndarray:
     with cab._lock:
-        return np.array(cab.plant._y[:6], dtype=float)
+        return np.array(cab.plant.outputs()[:6], dtype=float)
 
 
 @SETTINGS

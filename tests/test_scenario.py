@@ -136,7 +136,7 @@ def test_line_move(hil_bench):
     hil_bench.enable()
     step = hil_bench.move_linear(by_xyz_m=[0.0, 0.08, 0.0], profile="S", settle_s=0.2,
                                  expect={"tracking_error_max_rad": 0.01})
-    assert hil_bench.column("q1", step).size == step.last_tick - step.first_tick + 1
+    assert hil_bench.column("joint1.q_rad", step).size == step.last_tick - step.first_tick + 1
     assert step.metrics["band_10_30_max"] > 0
 
 def test_too_strict(hil_bench):
@@ -234,11 +234,11 @@ def test_scenario_vocabulary_jog_shaper_vibration_stop_disable(tmp_path):
     rec = bench.recorder
     import numpy as np
 
-    q = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    q = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
     jog = res.steps[1]
     z0, z1 = fk(bench.robot, q[jog.first_tick])[2, 3], fk(bench.robot, q[jog.last_tick])[2, 3]
     assert 0.8 * 0.02 * 0.3 < z1 - z0 < 1.01 * 0.02 * 0.3  # up by about speed x time (ramps shorten it)
-    assert not np.column_stack([rec.column(f"enable{i}") for i in range(1, 7)])[-1].any()
+    assert not np.column_stack([rec.column(f"joint{i}.enable") for i in range(1, 7)])[-1].any()
     # the same vibration bound made impossible fails, naming the metric and the bound
     bound = shaped.metrics["band_10_30_max"] / 2
     f.write_text(VOCABULARY.replace("BAND", repr(bound)))

@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
-from hil.backends.fmu import MONITOR_SIGNALS
-from hil.signals import LEGACY_NAMES, Registry, Signal, SignalError, bench_registry
+from hil.backends.fmu import FmuBackend
+from hil.signals import Registry, Signal, SignalError, bench_registry
+
+MONITOR_SIGNALS = FmuBackend.monitor_signals
 
 
 def test_bench_registry_matches_the_bench_row_layout():
@@ -16,7 +18,7 @@ def test_bench_registry_matches_the_bench_row_layout():
     assert reg.names[14:20] == tuple(f"joint{i}.q_rad" for i in range(1, 7))
     assert reg.names[32:38] == tuple(f"drive{i}.status" for i in range(1, 7))
     assert reg.names[44:47] == ("tool.accel_x_m_s2", "tool.accel_y_m_s2", "tool.accel_z_m_s2")
-    assert reg.names[47:] == tuple(LEGACY_NAMES[n] for n, _ in MONITOR_SIGNALS)
+    assert reg.names[47:] == tuple(n for n, _ in MONITOR_SIGNALS)
     assert reg["plant.joint3.link_rad"].unit == "rad"
     assert set(reg.groups) == {"loop", "ctl", "joint", "drive", "tool", "plant"}
     assert all(s.description for s in reg)
@@ -25,12 +27,11 @@ def test_bench_registry_matches_the_bench_row_layout():
     assert {"loop.lateness_s", "loop.work_s", "joint6.follow_err_rad"} <= set(extra.names)
 
 
-def test_legacy_names_cover_every_old_bench_column():
-    old = ["t", "source"] + [f"{n}{i}" for n in ("q_set", "qd_set", "q", "da_code", "enable",
-                                                 "status", "counts") for i in range(1, 7)]
-    old += ["accel_x", "accel_y", "accel_z"] + [n for n, _ in MONITOR_SIGNALS]
-    reg = bench_registry(MONITOR_SIGNALS)
-    assert [LEGACY_NAMES[n] for n in old] == list(reg.names)
+def test_the_fmu_backends_monitor_signals_are_named_in_the_scheme():
+    names = [n for n, _ in MONITOR_SIGNALS]
+    assert names == [f"plant.joint{i}.link_rad" for i in range(1, 7)] + [f"plant.tcp.{a}_m" for a in "xyz"]
+    with pytest.raises(SignalError, match="owner.quantity"):  # a name outside the scheme is refused
+        bench_registry((("Q1", "rad"),))
 
 
 def test_glob_and_exact_selection_in_registry_order():
@@ -38,7 +39,7 @@ def test_glob_and_exact_selection_in_registry_order():
     sel = reg.select(["tool.accel_z_m_s2", "joint*.q_rad", "joint1.q_rad"])
     assert sel.names == tuple(f"joint{i}.q_rad" for i in range(1, 7)) + ("tool.accel_z_m_s2",)
     assert list(sel.columns) == [reg.index(n) for n in sel.names]
-    assert reg.select("plant.*").names == tuple(LEGACY_NAMES[n] for n, _ in MONITOR_SIGNALS)
+    assert reg.select("plant.*").names == tuple(n for n, _ in MONITOR_SIGNALS)
     assert len(reg.select().signals) == len(reg)
 
 

@@ -175,9 +175,9 @@ def test_fmu_realtime_overrun_skips_setpoints_and_the_plant_keeps_the_loops_time
         rep = res.loop
         assert rep.skipped >= 5 and rep.overruns >= 1  # the loop reports the skipped slots
         _, first, last = b.step_ticks[-1]
-        t = b.recorder.column("t")[first:last + 1]
-        q_set = np.column_stack([b.recorder.column(f"q_set{i}") for i in range(1, 7)])[first:last + 1]
-        qd_set = np.column_stack([b.recorder.column(f"qd_set{i}") for i in range(1, 7)])[first:last + 1]
+        t = b.recorder.column("loop.t_s")[first:last + 1]
+        q_set = np.column_stack([b.recorder.column(f"joint{i}.q_set_rad") for i in range(1, 7)])[first:last + 1]
+        qd_set = np.column_stack([b.recorder.column(f"joint{i}.qd_set_rad_s") for i in range(1, 7)])[first:last + 1]
         # the recorded time is the loop's: whole slots, jumping over the skipped ones
         slots = t / T
         assert np.allclose(slots, np.round(slots), atol=1e-6)

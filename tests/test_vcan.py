@@ -79,7 +79,7 @@ def test_killed_cabinet_is_detected_and_drives_stopped():
         res = b.run([Wait(2.0)])
         assert not res.ok and "link" in res.message
         assert b.controller.fault_tick - t_kill <= 6
-        assert b.recorder.column("enable1")[-1] == 0
+        assert b.recorder.column("joint1.enable")[-1] == 0
 
 
 def test_listener_on_vcan0_sees_nmt_sync_and_pdos():
@@ -136,4 +136,4 @@ def test_killed_cabinet_on_the_canopen_master_is_detected(mode):
         res = b.run([Wait(2.0)])
         assert not res.ok and "link" in res.message
         assert b.controller.fault_tick - t_kill <= 6
-        assert b.recorder.column("enable1")[-1] == 0
+        assert b.recorder.column("joint1.enable")[-1] == 0

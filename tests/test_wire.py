@@ -131,9 +131,10 @@ def test_controller_counts_across_the_32_bit_wrap():
 
 
 def test_fmu_backend_encoders_are_the_robot_files():
-    from hil.backends.fmu import FmuBackend, FmuBackendOptions
+    from hil.backends.fmu import FmuBackend
+    from hil.emulator.plant_host import PlantOptions
 
-    b = FmuBackend(default_robot(), 1e-3, FmuBackendOptions(counter_offset=7))
+    b = FmuBackend(default_robot(), 1e-3, PlantOptions(counter_offset=7)).plant
     assert b.absolute_encoder == AbsoluteEncoder(single_turn_bits=17, multi_turn_bits=16)
     assert b.incremental_encoder == IncrementalEncoder(counts_per_rev=10_000, counter_bits=32, offset=7)
 
@@ -350,7 +351,7 @@ def test_the_emulator_and_the_client_do_not_import_each_other():
         names = _imports(ROOT / "hil" / "backends" / name)
         assert _under(names, "hil.emulator") <= {"hil.emulator.virtual_cabinet", "hil.emulator.virtual_cabinet.Cabinet",
                                                  "hil.emulator.virtual_cabinet.CabinetError",
-                                                 *_under(names, "hil.emulator.encoders")}, name
+                                                 *_under(names, "hil.emulator.plant_host")}, name
         assert not _under(names, "controller.feedback"), name
 
 

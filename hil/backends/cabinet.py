@@ -50,7 +50,7 @@ import numpy as np
 
 from controller.frames import AbsolutePosition, Actuators, DriveStatus, Sensors
 from controller.robot import Robot
-from hil.backends.fmu import FmuBackendOptions
+from hil.emulator.plant_host import PlantOptions
 from hil.io import BackendABC, BackendError
 from hil.wire import canopen_frames as P
 from hil.wire.cia402 import Command, ErrorCode, State, controlword_for, state_from_statusword
@@ -117,7 +117,7 @@ class CabinetBackendOptions:
     fmu: str | None = None
     port_map: str | Mapping[str, str] | None = None
     q0_deg: tuple[float, ...] | None = None
-    counter_offset: int = FmuBackendOptions.counter_offset
+    counter_offset: int = PlantOptions.counter_offset
     parameters: Mapping[str, Any] = field(default_factory=dict)
     bus: str | None = None
     mode: str | None = None

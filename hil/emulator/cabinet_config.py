@@ -17,7 +17,7 @@ from typing import Any, Mapping
 
 from controller.config_file import did_you_mean, read_toml, type_problem
 from controller.errors import UserError
-from hil.backends.fmu import FmuBackendOptions
+from hil.emulator.plant_host import PlantOptions
 
 
 class CabinetConfigError(UserError):
@@ -35,7 +35,7 @@ class CabinetConfig:
 with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configures them) or
 ``"private"`` (today's controller-side client: see :mod:`hil.emulator.virtual_cabinet`);
 ``accel_node_id``: the end accelerometer's node ID. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
-    ``parameters`` as the ``fmu`` backend takes them (:class:`hil.backends.fmu.FmuBackendOptions`)."""
+    ``parameters`` (:class:`hil.emulator.plant_host.PlantOptions`)."""
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
     node_ids: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
@@ -50,7 +50,7 @@ with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configure
     fmu: str | None = None
     port_map: str | Mapping[str, str] | None = None
     q0_deg: tuple[float, ...] | None = None
-    counter_offset: int = FmuBackendOptions.counter_offset
+    counter_offset: int = PlantOptions.counter_offset
     parameters: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -68,9 +68,9 @@ with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configure
         if self.baud <= 0 or self.heartbeat_ms <= 0 or self.quick_stop_cycles < 1:
             raise ValueError("baud and heartbeat_ms must be > 0, quick_stop_cycles >= 1")
 
-    def plant_options(self) -> FmuBackendOptions:
-        """The options of the plant the cabinet steps (the ``fmu`` backend's)."""
-        return FmuBackendOptions(fmu=self.fmu, port_map=self.port_map, q0_deg=self.q0_deg,
+    def plant_options(self) -> PlantOptions:
+        """The options of the plant the cabinet steps."""
+        return PlantOptions(fmu=self.fmu, port_map=self.port_map, q0_deg=self.q0_deg,
                                  counter_offset=self.counter_offset, parameters=self.parameters)
 
     @classmethod

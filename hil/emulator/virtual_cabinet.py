@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
 import threading
@@ -51,13 +50,12 @@ import numpy as np
 from controller.errors import RunError
 from controller.frames import Actuators, Sensors
 from controller.robot import Robot
-from hil.backends.fmu import FmuBackend
 from hil.emulator.cabinet_config import CabinetConfig, CabinetConfigError, read_bench_file
-from hil.emulator.cia402_drive import MODE_ANALOG_VELOCITY, DriveEmulator, wrap32
+from hil.emulator.cia402_drive import MODE_ANALOG_VELOCITY, DriveEmulator
 from hil.emulator.canopen_node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
 from hil.emulator.pdo_engine import COB_INVALID
+from hil.emulator.plant_host import PlantHost, PlantOptionsError, PlantStartError
 from hil.emulator.rs232_responder import PtyResponder
-from hil.io import BackendError
 from hil.wire import canopen_frames as P
 
 log = logging.getLogger("robot_hil.cabinet")
@@ -111,18 +109,14 @@ class Cabinet:
     def __init__(self, robot: Robot, config: CabinetConfig = CabinetConfig()) -> None:
         self.robot = robot
         self.config = config
-        self.plant = FmuBackend(robot, config.bus_cycle_s, config.plant_options())
-        self.plant.plant_error_raises = True  # the cabinet answers a plant failure with EMCY 0x6100
+        try:
+            self.plant = PlantHost(robot, config.bus_cycle_s, config.plant_options())
+        except PlantOptionsError as exc:
+            raise CabinetError(f"cabinet {exc}") from None
         self._index = {n: i for i, n in enumerate(config.node_ids)}
         self.drives = [DriveEmulator(n, config.quick_stop_cycles) for n in config.node_ids]
         self._act = Actuators(da_code=np.zeros(6))  # fractional DA codes: exact velocity commands
         self._sensors = Sensors()
-        # increments/s at the motor → DA code (the plant's command voltage / volts per code)
-        volts_per_code = robot.da_full_scale_V / ((1 << (robot.da_bits - 1)) - 1)
-        rad_per_inc = 2 * math.pi / robot.incremental_counts_per_rev
-        self._code_per_inc_s = [rad_per_inc / float(w) * robot.da_full_scale_V / volts_per_code
-                                for w in robot.motor_max_speed_rad_s]
-        self._counter_mod = 1 << robot.incremental_counter_bits
         self._tpdo_drop = [0] * 6
         self._tpdo_delay_s = 0.0
         self.cycles = 0
@@ -147,7 +141,10 @@ class Cabinet:
     def start(self, trace: str | None = None) -> "Cabinet":
         import canopen
 
-        self.plant.open()
+        try:
+            self.plant.open()
+        except PlantStartError as exc:
+            raise CabinetError(str(exc)) from None
         self.plant.read(self._sensors)  # state at t = 0 for SDO reads before the first SYNC
         try:
             bus = can.Bus(**dict(self.config.can))
@@ -233,7 +230,7 @@ class Cabinet:
 
     def _position(self, counts: int) -> int:
         """0x6064 (increments) of a counter value: the count from motor angle 0, 32-bit."""
-        return wrap32((counts - self.plant.options.counter_offset) % self._counter_mod)
+        return self.plant.position_increments(counts)
 
     def _heartbeat_lost(self, i: int) -> None:
         with self._lock:
@@ -283,7 +280,7 @@ class Cabinet:
                 self.drives[i].forced_fault = value
             elif sub == 5 and value:
                 with self._lock:
-                    self.plant.inject_fault("plant_error")
+                    self.plant.fail_next_step()
             log.warning("fault injection on node %d: 0x2100:%d = %d", self.config.node_ids[i], sub, value)
         return set_
 
@@ -336,7 +333,7 @@ class Cabinet:
             return  # a failed plant answers no more cycles
         dt = self.config.bus_cycle_s
         with self._lock:
-            act, s, k = self._act, self._sensors, self._code_per_inc_s
+            act, s, k = self._act, self._sensors, self.plant.code_per_inc_s
             for i, d in enumerate(self.drives):
                 nodes[i].apply_rpdos()
                 d.step(dt)
@@ -345,12 +342,11 @@ class Cabinet:
                     act.da_code[i] = 0 if d.zero_command else d.da_code
                 else:
                     act.da_code[i] = d.command_inc_s * k[i]
-            try:
-                self.plant.write(act)  # one bus cycle of the plant
-            except BackendError as exc:
-                self.plant_failed = str(exc)
+            self.plant.apply(act.da_code, act.enable)
+            if not self.plant.step(1):  # one bus cycle of the plant
+                self.plant_failed = self.plant.failure
                 log.error("the cabinet's plant failed: %s; EMCY 0x%04X from every node, no more TPDOs",
-                          exc, P.EMCY_PLANT_FAILED)
+                          self.plant_failed, P.EMCY_PLANT_FAILED)
                 for node in nodes:
                     node.emcy(P.EMCY_PLANT_FAILED, 0x01)
                 return
@@ -432,7 +428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cab = cabinet_from_bench(args.bench, overrides, args.config_json)
         cab.start(trace=args.trace)
-    except (CabinetError, CabinetConfigError, BackendError, RobotFileError, OSError) as exc:
+    except (CabinetError, CabinetConfigError, RobotFileError, OSError) as exc:
         print(f"robot-hil cabinet: error: {exc}", file=sys.stderr, flush=True)
         return 2
     stop = threading.Event()
