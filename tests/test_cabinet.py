@@ -15,7 +15,7 @@ from controller.kinematics import fk
 from controller.motion import CartesianLimits
 from controller.task import State
 from hil.bench import Bench, BenchConfig, BenchError, Enable, MoveLinear, Wait, load_bench
-from hil.backends.cabinet import drive_status
+from hil.backends.cia402_client import drive_status
 from hil.backends.rs232_client import SerialLinkError, read_absolute
 from hil.emulator.rs232_responder import PtyResponder
 from hil.wire import canopen_frames as P
@@ -42,13 +42,13 @@ def test_rs232_frames_round_trip_and_checksum():
 def test_client_decodes_statusword_and_error_code_to_drive_status():
     for st in Ds:
         assert state_from_statusword(st.value) is st
-    assert drive_status(0x0218, 0x8400) is DriveStatus.FAULT_OVERSPEED
-    assert drive_status(0x0218, 0x2310) is DriveStatus.FAULT_TORQUE
-    assert drive_status(0x0218, 0x8611) is DriveStatus.FAULT_FOLLOWING
-    assert drive_status(0x021F, 0x8611) is DriveStatus.FAULT_FOLLOWING  # fault reaction active
-    assert drive_status(0x0218, 0x1234) is DriveStatus.FAULT
-    assert drive_status(0x0237, 0) is DriveStatus.ENABLED
-    assert drive_status(0x0000, 0) is DriveStatus.NOT_READY
+    assert drive_status(state_from_statusword(0x0218), 0x8400) is DriveStatus.FAULT_OVERSPEED
+    assert drive_status(state_from_statusword(0x0218), 0x2310) is DriveStatus.FAULT_TORQUE
+    assert drive_status(state_from_statusword(0x0218), 0x8611) is DriveStatus.FAULT_FOLLOWING
+    assert drive_status(state_from_statusword(0x021F), 0x8611) is DriveStatus.FAULT_FOLLOWING  # fault reaction active
+    assert drive_status(state_from_statusword(0x0218), 0x1234) is DriveStatus.FAULT
+    assert drive_status(state_from_statusword(0x0237), 0) is DriveStatus.ENABLED
+    assert drive_status(state_from_statusword(0x0000), 0) is DriveStatus.NOT_READY
     for sw in (0x0250, 0x0231, 0x0233, 0x0217):
         assert drive_status(sw, 0) is DriveStatus.READY
 
@@ -294,7 +294,7 @@ def _guarded_children(parent_pid: int) -> list[tuple[int, list[str]]]:
         except OSError:
             continue
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == parent_pid and b"hil.backends.child_guard" in argv:
+        if ppid == parent_pid and b"hil.emulator.child_guard" in argv:
             out.append((int(d.name), [a.decode() for a in argv if a]))
     return out
 
@@ -437,9 +437,9 @@ def test_csv_on_the_master_matches_the_fmu_backend_within_one_encoder_count(cabi
     differ each tick by the DA code's rounding (<= 1/2 code) and 0x60FF's (<= 1/2 inc/s, i.e.
     2π/10 000/2 rad/s at the motor): their integral over the move stays below one count of the
     10 000-count motor encoder, the controller's resolution, so the measured joint angles agree
-    to one count (2π / (10 000 · reducer ratio) at the joint). The CiA 402 enable takes one SYNC
-    more (SWITCH ON DISABLED → READY → SWITCHED ON → OPERATION ENABLED): compared from the start
-    of the motion."""
+    to one count (2π / (10 000 · reducer ratio) at the joint). Compared from the start of the
+    motion (the same tick: the emulated drive takes the master's 0x0F from READY TO SWITCH ON
+    through transitions 3 + 4 at once)."""
     recs = {}
     for name, cfg in (("fmu", BenchConfig()), ("csv", cabinet_config(bus=BUS_CSV))):
         with Bench(cfg) as b:
@@ -449,7 +449,7 @@ def test_csv_on_the_master_matches_the_fmu_backend_within_one_encoder_count(cabi
             recs[name] = b.recorder
     a, c = recs["fmu"], recs["csv"]
     sa, sc = _motion_start(a), _motion_start(c)
-    assert sc == sa + 1
+    assert sc == sa
     n = min(a.ticks - sa, c.ticks - sc)
     robot = default_robot()
     count_rad = 2 * np.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))

@@ -133,13 +133,13 @@ def test_boot_remaps_enables_and_runs_six_drives(bench):
         assert d.nmt == "OPERATIONAL"
     mark = watch.mark()
     k = enable_all(m, [0.0] * 6)
-    assert k == 3  # SOD --0x06--> RTSO --0x07--> SO --0x0F--> OE, one per SYNC
+    assert k == 3  # SOD --0x06--> RTSO --0x0F--> SO --0x0F--> OE, one per SYNC (this drive does 3, then 4)
     cyc = watch.since(mark)
     ids = {f.arbitration_id: f.dlc for f in cyc if f.arbitration_id not in (0x80,) and f.arbitration_id < 0x700}
     assert ids == {**{0x200 + n: 6 for n in range(1, 7)}, **{0x180 + n: 6 for n in range(1, 7)},
                    **{0x280 + n: 6 for n in range(1, 7)}}
     cws = [int.from_bytes(f.data[:2], "little") for f in cyc if f.arbitration_id == 0x201]
-    assert cws == [0x06, 0x07, 0x0F]
+    assert cws == [0x06, 0x0F, 0x0F]
     assert all(ds[n].state == "operation enabled" for n in range(1, 7))
 
     # CSV: the position grows at the commanded rate, exactly in increments
@@ -365,7 +365,7 @@ def test_statusword_states(sw, state):
 
 def test_enable_sequencer_table_and_timeout():
     s = EnableSequencer(timeout_ticks=3)
-    assert [s.step(sw, True) for sw in (0x0240, 0x0221, 0x0233, 0x0237)] == [0x06, 0x07, 0x0F, 0x0F]
+    assert [s.step(sw, True) for sw in (0x0240, 0x0221, 0x0233, 0x0237)] == [0x06, 0x0F, 0x0F, 0x0F]
     assert s.step(0x0237, False) == 0x06 and s.step(0x0221, False, switch_off=True) == 0x00
     assert [s.step(0x0218, True, fault_reset=True) for _ in range(3)] == [0x80, 0x00, 0x80]  # edges
     assert s.step(0x0218, True) == 0x00 and s.timed_out  # past 3 ticks without operation enabled

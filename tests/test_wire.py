@@ -177,19 +177,13 @@ def test_command_values_a_master_sends():
     C = cia402.Command
     assert (C.SHUTDOWN, C.SWITCH_ON, C.ENABLE_OPERATION, C.DISABLE_VOLTAGE, C.QUICK_STOP, C.FAULT_RESET) == (
         0x06, 0x07, 0x0F, 0x00, 0x02, 0x80)
-    S = cia402.State
-    assert cia402.controlword_for(S.SWITCH_ON_DISABLED, enable=True) == 0x06
-    assert cia402.controlword_for(S.READY_TO_SWITCH_ON, enable=True) == 0x0F
-    assert cia402.controlword_for(S.OPERATION_ENABLED, enable=True) == 0x0F
-    assert cia402.controlword_for(S.OPERATION_ENABLED, enable=False) == 0x06
-    assert cia402.controlword_for(S.FAULT, enable=False, fault_reset=True) == 0x80
 
 
 def _analog_drive(quick_stop_cycles=200):
     from hil.emulator.cia402_drive import DriveEmulator
 
     d = DriveEmulator(1, quick_stop_cycles=quick_stop_cycles)
-    d.set_mode(-1)  # the manufacturer-specific analog velocity mode: the private dialect's
+    d.set_mode(-1)  # the manufacturer-specific analog velocity mode (cabinet_analog.bus.toml)
     return d
 
 
@@ -212,8 +206,10 @@ def test_emulated_drive_statuswords_through_the_state_machine():
     d.set_controlword(0x06)
     d.set_controlword(0x0F)
     d.forced_fault = 0x8400
-    d.update(2, 0, 1e-3)
-    assert (d.statusword, d.error_code, d.new_fault) == (0x0218, 0x8400, True)
+    d.update(2, 0, 1e-3)  # the same state machine as every mode: FAULT REACTION ACTIVE, then FAULT
+    assert (d.statusword, d.error_code, d.new_fault) == (0x021F, 0x8400, True)
+    d.step(1e-3)
+    assert d.statusword == 0x0218
     d.set_controlword(0x80)  # the fault is still there: stays in FAULT
     d.forced_fault = 0
     d.update(2, 0, 1e-3)
@@ -236,7 +232,9 @@ def test_emulated_drive_error_codes_of_the_plant_fault_codes():
         faults = []
         d.on_fault = faults.append
         d.update(plant_status, 0, 1e-3)
-        assert (d.statusword & 0x4F, d.error_code, faults) == (0x08, code, [code])
+        assert (d.statusword & 0x4F, d.error_code, faults) == (0x0F, code, [code])  # fault reaction
+        d.step(1e-3)
+        assert d.statusword & 0x4F == 0x08
 
 
 def _enabled_drive(mode):
@@ -293,28 +291,33 @@ def test_canopen_identifiers_and_pdo_bytes():
     assert (F.NMT, F.SYNC, F.EMCY_BASE + 2, F.TPDO1_BASE + 3, F.RPDO1_BASE + 3) == (0x000, 0x080, 0x082, 0x183, 0x203)
     assert (F.SDO_TX_BASE + 1, F.SDO_RX_BASE + 1, F.HEARTBEAT_BASE + 6) == (0x581, 0x601, 0x706)
     assert F.ACCEL_COB_IDS == (0x187, 0x287, 0x387)
-    assert F.TPDO.pack(0x0237, 4294967293, 0) == bytes.fromhex("37 02 fd ff ff ff 00 00")
-    assert F.TPDO.pack(0x0218, 9960000, 0x8611) == bytes.fromhex("18 02 40 fa 97 00 11 86")
-    assert F.RPDO.pack(0x000F, -1, 0x1234, 0) == bytes.fromhex("0f 00 ff ff 34 12 00 00")
     assert F.ACCEL.pack(-9.81) == bytes.fromhex("1f 85 eb 51 b8 9e 23 c0")
     assert F.EMCY_PLANT_FAILED == 0x6100
 
 
-def test_the_private_pdo_set_maps_the_objects_as_the_frames_are_packed():
+def test_the_analog_bus_file_maps_the_objects_of_mode_minus_1_as_the_frames_are_packed():
     import canopen
-    import struct
 
+    from hil.canopen_master import load_bus_file
+
+    bf = load_bus_file(ROOT / "hil" / "benches" / "cabinet_analog.bus.toml")
     od = canopen.import_od(str(F.EDS_PATH), node_id=3)
     sizes = {2: 8, 3: 16, 4: 32, 5: 8, 6: 16, 7: 32}
-    # TPDO1: statusword u16, position counter u32, error code u16; RPDO1: controlword u16,
-    # DA code i16, cycle counter u16, 16 bits dummy (0x0006 = the UNSIGNED16 dummy entry)
-    assert F.PRIVATE_TPDO1_MAP == (0x60410010, 0x60630020, 0x603F0010)
-    assert F.PRIVATE_RPDO1_MAP == (0x60400010, 0x20010010, 0x20020010, 0x00060010)
-    assert [struct.calcsize("<" + c) * 8 for c in F.TPDO.format[1:]] == [m & 0xFF for m in F.PRIVATE_TPDO1_MAP]
-    assert [struct.calcsize("<" + c) * 8 for c in F.RPDO.format[1:]] == [m & 0xFF for m in F.PRIVATE_RPDO1_MAP]
-    for entry in F.PRIVATE_TPDO1_MAP + F.PRIVATE_RPDO1_MAP[:3]:
-        var = od.get_variable(entry >> 16, (entry >> 8) & 0xFF)
-        assert var.pdo_mappable and sizes[var.data_type] == entry & 0xFF, hex(entry)
+    assert bf.node_ids == (1, 2, 3, 4, 5, 6)
+    for nd in bf.nodes:
+        assert (nd.mode, nd.mode_code, nd.eds) == ("analog", -1, F.EDS_PATH.resolve())
+        (rp,), (tp,) = nd.rpdo, nd.tpdo
+        assert (rp.cob_id, tp.cob_id, rp.transmission_type, tp.transmission_type) == (
+            0x200 + nd.node_id, 0x180 + nd.node_id, 1, 1)
+        # RPDO1: controlword u16 + DA code i16; TPDO1: statusword u16, counter u32, error code u16
+        assert tuple(o.mapping_entry for o in rp.objects) == (0x60400010, 0x20010010)
+        assert tuple(o.mapping_entry for o in tp.objects) == (0x60410010, 0x60630020, 0x603F0010)
+        assert tp.layout.pack(0x0237, 4294967293, 0) == bytes.fromhex("37 02 fd ff ff ff 00 00")
+        assert tp.layout.pack(0x0218, 9960000, 0x8611) == bytes.fromhex("18 02 40 fa 97 00 11 86")
+        assert rp.layout.pack(0x000F, -1) == bytes.fromhex("0f 00 ff ff")
+        for o in rp.objects + tp.objects:
+            var = od.get_variable(o.index, o.subindex)
+            assert var.pdo_mappable and sizes[var.data_type] == o.bits, hex(o.mapping_entry)
     assert (od[0x1800][1].default, od[0x1800][2].default) == (0x183, 1)  # COB-ID 0x180 + node, on every SYNC
     assert (od[0x1400][1].default, od[0x1400][2].default) == (0x203, 1)
     assert od[F.OD_DEVICE_TYPE].default & 0xFFFF == F.CIA402_PROFILE == 402
@@ -347,21 +350,24 @@ def test_the_emulator_and_the_client_do_not_import_each_other():
         names = _imports(path)
         assert not _under(names, "hil.backends.cabinet", "hil.backends.rs232_client", "hil.bench",
                           "controller.feedback", "controller.frames.DriveStatus"), path
-    for name in ("cabinet.py", "rs232_client.py", "fmu.py"):
-        names = _imports(ROOT / "hil" / "backends" / name)
-        assert _under(names, "hil.emulator") <= {"hil.emulator.virtual_cabinet", "hil.emulator.virtual_cabinet.Cabinet",
-                                                 "hil.emulator.virtual_cabinet.CabinetError",
-                                                 *_under(names, "hil.emulator.plant_host")}, name
-        assert not _under(names, "controller.feedback"), name
+    # the backends take from the emulator its launcher, its plant host (the fmu backend's plant),
+    # the shipped default bus file and the error a launch raises: nothing of its drives or nodes
+    allowed = ("hil.emulator.launch", "hil.emulator.plant_host", "hil.emulator.virtual_cabinet.CabinetError",
+               "hil.emulator.cabinet_config.DEFAULT_BUS_FILE")
+    for path in sorted((ROOT / "hil" / "backends").glob("*.py")):
+        names = _imports(path)
+        assert _under(names, "hil.emulator") - {"hil.emulator", "hil.emulator.virtual_cabinet", "hil.emulator.cabinet_config"} \
+            <= _under(names, *allowed), path
+        assert not _under(names, "controller.feedback"), path
 
 
 def test_the_cabinet_knows_every_key_of_a_cabinet_bench_table():
-    from hil.backends.cabinet import CabinetBackendOptions
-    from hil.emulator.cabinet_config import BENCH_KEYS, CLIENT_KEYS
+    from hil.backends.cabinet_options import CabinetBackendOptions
+    from hil.emulator.cabinet_config import BENCH_KEYS, CLIENT_KEYS, DERIVED_KEYS
 
     backend_keys = {f.name for f in fields(CabinetBackendOptions)} | {"name"}
-    assert BENCH_KEYS | CLIENT_KEYS | {"bus_cycle_ticks"} == backend_keys
-    assert not BENCH_KEYS & CLIENT_KEYS
+    assert BENCH_KEYS | DERIVED_KEYS | CLIENT_KEYS == backend_keys
+    assert not BENCH_KEYS & CLIENT_KEYS and not DERIVED_KEYS & (BENCH_KEYS | CLIENT_KEYS)
 
 
 def test_the_cabinet_knows_the_top_level_keys_of_a_bench_file():

@@ -3,11 +3,12 @@ turned into the backend's per-tick exchange (sensors in, actuators out).
 
 Nothing here assumes which drive is on the other end. Per tick: the controller's enables and
 fault-reset pulses go to the master's enable sequencers; the command is the joint speed
-(rad/s → 0x60FF, CSV) or the joint position setpoint (rad → 0x607A, CSP), each node in the mode
-its bus file names; then RPDOs + SYNC. Feedback: 0x6064 (drive increments) through the bus
-file's units to the joint angle, then to the robot's motor-encoder counts (what the
-controller's feedback integrates); the statusword (+ 0x603F when mapped) to a
-:class:`DriveStatus`.
+(rad/s → 0x60FF, CSV), the joint position setpoint (rad → 0x607A, CSP) or the DA code (→ 0x2001,
+the manufacturer-specific ``analog`` mode −1), each node in the mode its bus file names; then
+RPDOs + SYNC. Feedback: 0x6064 (drive increments) through the bus file's units to the joint
+angle, then to the robot's motor-encoder counts (what the controller's feedback integrates) —
+in ``analog`` mode the drive's incremental counter 0x6063 itself; the statusword (+ 0x603F when
+mapped) to a :class:`DriveStatus` (:func:`drive_status`).
 
 Link supervision: feedback carries the SYNC it answers (the n-th every-SYNC TPDO of a node
 answers the n-th SYNC: CAN keeps one sender's order); in lockstep a cycle whose answers do not
@@ -39,12 +40,31 @@ from hil.canopen_master.cia402 import DriveState
 from hil.canopen_master.emcy import EmcyEvent
 from hil.canopen_master.master import CanopenMaster, MasterError
 from hil.io import BackendError
+from hil.wire.cia402 import ErrorCode
 
 log = logging.getLogger("robot_hil.backend.cia402")
 
+#: the drive error code (0x603F, EMCY) of each :class:`DriveStatus` fault, both ways
+ERROR_CODES: dict[DriveStatus, int] = {
+    DriveStatus.FAULT: ErrorCode.GENERIC,
+    DriveStatus.FAULT_OVERSPEED: ErrorCode.VELOCITY_SPEED_CONTROLLER,
+    DriveStatus.FAULT_TORQUE: ErrorCode.CONTINUOUS_OVER_CURRENT,
+    DriveStatus.FAULT_FOLLOWING: ErrorCode.FOLLOWING_ERROR,
+}
 #: 0x603F / EMCY error code → the bench's fault status (CiA 402 codes; others: FAULT)
-FAULT_OF_CODE = {0x8400: DriveStatus.FAULT_OVERSPEED, 0x2310: DriveStatus.FAULT_TORQUE,
-                 0x8611: DriveStatus.FAULT_FOLLOWING}
+FAULT_OF_CODE = {v: k for k, v in ERROR_CODES.items()}
+
+
+def drive_status(state: DriveState, error_code: int) -> DriveStatus:
+    """The bench's :class:`DriveStatus` of a drive in this CiA 402 state reporting this error
+    code (a fault with an error code not in :data:`ERROR_CODES` is FAULT)."""
+    if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
+        return FAULT_OF_CODE.get(error_code, DriveStatus.FAULT)
+    if state is DriveState.OPERATION_ENABLED:
+        return DriveStatus.ENABLED
+    if state is DriveState.NOT_READY_TO_SWITCH_ON:
+        return DriveStatus.NOT_READY
+    return DriveStatus.READY
 
 ACCEL_LAYOUT = struct.Struct("<d")  # one accelerometer axis per TPDO (m/s², REAL64)
 
@@ -60,23 +80,29 @@ def standard_frames_only(can_kwargs: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def load_for_bench(path: str | Path, mode: str | None, robot: Robot) -> BusFile:
-    """The bus file with an optional ``mode`` for every node; refused (BackendError) when a
-    node's mapping lacks that mode's target or its gear ratio is not the robot's reducer ratio."""
+def load_for_bench(path: str | Path, mode: str | None, robot: Robot, sync_period_ticks: int | None = None) -> BusFile:
+    """The bus file with an optional ``mode`` for every node and SYNC period (control periods);
+    refused (BackendError) when a node's mapping lacks that mode's target or feedback or its gear
+    ratio is not the robot's reducer ratio."""
     try:
         bf = load_bus_file(path)
     except B.BusFileError as exc:
         raise BackendError(str(exc)) from None
+    if sync_period_ticks is not None:
+        bf = replace(bf, master=replace(bf.master, sync_period_ticks=sync_period_ticks))
     nodes = list(bf.nodes)
     if len(nodes) != len(robot.reducer_ratio):
         raise BackendError(f"{path}: {len(nodes)} nodes, the robot has {len(robot.reducer_ratio)} axes")
     for i, nd in enumerate(nodes):
         if mode is not None and mode != nd.mode:
             if mode not in B.MODES:
-                raise BackendError(f"backend mode: 'csv' or 'csp', got {mode!r}")
-            target = B.TARGET_VELOCITY if mode == "csv" else B.TARGET_POSITION
+                raise BackendError(f"backend mode: one of {', '.join(B.MODES)}, got {mode!r}")
+            target, feedback = B.TARGET[mode], B.FEEDBACK[mode]
             if target not in {o.key for p in nd.rpdo for o in p.objects}:
                 raise BackendError(f"{path}: node {nd.node_id} maps no 0x{target[0]:04X} in an RPDO: "
+                                   f"it cannot run in mode {mode!r}")
+            if feedback not in {o.key for p in nd.tpdo for o in p.objects}:
+                raise BackendError(f"{path}: node {nd.node_id} maps no 0x{feedback[0]:04X} in a TPDO: "
                                    f"it cannot run in mode {mode!r}")
             nodes[i] = nd = replace(nd, mode=mode)
         if not math.isclose(nd.units.gear_ratio, float(robot.reducer_ratio[i]), rel_tol=1e-9):
@@ -90,7 +116,7 @@ class Cia402Client:
 
     def __init__(self, robot: Robot, period_s: float, bus_file: BusFile, can_kwargs: Mapping[str, Any],
                  *, tpdo_timeout_cycles: int, lockstep_timeout_s: float, heartbeat_timeout_s: float,
-                 accel_node: int | None = None) -> None:
+                 accel_node: int | None = None, trace: str | None = None) -> None:
         self.robot = robot
         self.file = bus_file
         self.period_s = period_s
@@ -112,10 +138,16 @@ class Cia402Client:
         self._motor_counts_per_rad = np.asarray(robot.reducer_ratio, dtype=float) * (
             robot.incremental_counts_per_rev / (2 * math.pi))
         self._mod = 1 << robot.incremental_counter_bits
-        self._csv = [nd.mode == "csv" for nd in bus_file.nodes]
+        self._command = [nd.mode for nd in bus_file.nodes]  # csv / csp / analog
+        self._raw_counter = [i for i, nd in enumerate(bus_file.nodes) if nd.feedback == B.POSITION_COUNTER]
         self._cmd = [0.0] * n
         self.accel_node = accel_node
         self._accel = np.zeros(3)
+        self.trace = trace  # a CAN trace file (.asc / .blf) of the bus, both directions
+        self._trace_bus: can.BusABC | None = None
+        self._trace_notifier: can.Notifier | None = None
+        self._trace_log = None
+        self._can_all = dict(can_kwargs)
 
     # ------------------------------------------------------------------ bring-up
     def boot(self) -> None:
@@ -123,6 +155,8 @@ class Cia402Client:
             self.bus = can.Bus(**self.can_kwargs)
         except Exception as exc:  # python-can raises several types for a bad config
             raise BackendError(f"cannot open the CAN bus {dict(self.can_kwargs)}: {exc}") from None
+        if self.trace:
+            self._start_trace()
         self.master = m = CanopenMaster(self.file, self.period_s, bus=self.bus)
         m.on_emcy.append(self._on_emcy)
         if self.accel_node is not None:  # x, y, z specific force: TPDO1..3 of its node, one REAL64 each
@@ -136,6 +170,35 @@ class Cia402Client:
         m.network.subscribe(self.file.master.sync_cob_id, self._foreign_sync)
         for line in m.boot_log:  # what the boot did, node by node (README "Real drives")
             print(f"CiA 402 master: {line}", file=sys.stderr)
+
+    def _start_trace(self) -> None:
+        """A passive second connection to the bus logging every frame on it (what this master
+        sends and what the drives answer) into :attr:`trace`."""
+        from hil.transport.trace import TraceLog
+
+        try:
+            self._trace_bus = can.Bus(**self._can_all)
+        except Exception as exc:  # python-can raises several types for a bad config
+            raise BackendError(f"cannot open the CAN bus {dict(self._can_all)} for the trace: {exc}") from None
+        self._trace_log = TraceLog(self.trace)
+        self._trace_notifier = can.Notifier(self._trace_bus, [self._trace_log], timeout=0.1)
+
+    def read_accel_at_power_on(self) -> None:
+        """The accelerometer's value before the first SYNC, by SDO of the objects its TPDO1..3
+        map (then it comes with every cycle); a warning when it does not answer."""
+        import canopen
+
+        from hil.wire.canopen_frames import ACCEL_EDS_PATH, OD_ACCEL
+
+        if self.accel_node is None:
+            return
+        node = canopen.RemoteNode(self.accel_node, canopen.import_od(str(ACCEL_EDS_PATH), node_id=self.accel_node))
+        self.master.network.add_node(node)
+        try:
+            for j in range(3):
+                self._accel[j] = node.sdo[OD_ACCEL][j + 1].raw
+        except Exception as exc:
+            log.warning("no power-on accelerometer reading over SDO: %s", exc)
 
     def absolute_from_feedback(self, nodes: list[int]) -> dict[int, AbsolutePosition]:
         """Node position → the absolute reading 0x6064 gives (read at boot), in the robot's
@@ -153,9 +216,15 @@ class Cia402Client:
         return out
 
     def counts(self) -> np.ndarray:
-        """The robot's motor-encoder counts from 0x6064 (wrapping like the robot's counter)."""
+        """The robot's motor-encoder counts from 0x6064 (wrapping like the robot's counter), or
+        the drive's own counter 0x6063 (``analog`` mode)."""
         q = np.asarray(self.master.positions_rad())
-        return np.round(q * self._motor_counts_per_rad).astype(np.int64) % self._mod
+        out = np.round(q * self._motor_counts_per_rad).astype(np.int64) % self._mod
+        if self._raw_counter:
+            raw = self.master.inputs[B.POSITION_COUNTER]
+            for i in self._raw_counter:
+                out[i] = int(raw[i]) % self._mod
+        return out
 
     # ------------------------------------------------------------------ bus-thread callbacks
     def _accel_store(self, j: int):
@@ -183,17 +252,12 @@ class Cia402Client:
         errors = m.inputs.get(B.ERROR_CODE)
         for i, st in enumerate(m.states()):
             if st in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
-                code = errors[i] if errors is not None else 0
-                sensors.status[i] = FAULT_OF_CODE.get(code, DriveStatus.FAULT)
+                sensors.status[i] = drive_status(st, errors[i] if errors is not None else 0)
                 sensors.drive_why[i] = self._emcy_text.get(i, "")
             elif sensors.drive_why[i]:
-                sensors.drive_why[i] = ""
-            elif st is DriveState.OPERATION_ENABLED:
-                sensors.status[i] = DriveStatus.ENABLED
-            elif st is DriveState.NOT_READY_TO_SWITCH_ON:
-                sensors.status[i] = DriveStatus.NOT_READY
+                sensors.drive_why[i] = ""  # the fault's text goes first, the status next tick
             else:
-                sensors.status[i] = DriveStatus.READY
+                sensors.status[i] = drive_status(st, 0)
         sensors.accel_mps2[:] = self._accel
         if self.link_ok:
             late = m.heartbeat_late(self.heartbeat_timeout_s)
@@ -211,7 +275,9 @@ class Cia402Client:
         for i in range(len(self._cmd)):
             m.enable[i] = bool(act.enable[i])
             m.fault_reset[i] = bool(act.fault_reset[i])
-            self._cmd[i] = float(act.qd_cmd_rad_s[i] if self._csv[i] else act.q_set_rad[i])
+            mode = self._command[i]
+            self._cmd[i] = float(act.qd_cmd_rad_s[i] if mode == "csv" else act.q_set_rad[i] if mode == "csp"
+                                 else act.da_code[i])
         m.set_commands(self._cmd)
         if not self.lockstep and m.syncs and self.link_ok:
             lag = m.staleness()
@@ -257,3 +323,10 @@ class Cia402Client:
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None
+        if self._trace_notifier is not None:
+            self._trace_notifier.stop()
+            self._trace_notifier = None
+            self._trace_log.stop()
+        if self._trace_bus is not None:
+            self._trace_bus.shutdown()
+            self._trace_bus = None

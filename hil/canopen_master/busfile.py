@@ -8,12 +8,19 @@ the bus; a bad one is refused with one line naming the file and the key, e.g.
                   enable_timeout_ticks
     [can]         passed through to ``can.Bus`` (interface, channel, bitrate, ...)
     [defaults]    any node key, for every node that does not set it
-    [[nodes]]     id (1..127), name, eds (path relative to this file), mode ("csv" | "csp"),
+    [[nodes]]     id (1..127), name, eds (path relative to this file), mode ("csv" | "csp" |
+                  "analog"),
                   rpdo / tpdo (lists of {number, cob_id, transmission_type, map}), sdo (extra
                   writes {object, value}), heartbeat_producer_ms, heartbeat_consumer_ms,
                   identity {device_type, vendor_id, product_code, revision_number,
                   serial_number}, increments_per_rev, velocity_unit, gear_ratio, polarity,
                   absolute_source ("rs232" | "0x6064"), boot_timeout_s
+
+Modes: ``csv`` (9, cyclic synchronous velocity: 0x60FF in an RPDO), ``csp`` (8, cyclic synchronous
+position: 0x607A), ``analog`` (−1, the emulated drive's manufacturer-specific analog velocity mode:
+the DA code 0x2001 in an RPDO, the raw incremental counter 0x6063 in a TPDO instead of 0x6064;
+see ``hil/wire/drive.eds``). Every mode needs the controlword in an RPDO and the statusword in a
+TPDO.
 
 PDO entries: ``cob_id`` an 11-bit integer or ``"$NODEID+0x200"`` (the EDS notation);
 ``transmission_type`` 1..240 (every n-th SYNC) or 254/255 (event-driven); ``map`` the mapped
@@ -41,11 +48,15 @@ class BusFileError(UserError):
 #: CiA 301 data type → struct code (little-endian PDO packing); other types cannot be mapped here
 STRUCT_CODES = {0x01: "?", 0x02: "b", 0x03: "h", 0x04: "i", 0x05: "B", 0x06: "H", 0x07: "I",
                 0x08: "f", 0x11: "d", 0x15: "q", 0x1B: "Q"}
-MODES = {"csp": 8, "csv": 9}  # CiA 402 modes of operation (0x6060)
+MODES = {"csp": 8, "csv": 9, "analog": -1}  # CiA 402 modes of operation (0x6060; < 0: manufacturer-specific)
 ABSOLUTE_SOURCES = ("rs232", "0x6064")
 CONTROLWORD, STATUSWORD = (0x6040, 0), (0x6041, 0)
 TARGET_POSITION, TARGET_VELOCITY = (0x607A, 0), (0x60FF, 0)
 POSITION_ACTUAL, VELOCITY_ACTUAL, ERROR_CODE = (0x6064, 0), (0x606C, 0), (0x603F, 0)
+DA_COMMAND, POSITION_COUNTER = (0x2001, 0), (0x6063, 0)  # the analog mode's command and feedback
+#: per mode: the object its command goes to (RPDO) and the position feedback it reads (TPDO)
+TARGET = {"csv": TARGET_VELOCITY, "csp": TARGET_POSITION, "analog": DA_COMMAND}
+FEEDBACK = {"csv": POSITION_ACTUAL, "csp": POSITION_ACTUAL, "analog": POSITION_COUNTER}
 MAX_BOOT_TIMEOUT_S = 600.0
 MAX_SDO_TIMEOUT_S = 30.0
 
@@ -143,6 +154,16 @@ class NodeConfig:
     @property
     def mode_code(self) -> int:
         return MODES[self.mode]
+
+    @property
+    def target(self) -> tuple[int, int]:
+        """The object this node's command goes to in its mode (0x60FF, 0x607A or 0x2001)."""
+        return TARGET[self.mode]
+
+    @property
+    def feedback(self) -> tuple[int, int]:
+        """The position feedback this node's mode reads (0x6064, or 0x6063 in ``analog``)."""
+        return FEEDBACK[self.mode]
 
 
 @dataclass(frozen=True)
@@ -377,13 +398,12 @@ def _node(ck: _Check, raw: dict, defaults: dict, i: int, master: MasterConfig) -
         pdos[kind] = items
     mapped_r = {o.key for p in pdos["rpdo"] for o in p.objects}
     mapped_t = {o.key for p in pdos["tpdo"] for o in p.objects}
-    need_r = [CONTROLWORD, TARGET_VELOCITY if mode == "csv" else TARGET_POSITION]
-    for obj in need_r:
+    for obj in (CONTROLWORD, TARGET[mode]):
         if obj not in mapped_r:
             raise ck.fail(k("rpdo"), f"mode {mode!r} needs 0x{obj[0]:04X}:{obj[1]:02X} in an RPDO")
-    for obj in (STATUSWORD, POSITION_ACTUAL):
+    for obj in (STATUSWORD, FEEDBACK[mode]):
         if obj not in mapped_t:
-            raise ck.fail(k("tpdo"), f"the master needs 0x{obj[0]:04X}:{obj[1]:02X} in a TPDO")
+            raise ck.fail(k("tpdo"), f"mode {mode!r} needs 0x{obj[0]:04X}:{obj[1]:02X} in a TPDO")
     sdo = []
     for j, w in enumerate(ck.typed(merged.get("sdo", []), list, k("sdo"))):
         kk = f"{k('sdo')}[{j}]"

@@ -3,8 +3,11 @@ enable sequencer stepped once per tick that decides the next controlword.
 
 Sequencer table (state → controlword)::
 
-    enable wanted:   SWITCH ON DISABLED → SHUTDOWN 0x06,  READY TO SWITCH ON → SWITCH ON 0x07,
-                     SWITCHED ON / OPERATION ENABLED → ENABLE OPERATION 0x0F,
+    enable wanted:   SWITCH ON DISABLED → SHUTDOWN 0x06,
+                     READY TO SWITCH ON / SWITCHED ON / OPERATION ENABLED → ENABLE OPERATION 0x0F
+                     (from READY TO SWITCH ON the CiA 402 "switch on + enable operation"
+                     command: transitions 3 + 4 at once where the drive does both, else 3 now
+                     and 4 at the next tick),
                      QUICK STOP ACTIVE → DISABLE VOLTAGE 0x00 (then again from the start),
                      FAULT → fault reset: a rising edge of bit 7 (0x80, then 0x00 to re-arm)
     disable wanted:  SHUTDOWN 0x06 (the drive waits in READY TO SWITCH ON)
@@ -25,7 +28,7 @@ DISABLE_VOLTAGE, FAULT_RESET = Command.DISABLE_VOLTAGE, Command.FAULT_RESET
 _ENABLE_STEP = {
     DriveState.NOT_READY_TO_SWITCH_ON: DISABLE_VOLTAGE,  # the drive gets there by itself
     DriveState.SWITCH_ON_DISABLED: SHUTDOWN,
-    DriveState.READY_TO_SWITCH_ON: SWITCH_ON,
+    DriveState.READY_TO_SWITCH_ON: ENABLE_OPERATION,  # transitions 3 + 4
     DriveState.SWITCHED_ON: ENABLE_OPERATION,
     DriveState.OPERATION_ENABLED: ENABLE_OPERATION,
     DriveState.QUICK_STOP_ACTIVE: DISABLE_VOLTAGE,

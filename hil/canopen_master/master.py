@@ -10,7 +10,8 @@ file's extra writes; every value read back and compared; NMT start; statusword a
 master's heartbeat.
 
 Per tick: :meth:`set_commands` (rad/s for CSV drives → 0x60FF, rad for CSP drives → 0x607A, in
-the drive's units), :meth:`cycle` (the enable sequencer's controlwords, one raw ``can.Message``
+the drive's units; the DA code → 0x2001 for drives in the manufacturer-specific ``analog`` mode),
+:meth:`cycle` (the enable sequencer's controlwords, one raw ``can.Message``
 per RPDO packed with a precompiled ``struct.Struct``, then SYNC every ``sync_period_ticks``);
 TPDOs are unpacked in the bus thread into per-object lists (:meth:`value`). EMCY frames are
 decoded into text (:attr:`emcy`). :meth:`close`: controlword 0x06 then 0x00, NMT stop, no more
@@ -30,16 +31,16 @@ import can
 import numpy as np
 
 from controller.errors import RunError
-from hil.canopen_master import busfile as B
-from hil.canopen_master.busfile import BusFile, NodeConfig, PdoConfig
+from hil.canopen_master.busfile import (CONTROLWORD, POSITION_ACTUAL, STATUSWORD, TARGET_POSITION, TARGET_VELOCITY,
+                                       VELOCITY_ACTUAL, BusFile, NodeConfig, PdoConfig)
 from hil.canopen_master.cia402 import DISABLE_VOLTAGE, SHUTDOWN, DriveState, EnableSequencer, state_of
 from hil.canopen_master.emcy import EmcyEvent, decode_frame
+from hil.wire.canopen_frames import COB_INVALID, NMT, NMT_RESET_COMMUNICATION, NMT_START, NMT_STOP
 
 log = logging.getLogger("robot_hil.canopen_master")
 
-NMT_START, NMT_STOP, NMT_PREOP, NMT_RESET_NODE, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x81, 0x82
-COB_INVALID = 0x8000_0000
 INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+INT16_MIN, INT16_MAX = -(1 << 15), (1 << 15) - 1
 
 
 class MasterError(RunError):
@@ -95,8 +96,8 @@ class CanopenMaster:
             for p in node.tpdo:
                 for o in p.objects:
                     self.inputs.setdefault(o.key, [0] * n)
-        self._controlword = self.outputs[B.CONTROLWORD]
-        self._statusword = self.inputs[B.STATUSWORD]
+        self._controlword = self.outputs[CONTROLWORD]
+        self._statusword = self.inputs[STATUSWORD]
         self._rpdos = [_Rpdo(i, can.Message(arbitration_id=p.cob_id, is_extended_id=False, data=bytes(p.layout.size)),
                              p.layout, tuple(self.outputs[o.key] for o in p.objects))
                        for i, node in enumerate(self.nodes) for p in node.rpdo]
@@ -122,7 +123,7 @@ class CanopenMaster:
         self._lock = threading.Lock()
         self._cycle_done = threading.Event()
         self._heartbeat_task = None
-        self._target_keys = [B.TARGET_VELOCITY if nd.mode == "csv" else B.TARGET_POSITION for nd in self.nodes]
+        self._target_keys = [nd.target for nd in self.nodes]
 
     # ------------------------------------------------------------------ boot
     def boot(self) -> None:
@@ -159,11 +160,11 @@ class CanopenMaster:
                     self.network.subscribe(p.cob_id, self._tpdo_cb(i, p))
             for cob_id, layout, store, slot in self._extra:
                 self.network.subscribe(cob_id, self._extra_cb(layout, store, slot))
-            self.network.send_message(0x000, bytes((NMT_START, 0)))
+            self.network.send_message(NMT, bytes((NMT_START, 0)))
             self.boot_log.append(f"NMT start (all nodes); SYNC 0x{self.file.master.sync_cob_id:03X} every "
                                  f"{self.file.master.sync_period_ticks} control period(s)")
-            for i in range(len(self.nodes)):  # the state before the first SYNC, for the sequencer
-                for key in (B.STATUSWORD, B.POSITION_ACTUAL):
+            for i, nd in enumerate(self.nodes):  # the state before the first SYNC, for the sequencer
+                for key in (STATUSWORD, nd.feedback):
                     self.inputs[key][i] = int(self._read(i, *key, "first state"))
             mid = self.file.master.node_id
             self._heartbeat_task = self.network.send_periodic(0x700 + mid, bytes((0x05,)),
@@ -176,7 +177,7 @@ class CanopenMaster:
     def _reset_and_wait(self) -> None:
         for ev in self._booted:
             ev.clear()
-        self.network.send_message(0x000, bytes((NMT_RESET_COMM, 0)))
+        self.network.send_message(NMT, bytes((NMT_RESET_COMMUNICATION, 0)))
         t0 = time.monotonic()
         missing = []
         for i, nd in enumerate(self.nodes):
@@ -314,14 +315,17 @@ class CanopenMaster:
 
     # ------------------------------------------------------------------ per tick
     def set_commands(self, values: Sequence[float]) -> None:
-        """Per node: the speed command (rad/s, CSV) or position setpoint (rad, CSP) at the joint."""
+        """Per node: the speed command (rad/s, CSV) or position setpoint (rad, CSP) at the joint,
+        or the DA code (``analog``, truncated to an integer, clamped to 16 bits)."""
         for i, nd in enumerate(self.nodes):
             key = self._target_keys[i]
-            if key == B.TARGET_VELOCITY:
+            if key == TARGET_VELOCITY:
                 v = nd.units.velocity_to_drive(values[i])
                 self.outputs[key][i] = min(max(v, INT32_MIN), INT32_MAX)
-            else:
+            elif key == TARGET_POSITION:
                 self.outputs[key][i] = _wrap32(nd.units.position_to_drive(values[i]))
+            else:
+                self.outputs[key][i] = min(max(int(values[i]), INT16_MIN), INT16_MAX)
 
     def pack(self) -> list[can.Message]:
         """Step the enable sequencers and pack this tick's RPDOs (the messages are reused)."""
@@ -411,12 +415,14 @@ class CanopenMaster:
         return [state_of(sw) for sw in self._statusword]
 
     def positions_rad(self) -> list[float]:
-        """0x6064 of every node as a joint angle (rad; the counter's own zero)."""
-        return [nd.units.position_from_drive(v) for nd, v in zip(self.nodes, self.inputs[B.POSITION_ACTUAL])]
+        """0x6064 of every node as a joint angle (rad; the counter's own zero; 0.0 for a node
+        that does not map it)."""
+        pos = self.inputs.get(POSITION_ACTUAL) or [0] * len(self.nodes)
+        return [nd.units.position_from_drive(v) for nd, v in zip(self.nodes, pos)]
 
     def velocities_rad_s(self) -> list[float] | None:
         """0x606C of every node at the joint (rad/s), None when it is not mapped."""
-        vals = self.inputs.get(B.VELOCITY_ACTUAL)
+        vals = self.inputs.get(VELOCITY_ACTUAL)
         return None if vals is None else [nd.units.velocity_from_drive(v) for nd, v in zip(self.nodes, vals)]
 
     def enable_problems(self) -> list[str]:
@@ -449,7 +455,7 @@ class CanopenMaster:
                                 self._bus.send(msg)
                             self._bus.send(self._sync)
                             time.sleep(settle_s)
-                    self.network.send_message(0x000, bytes((NMT_STOP, 0)))
+                    self.network.send_message(NMT, bytes((NMT_STOP, 0)))
             except Exception as exc:  # the bus may be gone already
                 log.warning("CANopen master close: %s", exc)
             if self._heartbeat_task is not None:

@@ -2,10 +2,13 @@
 
 Two sources: the cabinet's own table (:meth:`CabinetConfig.from_table`, its field names; what a
 spawning backend writes), or a bench file whose ``[backend]`` table is a ``cabinet`` backend's
-(:func:`read_bench_file`): the cabinet takes the keys that describe the cabinet (``can``,
-``node_ids``, ``baud``, ``pace_serial``, ``bus_cycle_ticks`` × ``period_s``, and the plant's
-``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``, ``parameters``) and passes over the keys
-of the controller-side client (:data:`CLIENT_KEYS`); any other key is an error.
+(:func:`read_bench_file`): the cabinet serves what that bench's client expects. It takes the keys
+that describe the cabinet (``can``, ``baud``, ``pace_serial``, and the plant's ``fmu``,
+``port_map``, ``q0_deg``, ``counter_offset``, ``parameters``: :data:`BENCH_KEYS`), derives its
+node IDs and bus cycle from the bench's bus file (``bus``, default :data:`DEFAULT_BUS_FILE`;
+``bus_cycle_ticks`` or the file's ``sync_period_ticks`` × ``period_s``) and its accelerometer's
+node from ``accel_node``, and passes over the keys of the controller-side client alone
+(:data:`CLIENT_KEYS`); any other key is an error.
 """
 
 from __future__ import annotations
@@ -15,9 +18,16 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
 
+from controller.checks import integer, number
 from controller.config_file import did_you_mean, read_toml, type_problem
 from controller.errors import UserError
 from hil.emulator.plant_host import PlantOptions
+from hil.loop import PERIOD_MAX_S, PERIOD_MIN_S
+from hil.wire.canopen_frames import SYNC
+
+#: the bus file a ``cabinet`` bench without ``bus`` runs: the drives in the manufacturer-specific
+#: analog velocity mode (−1), the DA code on the wire (bit-identical to the ``fmu`` backend)
+DEFAULT_BUS_FILE = Path(__file__).resolve().parents[1] / "benches" / "cabinet_analog.bus.toml"
 
 
 class CabinetConfigError(UserError):
@@ -31,10 +41,9 @@ class CabinetConfig:
     SYNC (s); ``serial_link``: a stable path to symlink the RS232 pty to (None: the pty path
     only); ``baud`` / ``pace_serial``: the RS232 rate and whether bytes are paced to it;
     ``heartbeat_ms``: the nodes' heartbeat period (ms); ``quick_stop_cycles``: bus cycles a quick
-    stop holds zero speed (analog velocity mode); ``dialect``: the PDO set and mode the drives boot
-with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configures them) or
-``"private"`` (today's controller-side client: see :mod:`hil.emulator.virtual_cabinet`);
-``accel_node_id``: the end accelerometer's node ID. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
+    stop holds zero speed (analog velocity mode); ``accel_node_id``: the end accelerometer's node
+    ID. The drives boot as CiA 402 drives with the EDS's default PDO set in mode 0: a CiA 402
+    master configures them (PDOs, mode) from its bus file. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
     ``parameters`` (:class:`hil.emulator.plant_host.PlantOptions`)."""
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
@@ -45,7 +54,6 @@ with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configure
     pace_serial: bool = True
     heartbeat_ms: int = 100
     quick_stop_cycles: int = 200
-    dialect: str = "private"
     accel_node_id: int = 7
     fmu: str | None = None
     port_map: str | Mapping[str, str] | None = None
@@ -59,8 +67,6 @@ with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configure
         if len(self.node_ids) != 6 or len(set(self.node_ids)) != 6 or not all(1 <= n <= 127 for n in self.node_ids):
             raise ValueError("the cabinet hosts exactly six drives (node_ids: six different "
                              "CANopen node IDs in 1..127)")
-        if self.dialect not in ("cia402", "private"):
-            raise ValueError(f"dialect must be 'cia402' or 'private', got {self.dialect!r}")
         if not 1 <= self.accel_node_id <= 127 or self.accel_node_id in self.node_ids:
             raise ValueError("accel_node_id must be a node ID in 1..127 that no drive has")
         if not self.bus_cycle_s > 0:
@@ -96,29 +102,48 @@ with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configure
 
 
 #: keys of a ``cabinet`` backend's bench table that the cabinet takes as they are
-BENCH_KEYS = frozenset({"can", "node_ids", "baud", "pace_serial", "fmu", "port_map", "q0_deg",
-                        "counter_offset", "parameters"})
+BENCH_KEYS = frozenset({"can", "baud", "pace_serial", "fmu", "port_map", "q0_deg", "counter_offset", "parameters"})
+#: keys the cabinet derives its node IDs, bus cycle and accelerometer node from
+DERIVED_KEYS = frozenset({"bus", "bus_cycle_ticks", "accel_node"})
 #: keys of a ``cabinet`` backend's bench table that configure the controller-side client alone
 CLIENT_KEYS = frozenset({"name", "cabinet", "serial_port", "serial_retries", "bitrate", "data_bitrate",
                          "allow_overload", "tpdo_timeout_cycles", "lockstep_timeout_s",
-                         "heartbeat_timeout_s", "bringup_timeout_s", "trace", "start_hub"})
-CLIENT_KEYS = CLIENT_KEYS | {"bus", "mode", "accel_node"}  # the client's CiA 402 master (hil.backends.cia402_client)
+                         "heartbeat_timeout_s", "bringup_timeout_s", "trace", "start_hub", "mode"})
 
 
-def table_from_bench(backend: Mapping[str, Any], period_s: float, source: str) -> dict[str, Any]:
-    """The cabinet's own table from a bench file's ``[backend]`` table and ``period_s`` (s)."""
+def table_from_bench(backend: Mapping[str, Any], period_s: float, source: str,
+                     base_dir: Path | None = None) -> dict[str, Any]:
+    """The cabinet's own table from a bench file's ``[backend]`` table and ``period_s`` (s): its
+    own keys, and the node IDs and bus cycle of the bench's bus file (a relative ``bus`` path is
+    relative to ``base_dir``, the bench file's folder)."""
+    from hil.canopen_master.busfile import BusFileError, load_bus_file
+
     out: dict[str, Any] = {}
-    known = BENCH_KEYS | CLIENT_KEYS | {"bus_cycle_ticks"}
+    known = BENCH_KEYS | DERIVED_KEYS | CLIENT_KEYS
     for key, value in backend.items():
         if key in BENCH_KEYS:
             out[key] = value
         elif key not in known:
             raise CabinetConfigError(f"{source}: key 'backend.{key}': unknown key{did_you_mean(key, known)} "
                                      f"(known: {', '.join(sorted(known - {'name'}))})")
-    ticks = backend.get("bus_cycle_ticks", 1)
-    if not isinstance(ticks, int) or isinstance(ticks, bool) or ticks < 1:
-        raise CabinetConfigError(f"{source}: key 'backend.bus_cycle_ticks': must be an integer >= 1, got {ticks!r}")
+    bus = backend.get("bus", str(DEFAULT_BUS_FILE))
+    if not isinstance(bus, str) or not bus:
+        raise CabinetConfigError(f"{source}: key 'backend.bus': must be a bus file path, got {bus!r}")
+    bus_path = Path(bus) if Path(bus).is_absolute() or base_dir is None else base_dir / bus
+    try:
+        bf = load_bus_file(bus_path)
+    except BusFileError as exc:
+        raise CabinetConfigError(f"{source}: key 'backend.bus': {exc}") from None
+    if bf.master.sync_cob_id != SYNC:
+        raise CabinetConfigError(f"{source}: key 'backend.bus': {bus_path}: master.sync_cob_id = "
+                                 f"0x{bf.master.sync_cob_id:03X}; the emulated cabinet takes SYNC on 0x{SYNC:03X}")
+    ticks = backend.get("bus_cycle_ticks", bf.master.sync_period_ticks)
+    integer(ticks, f"{source}: key 'backend.bus_cycle_ticks'", 1, 1000, "control periods", error=CabinetConfigError)
     out["bus_cycle_s"] = period_s * ticks
+    out["node_ids"] = list(bf.node_ids)
+    accel = backend.get("accel_node", CabinetConfig.accel_node_id)
+    if accel is not None:
+        out["accel_node_id"] = accel
     return out
 
 
@@ -135,9 +160,8 @@ def read_bench_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
         if key not in BENCH_FILE_KEYS:
             raise CabinetConfigError(f"{path}: key '{key}': unknown key{did_you_mean(key, BENCH_FILE_KEYS)} "
                                      f"(known: {', '.join(sorted(BENCH_FILE_KEYS))})")
-    period = data.get("period_s", 1e-3)
-    if not isinstance(period, (int, float)) or isinstance(period, bool) or not (0 < period <= 0.1):
-        raise CabinetConfigError(f"{path}: key 'period_s': must be a number in (0, 0.1] s, got {period!r}")
+    period = number(data.get("period_s", 1e-3), f"{path}: key 'period_s'", PERIOD_MIN_S, PERIOD_MAX_S, "s",
+                    error=CabinetConfigError)
     backend = data.get("backend", {})
     if isinstance(backend, str):
         backend = {"name": backend}
@@ -149,4 +173,4 @@ def read_bench_file(path: str | Path) -> tuple[str | None, dict[str, Any]]:
             raise CabinetConfigError(f"{path}: key 'robot': must be a path string")
         if not Path(robot).is_absolute():
             robot = str(path.parent / robot)
-    return robot, table_from_bench(backend, float(period), str(path))
+    return robot, table_from_bench(backend, period, str(path), path.parent)

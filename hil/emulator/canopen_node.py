@@ -34,8 +34,9 @@ from typing import Any, Callable, Mapping
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError
 
-from hil.emulator.pdo_engine import (ABORT_INVALID_VALUE, COB_INVALID, Layout, PdoRefused, check_mapping_entry,
-                             check_pdo_write, compile_layout)
+from hil.emulator.pdo_engine import (ABORT_INVALID_VALUE, Layout, PdoRefused, check_mapping_entry,
+                                     check_pdo_write, compile_layout)
+from hil.wire.canopen_frames import COB_INVALID
 
 log = logging.getLogger("robot_hil.cabinet")
 

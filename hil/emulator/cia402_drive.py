@@ -27,9 +27,12 @@ Modes of operation (0x6060 → 0x6061 at once; 0x6502 = CSP bit 7 | CSV bit 8):
 * 8 cyclic synchronous position: the drive closes the position loop, command = (0x607A − the
   previous 0x607A) / cycle (feed-forward) + 0x2003 × (0x607A − 0x6064) (1/s); a setpoint further
   than 0x6065 from the position faults the drive (EMCY 0x8611, following error);
-* −1 analog velocity (manufacturer-specific, the paper's interface): the DA code 0x2001 as the
-  command; its quick stop holds zero speed for ``quick_stop_cycles`` then disables, and a fault
-  goes to FAULT at once (as the cabinet always did);
+* −1 analog velocity (manufacturer-specific, the paper's interface; a negative 0x6060 value is a
+  manufacturer-specific mode in CiA 402, documented in ``drive.eds``): the DA code 0x2001 is the
+  command, the same device control state machine as every mode (a fault passes FAULT REACTION
+  ACTIVE for one cycle); a quick stop ignores the DA code (zero command) and, by 0x605A, disables
+  at once (0), holds zero for ``quick_stop_cycles`` then SWITCH ON DISABLED (1, 2), or stays in
+  QUICK STOP ACTIVE (5, 6);
 * 0 (no mode, the power-on value): an enabled drive holds zero speed.
 
 Quick stop (0x605A): 0 disable at once; 1, 2 ramp the velocity command to zero with 0x6085
@@ -179,7 +182,7 @@ class DriveEmulator:
         if nxt is State.QUICK_STOP_ACTIVE:
             self._qs_count = 0
             self._qs_v = self.command_inc_s
-            if self.quick_stop_option == 0 and not self.analog:
+            if self.quick_stop_option == 0:
                 nxt = State.SWITCH_ON_DISABLED
         if nxt is State.OPERATION_ENABLED:
             self._prev_target = None
@@ -193,7 +196,7 @@ class DriveEmulator:
             return
         self.error_code = int(code)
         self.new_fault = True
-        self.state = State.FAULT if self.analog else State.FAULT_REACTION_ACTIVE
+        self.state = State.FAULT_REACTION_ACTIVE
         self.command_inc_s = 0.0
         self.on_fault(int(code))
 
@@ -246,7 +249,7 @@ class DriveEmulator:
         elif self.state is State.QUICK_STOP_ACTIVE:
             if self.analog:
                 self._qs_count += 1
-                if self._qs_count >= self.quick_stop_cycles:
+                if self._qs_count >= self.quick_stop_cycles and self.quick_stop_option not in (5, 6, 7, 8):
                     self.state = State.SWITCH_ON_DISABLED
             elif self._qs_v == 0.0 and self.quick_stop_option not in (5, 6, 7, 8):
                 self.state = State.SWITCH_ON_DISABLED  # (12): stopped

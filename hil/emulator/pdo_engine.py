@@ -12,6 +12,7 @@ import struct
 from dataclasses import dataclass
 
 from controller.errors import RunError
+from hil.wire.canopen_frames import COB_INVALID  # bit 31 of a PDO COB-ID: the PDO is not valid
 
 #: CiA 301 data type → (struct code, bits) for the types a PDO can carry
 CODES = {0x01: ("?", 8), 0x02: ("b", 8), 0x03: ("h", 16), 0x04: ("i", 32), 0x05: ("B", 8), 0x06: ("H", 16),
@@ -23,8 +24,6 @@ ABORT_PDO_TOO_LONG = 0x06040042  # number and length of the objects would exceed
 ABORT_INVALID_VALUE = 0x06090030  # value range of parameter exceeded
 ABORT_DEVICE_STATE = 0x08000022  # data cannot be transferred because of the present device state
 ABORT_NO_OBJECT = 0x06020000  # object does not exist in the object dictionary
-
-COB_INVALID = 0x8000_0000  # bit 31 of a PDO COB-ID: the PDO is not valid (disabled)
 
 
 class PdoRefused(RunError):

@@ -6,7 +6,8 @@ controller's process.
 Each drive is an :class:`hil.emulator.canopen_node.EmulatedNode` (CiA 301: NMT, SDO, heartbeat producer
 and consumer, EMCY, error register and history, PDOs laid out from their mapping at NMT start)
 with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.emulator.cia402_drive.DriveEmulator`
-(CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode). On each SYNC
+(CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode −1), stepping
+the plant through :class:`hil.emulator.plant_host.PlantHost`. On each SYNC
 the cabinet applies the synchronous RPDOs, steps every drive and the plant one bus cycle and sends
 the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does.
 The cabinet takes the SYNC on 0x080 (0x1005 is stored, not followed). SYNCs are counted
@@ -22,11 +23,9 @@ minus its offset (``floor(motor angle × counts_per_rev / 2π)``, wrapped to 32 
 increments/s; a velocity command of v increments/s is the plant's command voltage for the motor
 speed ``v × 2π / counts_per_rev`` rad/s (``drive.full_scale_V`` = the motor's maximum speed).
 
-``dialect`` (:class:`hil.emulator.cabinet_config.CabinetConfig`): ``"cia402"`` the drives boot with the
-CiA 402 default PDO set (see ``drive.eds``) in mode 0; ``"private"`` (the controller-side client
-of today) they boot with RPDO1 = controlword, DA code 0x2001, cycle counter 0x2002, 16 dummy bits
-and TPDO1 = statusword, counter 0x6063, error code 0x603F, the other PDOs disabled, in the
-manufacturer-specific mode −1 (:mod:`hil.wire.canopen_frames`).
+The drives boot with the CiA 402 default PDO set of ``drive.eds`` in mode 0, as drives ship: a
+CiA 402 master configures PDOs and mode from its bus file (``hil/benches/*.bus.toml``), e.g. the
+analog velocity mode −1 of ``cabinet_analog.bus.toml``.
 
 Faults (manufacturer object 0x2100, test only): sub 1 drop the drive's next N TPDOs, 2 delay
 the TPDOs by N µs, 3 corrupt the next N RS232 answers, 4 force a drive fault (error code),
@@ -51,9 +50,8 @@ from controller.errors import RunError
 from controller.frames import Actuators, Sensors
 from controller.robot import Robot
 from hil.emulator.cabinet_config import CabinetConfig, CabinetConfigError, read_bench_file
-from hil.emulator.cia402_drive import MODE_ANALOG_VELOCITY, DriveEmulator
+from hil.emulator.cia402_drive import DriveEmulator
 from hil.emulator.canopen_node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
-from hil.emulator.pdo_engine import COB_INVALID
 from hil.emulator.plant_host import PlantHost, PlantOptionsError, PlantStartError
 from hil.emulator.rs232_responder import PtyResponder
 from hil.wire import canopen_frames as P
@@ -65,19 +63,6 @@ HEARTBEAT_CHECK_S = 0.01  # how often the heartbeat consumers are checked (s)
 
 class CabinetError(RunError):
     """The cabinet cannot start (its CAN bus, serial port or plant)."""
-
-
-def _private_preload(od: Any) -> dict[tuple[int, int], int]:
-    """The private dialect's PDO set over the EDS defaults (see the module doc)."""
-    out: dict[tuple[int, int], int] = {(0x1600, 0): len(P.PRIVATE_RPDO1_MAP), (0x1A00, 0): len(P.PRIVATE_TPDO1_MAP)}
-    for k, entry in enumerate(P.PRIVATE_RPDO1_MAP, 1):
-        out[(0x1600, k)] = entry
-    for k, entry in enumerate(P.PRIVATE_TPDO1_MAP, 1):
-        out[(0x1A00, k)] = entry
-    for n in (1, 2, 3):
-        out[(0x1400 + n, 1)] = od[0x1400 + n][1].default | COB_INVALID
-        out[(0x1800 + n, 1)] = od[0x1800 + n][1].default | COB_INVALID
-    return out
 
 
 class _Listener(can.Listener):
@@ -163,8 +148,8 @@ class Cabinet:
         s = self._sensors
         self.accel = EmulatedNode(
             self.network, self.config.accel_node_id, P.ACCEL_EDS_PATH,
-            getters={(0x2010, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
-            preload={(0x1017, 0): self.config.heartbeat_ms})
+            getters={(P.OD_ACCEL, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
+            preload={(P.OD_HEARTBEAT_TIME, 0): self.config.heartbeat_ms})
         self.network.subscribe(P.SYNC, self._on_sync)
         self.network.connect()
         self.serial = PtyResponder(self._absolute, link=self.config.serial_link,
@@ -174,7 +159,7 @@ class Cabinet:
         self._watch_stop.clear()
         self._watch = threading.Thread(target=self._watch_heartbeats, name="cabinet-heartbeat", daemon=True)
         self._watch.start()
-        log.info("cabinet up (%s dialect): nodes %s + accelerometer %d on %s, RS232 on %s", self.config.dialect,
+        log.info("cabinet up: nodes %s + accelerometer %d on %s, RS232 on %s",
                  self.config.node_ids, self.config.accel_node_id, dict(self.config.can), self.serial.port)
         return self
 
@@ -185,8 +170,6 @@ class Cabinet:
         def reset_application() -> None:
             d.reset_application()
             d.position = self._position(int(s.counts[i]))
-            if self.config.dialect == "private":
-                d.set_mode(MODE_ANALOG_VELOCITY)
 
         def attr(name: str, cast=int):
             def set_(v: Any) -> None:
@@ -194,21 +177,21 @@ class Cabinet:
             return set_
 
         getters = {
-            (0x6040, 0): lambda: d.controlword, (0x6041, 0): lambda: d.statusword,
+            (P.OD_CONTROLWORD, 0): lambda: d.controlword, (P.OD_STATUSWORD, 0): lambda: d.statusword,
             (0x6060, 0): lambda: d.mode, (0x6061, 0): lambda: d.mode_display,
             (0x6064, 0): lambda: d.position, (0x606C, 0): lambda: d.velocity, (0x6077, 0): lambda: d.torque,
-            (0x603F, 0): lambda: d.error_code, (0x60FF, 0): lambda: d.target_velocity,
-            (0x607A, 0): lambda: d.target_position, (0x2001, 0): lambda: d.da_code,
-            (0x2002, 0): lambda: d.cycle_counter, (0x605A, 0): lambda: d.quick_stop_option,
+            (P.OD_ERROR_CODE, 0): lambda: d.error_code, (0x60FF, 0): lambda: d.target_velocity,
+            (0x607A, 0): lambda: d.target_position, (P.OD_DA_COMMAND, 0): lambda: d.da_code,
+            (P.OD_CYCLE_COUNTER, 0): lambda: d.cycle_counter, (0x605A, 0): lambda: d.quick_stop_option,
             (0x6085, 0): lambda: d.quick_stop_decel, (0x6065, 0): lambda: d.following_window,
             (0x2003, 0): lambda: d.position_gain,
-            (0x6063, 0): lambda: int(s.counts[i]) & 0xFFFF_FFFF,
-            **{(0x2010, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
+            (P.OD_POSITION_COUNTER, 0): lambda: int(s.counts[i]) & 0xFFFF_FFFF,
+            **{(P.OD_ACCEL, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
         }
         setters = {
-            (0x6040, 0): d.set_controlword, (0x6060, 0): d.set_mode,
+            (P.OD_CONTROLWORD, 0): d.set_controlword, (0x6060, 0): d.set_mode,
             (0x60FF, 0): attr("target_velocity"), (0x607A, 0): attr("target_position"),
-            (0x2001, 0): attr("da_code"), (0x2002, 0): attr("cycle_counter"),
+            (P.OD_DA_COMMAND, 0): attr("da_code"), (P.OD_CYCLE_COUNTER, 0): attr("cycle_counter"),
             (0x605A, 0): attr("quick_stop_option"), (0x6085, 0): attr("quick_stop_decel"),
             (0x6065, 0): attr("following_window"), (0x2003, 0): attr("position_gain", float),
             **{(P.OD_FAULT_INJECTION, k): self._fault_setter(i, k) for k in range(1, 6)},
@@ -216,9 +199,7 @@ class Cabinet:
         node = EmulatedNode(self.network, nid, P.EDS_PATH, getters=getters, setters=setters,
                             on_reset_application=reset_application,
                             on_heartbeat_lost=lambda: self._heartbeat_lost(i))
-        node.preload = {(0x1017, 0): self.config.heartbeat_ms, (0x1006, 0): round(self.config.bus_cycle_s * 1e6)}
-        if self.config.dialect == "private":
-            node.preload.update(_private_preload(node.od))
+        node.preload = {(P.OD_HEARTBEAT_TIME, 0): self.config.heartbeat_ms, (0x1006, 0): round(self.config.bus_cycle_s * 1e6)}
         d.on_fault = node.raise_error
         d.on_fault_reset = node.clear_error
         return node
@@ -404,8 +385,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--host", help="socketcand host (hub)")
     ap.add_argument("--port", type=int, help="socketcand port (hub)")
     ap.add_argument("--serial-link", metavar="PATH", help="symlink the pty to this stable path")
-    ap.add_argument("--dialect", choices=("private", "cia402"),
-                    help="PDO set and mode the drives boot with (default: the bench file's / 'private')")
     ap.add_argument("--trace", metavar="FILE", help="CAN trace (.blf / .asc) of what the cabinet receives")
     ap.add_argument("--ready-file", metavar="FILE", help="write the RS232 port path here when up")
     ap.add_argument("--config-json", metavar="FILE", help=argparse.SUPPRESS)  # from a spawning backend
@@ -419,8 +398,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides["can"] = can_cfg
     if args.serial_link:
         overrides["serial_link"] = args.serial_link
-    if args.dialect:
-        overrides["dialect"] = args.dialect
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     from controller.robot import RobotFileError

@@ -1,27 +1,22 @@
 """CANopen frames between the controller side and a (virtual or real) servo cabinet.
 
 The emulated drives are CiA 301 / CiA 402 servo drives (``drive.eds``: device type 0x00020192,
-the CiA 402 default PDO set, CSV / CSP); a standard master configures their PDOs by SDO (see
-:mod:`hil.canopen_master`). This module also keeps the *private dialect* of today's
-controller-side client (the cabinet's ``dialect = "private"``: the drives boot with the PDO
-mapping below and the manufacturer-specific mode −1 "analog velocity"):
+the CiA 402 default PDO set; CSV, CSP and the manufacturer-specific mode −1 "analog velocity");
+the CiA 402 master configures their PDOs by SDO from a bus file (:mod:`hil.canopen_master`,
+``hil/benches/*.bus.toml``) and packs the cyclic PDOs with precompiled :mod:`struct` layouts.
+Cyclic frames per bus cycle (CiA 301 pre-defined connection set, node ``n``, little-endian):
 
-The cyclic PDO layouts are packed with :mod:`struct` (canopen's per-field PDO access is too slow
-for 1 kHz). Cyclic frames (CiA 301 pre-defined connection set, node ``n`` = 1..6, little-endian):
-
-* SYNC ``0x080``, DLC 0 — sent by the controller after the RPDOs of a cycle.
-* RPDO1 ``0x200 + n``, DLC 8: controlword ``u16`` (0x6040), DA command code ``i16`` (0x2001),
-  cycle counter ``u16`` (0x2002, the controller's tick modulo 2**16), reserved ``u16``.
-* TPDO1 ``0x180 + n``, DLC 8: statusword ``u16`` (0x6041), incremental encoder counter ``u32``
-  (0x6063, wraps at 2**32), error code ``u16`` (0x603F, 0 when no fault).
-
+* SYNC ``0x080``, DLC 0 — sent by the master after the RPDOs of a cycle;
+* the RPDOs and TPDOs the bus file maps (e.g. ``cabinet_analog.bus.toml``: RPDO1 ``0x200 + n``
+  controlword + DA code 0x2001; TPDO1 ``0x180 + n`` statusword + incremental counter 0x6063 +
+  error code 0x603F);
 * Vibration meter (the end accelerometer's channel, node ``ACCEL_NODE`` = 7 by default):
-  TPDO1..3 ``0x180/0x280/0x380 + 7``, DLC 8, each one ``float64`` — the x, y, z specific force
-  in the tool frame (m/s²). Full double precision so that the recording is bit-identical to the
-  in-process backend; a real vibration meter would send its own format.
+  TPDO1..3 ``0x180/0x280/0x380 + 7``, DLC 8, each one ``float64`` (:data:`ACCEL`) — the x, y, z
+  specific force in the tool frame (m/s²). Full double precision so that the recording is
+  bit-identical to the in-process backend; a real vibration meter would send its own format.
 
 On each SYNC the cabinet applies the latest RPDOs, steps the plant one bus cycle and sends the
-six drive TPDOs and the three accelerometer frames. Other services: NMT (``0x000``), boot-up /
+drive TPDOs and the three accelerometer frames. Other services: NMT (``0x000``), boot-up /
 heartbeat (``0x700 + n``), SDO (``0x600 + n`` / ``0x580 + n``), EMCY (``0x080 + n``) on a
 drive fault. The CiA 402 words are in :mod:`hil.wire.cia402`, the RS232 frames in
 :mod:`hil.wire.rs232`.
@@ -53,8 +48,6 @@ ACCEL_NODE = 7
 ACCEL_COB_IDS = (0x180 + ACCEL_NODE, 0x280 + ACCEL_NODE, 0x380 + ACCEL_NODE)
 ACCEL = struct.Struct("<d")
 
-RPDO = struct.Struct("<HhHH")  # controlword, DA code, cycle counter, reserved
-TPDO = struct.Struct("<HIH")  # statusword, counter, error code
 
 #: CiA 402 default PDO set of the drive (drive.eds): COB-ID bases of RPDO1..4 and TPDO1..4 and
 #: their mapped objects (index, sub-index, bits); all synchronous (transmission type 1). This is the
@@ -72,11 +65,8 @@ def mapping_entry(index: int, sub: int, bits: int) -> int:
     return index << 16 | sub << 8 | bits
 
 
-#: the private dialect's RPDO1 / TPDO1 mappings (the layouts RPDO / TPDO above; 0x0006 = a
-#: 16-bit dummy)
-PRIVATE_RPDO1_MAP = (mapping_entry(0x6040, 0, 16), mapping_entry(0x2001, 0, 16), mapping_entry(0x2002, 0, 16),
-                     mapping_entry(0x0006, 0, 16))
-PRIVATE_TPDO1_MAP = (mapping_entry(0x6041, 0, 16), mapping_entry(0x6063, 0, 32), mapping_entry(0x603F, 0, 16))
+#: bit 31 of a PDO's COB-ID (0x1400/0x1800 sub 1): the PDO is not valid (disabled)
+COB_INVALID = 0x8000_0000
 
 # ---------------------------------------------------------------------------- NMT
 NMT_START = 0x01  # command specifier: start remote node (→ OPERATIONAL)

@@ -111,19 +111,6 @@ def command_of(cw: int) -> Command:
     return Command.SWITCH_ON
 
 
-def controlword_for(state: State, enable: bool, fault_reset: bool = False) -> Command:
-    """The master's side of the enable sequence: the command that moves a drive in ``state``
-    towards OPERATION ENABLED (``enable``) or READY TO SWITCH ON (not ``enable``).
-
-    SWITCH ON DISABLED needs SHUTDOWN first; from READY TO SWITCH ON / SWITCHED ON, ENABLE
-    OPERATION (transitions 3+4); a fault reset is a rising edge of bit 7."""
-    if fault_reset:
-        return Command.FAULT_RESET
-    if not enable or state in (State.SWITCH_ON_DISABLED, State.NOT_READY_TO_SWITCH_ON):
-        return Command.SHUTDOWN
-    return Command.ENABLE_OPERATION
-
-
 class ErrorCode(enum.IntEnum):
     """Error codes (0x603F, EMCY) of the CiA 301 / 402 error code classes used by the drives."""
 

@@ -1,6 +1,6 @@
 """A child process that never outlives the bench that started it.
 
-``python -m hil.backends.child_guard --parent PID --watch-fd FD [--remove DIR] -- MODULE ARGS...``
+``python -m hil.emulator.child_guard --parent PID --watch-fd FD [--remove DIR] -- MODULE ARGS...``
 runs ``python -m MODULE ARGS...`` in this process, guarded three ways:
 
 * Linux ``PR_SET_PDEATHSIG`` (prctl through ctypes): SIGTERM when the parent thread ends;
@@ -43,7 +43,7 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
 def guarded_command(module_args: Sequence[str], *, watch_fd: int, remove: str | None = None,
                     grace_s: float = 3.0) -> list[str]:
     """The command line that runs ``python -m`` ``module_args`` under this guard."""
-    cmd = [sys.executable, "-m", "hil.backends.child_guard", "--parent", str(os.getpid()),
+    cmd = [sys.executable, "-m", "hil.emulator.child_guard", "--parent", str(os.getpid()),
            "--watch-fd", str(watch_fd), "--grace-s", repr(grace_s)]
     if remove:
         cmd += ["--remove", remove]
@@ -78,7 +78,7 @@ def _watch(fd: int, grace_s: float, remove: str | None) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hil.backends.child_guard")
+    ap = argparse.ArgumentParser(prog="python -m hil.emulator.child_guard")
     ap.add_argument("--parent", type=int, required=True)
     ap.add_argument("--watch-fd", type=int, required=True)
     ap.add_argument("--remove")
