@@ -18,6 +18,7 @@ from hil.bench import Bench, BenchConfig, BenchError, Enable, MoveLinear, Wait, 
 from hil.backends.cia402_client import drive_status
 from hil.backends.rs232_client import SerialLinkError, read_absolute
 from hil.emulator.rs232_responder import PtyResponder
+from hil.transport.busload import CanFrameSpec, bus_load
 from hil.wire import canopen_frames as P
 from hil.wire import rs232
 from hil.wire.cia402 import State as Ds
@@ -217,7 +218,8 @@ def test_cli_demo_fails_cleanly_when_no_cabinet_answers(tmp_path, capsys, hub):
     rc = main(["demo", "--bench", str(bench), "--out", str(tmp_path / "o"), "--no-progress"])
     assert rc == 2
     err = capsys.readouterr().err
-    assert "no heartbeat from CANopen node(s) [1, 2, 3, 4, 5, 6]" in err and "Traceback" not in err
+    assert "no boot-up from node(s) 1 ('S'), 2 ('L'), 3 ('U'), 4 ('R'), 5 ('B'), 6 ('T')" in err
+    assert "Traceback" not in err
 
 
 def test_bus_cycle_a_multiple_of_the_control_period(cabinet_config):
@@ -226,7 +228,11 @@ def test_bus_cycle_a_multiple_of_the_control_period(cabinet_config):
         b.power_on()
         assert b.run([Enable(), Wait(0.2)]).ok
         assert b.backend.cycles == (b.tick + 1) // 2
-        assert b.backend.bus_load.load == pytest.approx(2080 / 2000)  # 16 frames, 2080 bits per 2 ms
+        # cabinet_analog.bus.toml per SYNC: SYNC (DLC 0), per node RPDO1 (controlword + DA code,
+        # DLC 4) and TPDO1 (statusword + counter + error code, DLC 8), the accelerometer's three (DLC 8)
+        frames = [CanFrameSpec(0)] + [CanFrameSpec(4), CanFrameSpec(8)] * 6 + [CanFrameSpec(8)] * 3
+        assert b.backend.bus_load.frames == tuple(frames)
+        assert b.backend.bus_load.load == pytest.approx(bus_load(frames, 2e-3, 1e6).load)
 
 
 def test_cabinet_cli_flags_override_single_can_keys():
@@ -245,24 +251,33 @@ def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
     from hil.emulator.virtual_cabinet import cabinet_from_bench
     from hil.emulator.cabinet_config import CabinetConfigError
 
+    shipped = Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_analog.bus.toml"
+    text = shipped.read_text().replace('eds = "../wire/drive.eds"', f'eds = "{shipped.parent.parent / "wire" / "drive.eds"}"')
+    for n in range(1, 7):
+        text = text.replace(f"id = {n}\n", f"id = {10 + n}\n")
+    (tmp_path / "ids.bus.toml").write_text(text)
     bench = tmp_path / "b.toml"
     bench.write_text("period_s = 0.002\n[backend]\nname = 'cabinet'\ncabinet = 'process'\nbus_cycle_ticks = 3\n"
-                     "tpdo_timeout_cycles = 9\nserial_port = '/dev/ttyUSB7'\nnode_ids = [11, 12, 13, 14, 15, 16]\n"
+                     "tpdo_timeout_cycles = 9\nserial_port = '/dev/ttyUSB7'\nbus = 'ids.bus.toml'\n"
                      "counter_offset = 5\ncan = { interface = 'socketcan', channel = 'vcan9' }\n")
     cab = cabinet_from_bench(str(bench), {"serial_link": str(tmp_path / "tty")})
     c = cab.config
+    # the bus file's node IDs (relative to the bench file), its cycle overridden by bus_cycle_ticks
     assert c.bus_cycle_s == pytest.approx(0.006) and c.node_ids == (11, 12, 13, 14, 15, 16)
     assert c.counter_offset == 5 and c.plant_options().counter_offset == 5
     assert c.serial_link == str(tmp_path / "tty")  # the --serial-link flag; the client's serial_port is not the cabinet's
     assert dict(c.can) == {"interface": "socketcan", "channel": "vcan9"}
-    bench.write_text("[backend]\nname = 'cabinet'\nnode_id = [1, 2, 3, 4, 5, 6]\n")
-    with pytest.raises(CabinetConfigError, match=r"key 'backend.node_id': unknown key \(did you mean 'node_ids'\?\)"):
+    bench.write_text("[backend]\nname = 'cabinet'\nbus_cycle_tick = 2\n")
+    with pytest.raises(CabinetConfigError, match=r"key 'backend.bus_cycle_tick': unknown key \(did you mean 'bus_cycle_ticks'\?\)"):
         cabinet_from_bench(str(bench))
-    bench.write_text("[backend]\nname = 'cabinet'\nnode_ids = [1, 2, 3]\n")
-    with pytest.raises(CabinetConfigError, match="exactly six drives"):
+    bench.write_text("[backend]\nname = 'cabinet'\nbus = 'missing.bus.toml'\n")
+    with pytest.raises(CabinetConfigError, match="key 'backend.bus'"):
         cabinet_from_bench(str(bench))
     bench.write_text("[backend]\nname = 'cabinet'\nbaud = 'fast'\n")
     with pytest.raises(CabinetConfigError, match="key 'backend.baud': must be an integer"):
+        cabinet_from_bench(str(bench))
+    bench.write_text("period_s = 1e-6\n[backend]\nname = 'cabinet'\n")  # the bench's own period range
+    with pytest.raises(CabinetConfigError, match=r"period_s.*\[2e-05, 0.1\] s"):
         cabinet_from_bench(str(bench))
 
 
@@ -275,10 +290,10 @@ def test_cabinet_without_its_bus_is_one_clear_error(capsys):
 
 
 def test_bus_load_between_70_and_100_pct_warns_with_what_would_fit(cabinet_config):
-    # 16 frames (2080 bits worst case) every 3 ms at 800 kbit/s: 2.6 ms busy, 86.7 %
+    # 16 frames (1840 bits worst case) every 3 ms at 800 kbit/s: 2.3 ms busy, 76.7 %
     with Bench(cabinet_config(bitrate=800_000, bus_cycle_ticks=3)) as b:
         msg = b.backend.bus_load_message
-    assert "87 %" in msg and "fits, above 70 %" in msg and "longer bus cycle" in msg and "CAN FD" in msg
+    assert "77 %" in msg and "fits, above 70 %" in msg and "longer bus cycle" in msg and "CAN FD" in msg
 
 
 # ---------------------------------------------------------------------------- child lifetime
@@ -395,24 +410,25 @@ def test_29_bit_frames_with_the_tpdo_numbers_are_not_feedback(cabinet_config):
         b.power_on()
         assert b.run([Enable(), Wait(0.02)]).ok
         with can.Bus(**cfg.backend_options["can"]) as other:
-            bogus = P.TPDO.pack(0x0218, 123456, ERROR_CODE_TORQUE)  # FAULT, far-away counter
+            tpdo1 = b.backend.file.nodes[2].tpdo[0]  # statusword, counter 0x6063, error code
+            bogus = tpdo1.layout.pack(0x0218, 123456, ERROR_CODE_TORQUE)  # FAULT, far-away counter
             for _ in range(10):
                 other.send(can.Message(arbitration_id=P.TPDO1_BASE + 3, data=bogus, is_extended_id=True))
                 res = b.run([Wait(0.002)])
                 assert res.ok, res.message
-        assert (b.backend._status[2] & 0x6F) == 0x27  # still operation enabled
+        assert (b.backend.client.master.inputs[(0x6041, 0)][2] & 0x6F) == 0x27  # still operation enabled
         assert b.run([Wait(0.02)]).ok
 
 
 @pytest.mark.parametrize("opts, fragment", [
-    ({"node_ids": [1, 2, 3, 4, 5, 128]}, "node_ids"),
-    ({"node_ids": [0, 2, 3, 4, 5, 6]}, "node_ids"),
-    ({"node_ids": [1, 1, 3, 4, 5, 6]}, "node_ids"),
+    ({"accel_node": 128}, "accel_node"),
+    ({"bus_cycle_ticks": 0}, "bus_cycle_ticks"),
+    ({"node_ids": [1, 2, 3, 4, 5, 6]}, "node_ids"),  # the bus file's, not an option
     ({"lockstep_timeout_s": float("nan")}, "lockstep_timeout_s"),
     ({"heartbeat_timeout_s": float("inf")}, "heartbeat_timeout_s"),
     ({"heartbeat_timeout_s": -1.0}, "heartbeat_timeout_s"),
     ({"tpdo_timeout_cycles": 0}, "tpdo_timeout_cycles"),
-    ({"mode": "csv"}, "needs a bus file"),
+    ({"mode": "velocity"}, "mode"),
 ])
 def test_bad_link_options_are_refused_in_one_line(cabinet_config, opts, fragment):
     from hil.bench import BenchFileError
@@ -549,3 +565,31 @@ def test_a_window_of_a_recording_with_its_can_traffic_is_that_window(cabinet_con
     assert w.data.shape == (30, full.data.shape[1])
     for name in ("joint1.q_set_rad", "joint1.q_rad", "tool.accel_z_m_s2"):
         assert np.array_equal(w.column(name), full.column(name)[20:50]), name
+
+
+def test_cabinet_from_a_bench_file_serves_what_that_benchs_client_expects(tmp_path):
+    """``robot-hil cabinet --bench FILE`` for a second shell: the cabinet takes the bench's bus
+    file (here CSP on node IDs 21..26, not the defaults) and the bench's client, pointed at it as
+    an external cabinet, boots and runs those drives in that mode."""
+    from hil.emulator.virtual_cabinet import cabinet_from_bench
+
+    shipped = Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_csp.bus.toml"
+    text = shipped.read_text().replace('eds = "../wire/drive.eds"', f'eds = "{shipped.parent.parent / "wire" / "drive.eds"}"')
+    for n in range(1, 7):
+        text = text.replace(f"id = {n}\n", f"id = {20 + n}\n")
+    (tmp_path / "ids.bus.toml").write_text(text)
+    tty = tmp_path / "tty"
+    bench = tmp_path / "bench.toml"
+    bench.write_text(f"[backend]\nname = 'cabinet'\ncabinet = 'external'\nserial_port = '{tty}'\n"
+                     f"bus = 'ids.bus.toml'\ncan = {{ interface = 'virtual', channel = 'serve-{time.monotonic_ns()}' }}\n")
+    cab = cabinet_from_bench(str(bench), {"serial_link": str(tty), "pace_serial": False}).start()
+    try:
+        assert cab.config.node_ids == (21, 22, 23, 24, 25, 26)
+        with Bench(load_bench(bench)) as b:
+            b.power_on()
+            assert b.run([Enable(), Wait(0.05)]).ok
+            assert b.backend.nodes == (21, 22, 23, 24, 25, 26)
+        assert [d.mode_display for d in cab.drives] == [8] * 6  # CSP, as the bench's bus file says
+        assert cab.syncs > 40
+    finally:
+        cab.stop()

@@ -1,5 +1,5 @@
 """The emulated cabinet's drives as CiA 301 / CiA 402 servo drives, driven by an independent
-master: canopen's BaseNode402 / RemoteNode on a python-can ``virtual`` bus (dialect ``cia402``)."""
+master: canopen's BaseNode402 / RemoteNode on a python-can ``virtual`` bus."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def bench(request):
         cfg = bus_config(hub)
     else:
         cfg = {"interface": "virtual", "channel": f"cia402-{next(_channels)}-{time.monotonic_ns()}"}
-    cab = Cabinet(default_robot(), CabinetConfig(can=cfg, dialect="cia402", pace_serial=False)).start()
+    cab = Cabinet(default_robot(), CabinetConfig(can=cfg, pace_serial=False)).start()
     net = canopen.Network(can.Bus(**cfg))
     net.connect()
     try:
@@ -332,7 +332,7 @@ def test_lost_master_heartbeat_faults_the_drive(bench):
 
 def test_a_second_sync_producer_is_seen():
     channel = f"cia402-sync-{time.monotonic_ns()}"
-    cab = Cabinet(default_robot(), CabinetConfig(can={"interface": "virtual", "channel": channel}, dialect="cia402",
+    cab = Cabinet(default_robot(), CabinetConfig(can={"interface": "virtual", "channel": channel},
                                                  pace_serial=False, bus_cycle_s=0.1)).start()
     net = canopen.Network(can.Bus(interface="virtual", channel=channel))
     net.connect()
@@ -387,7 +387,7 @@ def test_the_bus_file_master_boots_enables_and_moves_the_emulated_drives(tmp_pat
     path = tmp_path / "bus.toml"
     path.write_text(text)
     channel = f"cia402-master-{time.monotonic_ns()}"
-    cab = Cabinet(robot, CabinetConfig(can={"interface": "virtual", "channel": channel}, dialect="cia402",
+    cab = Cabinet(robot, CabinetConfig(can={"interface": "virtual", "channel": channel},
                                        pace_serial=False)).start()
     m = CanopenMaster(replace(load_bus_file(path), can={"interface": "virtual", "channel": channel}), 1e-3)
     try:

@@ -87,13 +87,14 @@ class _Errors(logging.Handler):
         self.records.append(record)
 
 
-@pytest.fixture(scope="module", params=["private", "cia402"])
-def cabinet_on_bus(request):
-    """(cabinet, a plain bus on its channel, error log records): one cabinet per dialect."""
-    cfg = {"interface": "virtual", "channel": f"wire-{request.param}-{time.monotonic_ns()}"}
+@pytest.fixture(scope="module")
+def cabinet_on_bus():
+    """(cabinet, a plain bus on its channel, error log records): the drives as they boot (the
+    CiA 402 default PDO set)."""
+    cfg = {"interface": "virtual", "channel": f"wire-{time.monotonic_ns()}"}
     errors = _Errors()
     logging.getLogger("robot_hil.cabinet").addHandler(errors)
-    cab = Cabinet(default_robot(), CabinetConfig(can=cfg, dialect=request.param, pace_serial=False)).start()
+    cab = Cabinet(default_robot(), CabinetConfig(can=cfg, pace_serial=False)).start()
     bus = can.Bus(**cfg)
     try:
         yield cab, bus, errors

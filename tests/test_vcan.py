@@ -43,17 +43,20 @@ def _vcan0_required():
 BUS_LINE = 'bus = "cabinet.bus.toml"'
 
 
-def _private(text: str) -> str:
-    """The shipped bench without its bus file: the private "analog velocity" PDO set."""
+ANALOG = str(BENCH.parent / "cabinet_analog.bus.toml")
+
+
+def _analog(text: str) -> str:
+    """The shipped bench on the analog velocity bus file (mode -1, the DA code on the wire)."""
     assert BUS_LINE in text
-    return text.replace(BUS_LINE, "", 1)
+    return text.replace(BUS_LINE, f'bus = "{ANALOG}"', 1)
 
 
-def test_demo_over_vcan0_private_pdo_set_matches_in_process_backend(tmp_path):
+def test_demo_over_vcan0_analog_bus_file_matches_in_process_backend(tmp_path):
     from hil.cli import main
 
-    bench = tmp_path / "private.toml"
-    bench.write_text(_private(BENCH.read_text()))
+    bench = tmp_path / "analog.toml"
+    bench.write_text(_analog(BENCH.read_text()))
     common = ["--settle", "0.4", "--no-progress"]
     assert main(["demo", "--out", str(tmp_path / "fmu"), *common]) == 0
     assert main(["demo", "--bench", str(bench), "--out", str(tmp_path / "vcan"), *common]) == 0
@@ -65,12 +68,12 @@ def test_demo_over_vcan0_private_pdo_set_matches_in_process_backend(tmp_path):
 
 
 def test_killed_cabinet_is_detected_and_drives_stopped():
-    """The private PDO set (the shipped bench without its bus file; CSV/CSP: below)."""
+    """The analog velocity bus file (CSV/CSP: below)."""
     from hil.bench import Bench, Enable, Wait, load_bench
 
     cfg = load_bench(BENCH)
-    opts = {k: v for k, v in cfg.backend_options.items() if k != "bus"}
-    cfg = replace(cfg, backend_options={**opts, "tpdo_timeout_cycles": 5, "lockstep_timeout_s": 0.1})
+    cfg = replace(cfg, backend_options={**cfg.backend_options, "bus": ANALOG, "tpdo_timeout_cycles": 5,
+                                        "lockstep_timeout_s": 0.1})
     with Bench(cfg) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.1)]).ok

@@ -1,9 +1,10 @@
 """Benchmark of the cabinet link: the CAN cycle (RPDOs + SYNC → six TPDOs + accelerometer)
 in-process on python-can's ``virtual`` bus and across processes through the loopback hub, in
-lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slots) — on the
-private PDO set and on the CiA 402 master booted from the shipped bus file (CSV), side by side.
+lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slots) — the CiA 402
+master booted from the shipped bus files, analog velocity mode −1 (``cabinet_analog.bus.toml``,
+the default) and CSV (``cabinet.bus.toml``), side by side.
 
-    python tools/bench_cabinet.py [--seconds 3] [--only private|cia402]
+    python tools/bench_cabinet.py [--seconds 3] [--only analog|csv]
 """
 
 
@@ -34,7 +35,7 @@ def _run(cfg: BenchConfig, seconds: float) -> tuple[np.ndarray, dict, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--only", choices=("private", "cia402"), help="one client only")
+    ap.add_argument("--only", choices=("analog", "csv"), help="one bus file only")
     args = ap.parse_args()
     from hil.transport.canhub import CanHub
 
@@ -47,7 +48,7 @@ def main() -> None:
                     "tcp_tune": True}, "cabinet": "process", "allow_overload": True,
             "tpdo_timeout_cycles": 1000})
         cases = []
-        for client, extra in (("private", {}), ("cia402", {"bus": BUS_CSV})):
+        for client, extra in (("analog", {}), ("csv", {"bus": BUS_CSV})):
             if args.only not in (None, client):
                 continue
             v = override(virtual, backend_options={**virtual.backend_options, **extra})
