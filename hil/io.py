@@ -132,6 +132,3 @@ class BackendABC(abc.ABC):
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
-
-#: the former name of the contract, kept importable
-Backend = BackendABC

@@ -10,7 +10,7 @@ import pytest
 from hil.backends import NotABackend, UnknownBackend, available, backend_class
 from hil.bench import Bench, BenchConfig, BenchFileError, Enable, MoveJoint, Wait
 from hil.faults import FaultError
-from hil.io import Backend, BackendABC, BackendError
+from hil.io import BackendABC, BackendError
 
 THIRD_PARTY = Path(__file__).parent / "data" / "thirdparty"  # a package + its .dist-info
 
@@ -82,7 +82,9 @@ def test_builtin_backends_subclass_the_base():
     for name in ("fmu", "cabinet", "drives"):
         cls = backend_class(name)
         assert issubclass(cls, BackendABC) and cls.name == name
-    assert Backend is BackendABC  # the former name stays importable
+    import hil.io
+
+    assert not hasattr(hil.io, "Backend")  # one name for the contract
 
 
 def test_the_core_is_abstract():

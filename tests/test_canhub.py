@@ -22,7 +22,7 @@ import pytest
 
 from hil.transport.canhub import (
     CanHub,
-    _line_reader,
+    line_reader,
     CanHubError,
     bus_config,
     main,
@@ -254,7 +254,7 @@ def test_can_logger_tool_sees_traffic(hub, open_bus):
          "--bus-kwargs", "host=127.0.0.1", f"port={hub.port}", "tcp_tune=True"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
-        lines = _line_reader(p.stdout)
+        lines = line_reader(p.stdout)
         _wait_line(lines, r"Connected to")
         a, b = open_bus(hub), open_bus(hub)
         for i in range(5):
@@ -302,7 +302,7 @@ def test_cross_process_round_trips(hub, open_bus):
     p = subprocess.Popen([sys.executable, "-c", ECHO_SCRIPT, "127.0.0.1", str(hub.port)],
                          stdout=subprocess.PIPE, text=True)
     try:
-        _wait_line(_line_reader(p.stdout), r"ready")
+        _wait_line(line_reader(p.stdout), r"ready")
         ctl = open_bus(hub)
         for i in range(200):
             ext = i % 2 == 1
@@ -322,7 +322,7 @@ def test_cli_main_runs_until_interrupted(open_bus):
     p = subprocess.Popen([sys.executable, "-m", "hil.transport.canhub", "--port", "0"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        lines = _line_reader(p.stdout)
+        lines = line_reader(p.stdout)
         m = _wait_line(lines, r"listening on 127\.0\.0\.1:(\d+)")
         port = int(m.group(1))
         cfg_line = _wait_line(lines, r"python-can: can\.Bus\(.*\)").group(0)

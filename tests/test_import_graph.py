@@ -74,3 +74,56 @@ def test_the_installed_packages_do_not_include_tools():
     # every package folder with Python code under the three packages is listed (nothing silently left out)
     found = {".".join(p.parent.relative_to(ROOT).parts) for pkg in PACKAGES for p in (ROOT / pkg).rglob("__init__.py")}
     assert found <= set(packages), sorted(found - set(packages))
+
+
+# ---------------------------------------------------------------------------- cycles
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _module_graph(package: str) -> dict[str, set[str]]:
+    """Module → the project modules it imports (every import statement: top level, lazy inside
+    functions, under TYPE_CHECKING). ``from P import N`` is an edge to ``P`` (the statement runs
+    the package's ``__init__``) and to ``P.N`` when that is a module."""
+    paths = {_module_name(p): p for p in (ROOT / package).rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, path in paths.items():
+        out = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                out.update(a.name for a in node.names if a.name in paths)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                out |= {f"{node.module}.{a.name}" for a in node.names} & set(paths)
+                out |= {node.module} & set(paths)
+        graph[name] = out - {name}
+    return graph
+
+
+def _cycle_through(graph: dict[str, set[str]], start: str) -> list[str] | None:
+    """A shortest import cycle from ``start`` back to itself, or None."""
+    from collections import deque
+
+    prev: dict[str, str] = {}
+    todo = deque([start])
+    while todo:
+        m = todo.popleft()
+        for n in sorted(graph.get(m, ())):
+            if n == start:
+                path = [m]
+                while path[-1] != start:
+                    path.append(prev[path[-1]])
+                return [start] + path[::-1][1:] + [start]
+            if n not in prev and n != start:
+                prev[n] = m
+                todo.append(n)
+    return None
+
+
+@pytest.mark.parametrize("prefix", ["hil.canopen_master", "hil.emulator", "hil.backends", "hil.wire",
+                                    "hil.transport"])
+def test_no_import_cycle_through_the_can_and_emulator_packages(prefix):
+    graph = _module_graph("hil")
+    for name in sorted(graph):
+        if name == prefix or name.startswith(prefix + "."):
+            assert _cycle_through(graph, name) is None, " -> ".join(_cycle_through(graph, name))

@@ -52,7 +52,7 @@ or ``join_grace_s`` (default 0.5 s: a loaded 2-core machine delayed that ``recv`
 passed, then delivered in order.
 
 CLI: ``robot-hil canhub [--host 127.0.0.1] [--port 29536] [--allow-remote]`` (``main(argv)``);
-``python -m hil.transport.canhub --bench`` measures the cross-process 13-frame cycle.
+``python tools/bench_canhub.py`` measures the cross-process 13-frame cycle.
 """
 
 from __future__ import annotations
@@ -66,14 +66,12 @@ import re
 import selectors
 import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Collection, Sequence
 from controller.errors import RunError
-from hil.stats import format_summary, summary
 
 __all__ = [
     "DEFAULT_CHANNEL",
@@ -82,8 +80,8 @@ __all__ = [
     "CanHub",
     "CanHubError",
     "HubStats",
-    "bench",
     "bus_config",
+    "line_reader",
     "main",
     "quiet_socketcand_logger",
 ]
@@ -717,40 +715,7 @@ def quiet_socketcand_logger(level: int | None = None) -> logging.Logger:
     return logger
 
 
-# ------------------------------------------------------------------------ benchmark
-_SYNC_ID, _RPDO_BASE, _TPDO_BASE, _NMT_ID = 0x080, 0x200, 0x180, 0x000
-
-
-def _bench_peer(host: str, port: int, channel: str, n_drives: int, tcp_tune: bool,
-                idle_s: float = 30.0) -> int:
-    """The cabinet side of the benchmark: after a SYNC and all RPDOs of the cycle, answer with
-    one TPDO per drive. Ends on NMT (ID 0) or after ``idle_s`` without traffic."""
-    import can
-
-    quiet_socketcand_logger()
-    cfg = bus_config((host, port), channel)
-    cfg["tcp_tune"] = tcp_tune
-    tpdos = [can.Message(arbitration_id=_TPDO_BASE + i + 1, data=bytes(8), is_extended_id=False)
-             for i in range(n_drives)]
-    with can.Bus(**cfg) as bus:
-        print("ready", flush=True)
-        got = 0
-        while True:
-            msg = bus.recv(idle_s)
-            if msg is None or msg.arbitration_id == _NMT_ID:
-                return 0
-            aid = msg.arbitration_id
-            if aid == _SYNC_ID:
-                got = 0
-            elif _RPDO_BASE < aid <= _RPDO_BASE + n_drives:
-                tpdos[aid - _RPDO_BASE - 1].data = msg.data  # echo the command as feedback
-                got += 1
-                if got == n_drives:
-                    for t in tpdos:
-                        bus.send(t)
-
-
-def _line_reader(stream: Any) -> "queue.Queue[str]":
+def line_reader(stream: Any) -> "queue.Queue[str]":
     """Lines of a text stream in a queue (fed by a daemon thread; "" at the end)."""
     q: queue.Queue[str] = queue.Queue()
 
@@ -762,100 +727,6 @@ def _line_reader(stream: Any) -> "queue.Queue[str]":
     threading.Thread(target=pump, daemon=True).start()
     return q
 
-
-def _expect_line(q: Any, pattern: str, timeout: float, what: str) -> re.Match[str]:
-    end = time.monotonic() + timeout
-    while True:
-        try:
-            line = q.get(timeout=max(0.01, end - time.monotonic()))
-        except queue.Empty:
-            raise RuntimeError(f"{what}: no '{pattern}' within {timeout} s") from None
-        if line == "":
-            raise RuntimeError(f"{what} exited before printing '{pattern}'")
-        m = re.search(pattern, line)
-        if m:
-            return m
-        if time.monotonic() > end:
-            raise RuntimeError(f"{what}: no '{pattern}' within {timeout} s")
-
-
-def bench(cycles: int = 2000, warmup: int = 200, n_drives: int = 6, tcp_tune: bool = True,
-          channel: str = DEFAULT_CHANNEL) -> dict[str, float]:
-    """Cross-process round trip of a cabinet cycle through the hub.
-
-    Three processes: the hub (``python -m hil.transport.canhub --port 0``), the cabinet peer
-    and this process as controller. One cycle = SYNC + ``n_drives`` RPDOs sent, ``n_drives``
-    TPDOs received (13 frames for 6 drives); timed from the SYNC send to the last TPDO
-    received. Returns :func:`hil.stats.summary` of the round trips in µs and prints it.
-    """
-    import can
-
-    quiet_socketcand_logger()
-    procs: list[subprocess.Popen[str]] = []
-    try:
-        hub = subprocess.Popen([sys.executable, "-m", "hil.transport.canhub", "--port", "0"],
-                               stdout=subprocess.PIPE, text=True)
-        procs.append(hub)
-        hub_lines = _line_reader(hub.stdout)
-        m = _expect_line(hub_lines, r"listening on ([\d.]+):(\d+)", 20, "hub")
-        host, port = m.group(1), int(m.group(2))
-        peer = subprocess.Popen([sys.executable, "-m", "hil.transport.canhub", "--bench-peer",
-                                 "--host", host, "--port", str(port), "--channel", channel,
-                                 "--drives", str(n_drives)]
-                                + ([] if tcp_tune else ["--no-tcp-tune"]),
-                                stdout=subprocess.PIPE, text=True)
-        procs.append(peer)
-        _expect_line(_line_reader(peer.stdout), r"ready", 20, "bench peer")
-        cfg = bus_config((host, port), channel)
-        cfg["tcp_tune"] = tcp_tune
-        sync = can.Message(arbitration_id=_SYNC_ID, data=b"", is_extended_id=False)
-        rpdos = [can.Message(arbitration_id=_RPDO_BASE + i + 1, data=bytes(8),
-                             is_extended_id=False) for i in range(n_drives)]
-        samples: list[float] = []
-        with can.Bus(**cfg) as bus:
-            for k in range(warmup + cycles):
-                for r in rpdos:
-                    r.data[0:4] = k.to_bytes(4, "little")
-                t0 = time.perf_counter_ns()
-                bus.send(sync)
-                for r in rpdos:
-                    bus.send(r)
-                got = 0
-                while got < n_drives:
-                    msg = bus.recv(2.0)
-                    if msg is None:
-                        raise RuntimeError(f"cycle {k}: only {got}/{n_drives} TPDOs within 2 s")
-                    if _TPDO_BASE < msg.arbitration_id <= _TPDO_BASE + n_drives:
-                        got += 1
-                dt = time.perf_counter_ns() - t0
-                if k >= warmup:
-                    samples.append(dt / 1e3)
-            bus.send(can.Message(arbitration_id=_NMT_ID, data=b"\x02\x00", is_extended_id=False))
-        peer.wait(10)
-        res = summary(samples)
-        frames = 1 + 2 * n_drives
-        print(f"canhub bench: {frames}-frame cycle (SYNC + {n_drives} RPDO + {n_drives} TPDO) "
-              f"controller -> hub -> cabinet -> hub -> controller, 3 processes, "
-              f"tcp_tune={tcp_tune}, {cycles} cycles after {warmup} warm-up")
-        print(f"round trip [µs]: {format_summary(res, fmt='.0f')}  mean {res['mean']:.0f}")
-        print("(p99.9/max include hypervisor stalls; only p50/p99 are meaningful here)")
-        hub.send_signal(signal.SIGINT)
-        try:
-            print(_expect_line(hub_lines, r"stopped after .*", 10, "hub").group(0))
-        except RuntimeError:
-            pass
-        return res
-    finally:
-        for p in reversed(procs):
-            try:
-                p.wait(5)  # the peer ends on NMT, the hub on the SIGINT above
-            except subprocess.TimeoutExpired:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(5)
 
 
 # ------------------------------------------------------------------------ CLI
@@ -875,14 +746,6 @@ def _parser() -> argparse.ArgumentParser:
                    help="channel name shown in the printed config (clients may open any name)")
     p.add_argument("--max-clients", type=int, default=32, help="connection limit (default 32)")
     p.add_argument("-v", "--verbose", action="store_true", help="log connections")
-    p.add_argument("--bench", action="store_true",
-                   help="measure the cross-process 13-frame cycle through a hub and exit")
-    p.add_argument("--cycles", type=int, default=2000, help="--bench: timed cycles")
-    p.add_argument("--drives", type=int, default=6, help="--bench: drives (2 PDOs each)")
-    p.add_argument("--no-tcp-tune", action="store_true",
-                   help="--bench: clients without tcp_tune (Nagle on their side; the hub's "
-                        "immediate ACKs keep its cost small)")
-    p.add_argument("--bench-peer", action="store_true", help=argparse.SUPPRESS)
     return p
 
 
@@ -892,18 +755,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(message)s")
-    if args.bench_peer:
-        return _bench_peer(args.host, args.port, args.channel, args.drives,
-                           not args.no_tcp_tune)
-    if args.bench:
-        try:
-            bench(cycles=args.cycles, n_drives=args.drives, tcp_tune=not args.no_tcp_tune,
-                  channel=args.channel)
-        except (RuntimeError, OSError) as exc:
-            print(f"canhub bench: error: {exc}", file=sys.stderr)
-            return 1
-        return 0
-
     hub = CanHub(args.host, args.port, max_clients=args.max_clients,
                  allow_remote=args.allow_remote)
     try:
