@@ -23,7 +23,7 @@ import numpy as np
 from controller.frames import AbsolutePosition, Actuators, DriveStatus, Sensors
 from controller.errors import RunError
 
-__all__ = ["AbsolutePosition", "Actuators", "Backend", "BackendABC", "BackendError", "DriveStatus",
+__all__ = ["AbsolutePosition", "Actuators", "BackendABC", "BackendError", "DriveStatus",
            "Sensors"]
 
 

@@ -247,15 +247,20 @@ def test_cabinet_cli_flags_override_single_can_keys():
     assert cab.config.can["interface"] == "socketcand"
 
 
+def _shipped_bus_file_with_ids(path: Path, shipped: str, first_id: int) -> None:
+    """A copy of a shipped bus file at ``path`` whose six nodes are ``first_id`` .. ``first_id + 5``."""
+    src = Path(__file__).resolve().parents[1] / "hil" / "benches" / shipped
+    text = src.read_text().replace('eds = "../wire/drive.eds"', f'eds = "{src.parent.parent / "wire" / "drive.eds"}"')
+    for n in range(1, 7):
+        text = text.replace(f"id = {n}\n", f"id = {first_id - 1 + n}\n")
+    path.write_text(text)
+
+
 def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
     from hil.emulator.virtual_cabinet import cabinet_from_bench
     from hil.emulator.cabinet_config import CabinetConfigError
 
-    shipped = Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_analog.bus.toml"
-    text = shipped.read_text().replace('eds = "../wire/drive.eds"', f'eds = "{shipped.parent.parent / "wire" / "drive.eds"}"')
-    for n in range(1, 7):
-        text = text.replace(f"id = {n}\n", f"id = {10 + n}\n")
-    (tmp_path / "ids.bus.toml").write_text(text)
+    _shipped_bus_file_with_ids(tmp_path / "ids.bus.toml", "cabinet_analog.bus.toml", 11)
     bench = tmp_path / "b.toml"
     bench.write_text("period_s = 0.002\n[backend]\nname = 'cabinet'\ncabinet = 'process'\nbus_cycle_ticks = 3\n"
                      "tpdo_timeout_cycles = 9\nserial_port = '/dev/ttyUSB7'\nbus = 'ids.bus.toml'\n"
@@ -573,11 +578,7 @@ def test_cabinet_from_a_bench_file_serves_what_that_benchs_client_expects(tmp_pa
     an external cabinet, boots and runs those drives in that mode."""
     from hil.emulator.virtual_cabinet import cabinet_from_bench
 
-    shipped = Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_csp.bus.toml"
-    text = shipped.read_text().replace('eds = "../wire/drive.eds"', f'eds = "{shipped.parent.parent / "wire" / "drive.eds"}"')
-    for n in range(1, 7):
-        text = text.replace(f"id = {n}\n", f"id = {20 + n}\n")
-    (tmp_path / "ids.bus.toml").write_text(text)
+    _shipped_bus_file_with_ids(tmp_path / "ids.bus.toml", "cabinet_csp.bus.toml", 21)
     tty = tmp_path / "tty"
     bench = tmp_path / "bench.toml"
     bench.write_text(f"[backend]\nname = 'cabinet'\ncabinet = 'external'\nserial_port = '{tty}'\n"

@@ -176,12 +176,13 @@ class CabinetBackend(BackendABC):
 
     @property
     def link_message(self) -> str:
-        return self.client.link_message if self.client is not None else ""
+        return getattr(self.client, "link_message", "")
 
     @property
     def emcy(self) -> list[tuple[int, int]]:
         """(node ID, error code) of every EMCY received."""
-        return [(ev.node_id, ev.code) for ev in self.client.master.emcy] if self.client and self.client.master else []
+        master = getattr(self.client, "master", None)
+        return [(ev.node_id, ev.code) for ev in master.emcy] if master is not None else []
 
     # ------------------------------------------------------------------ fault injection
     def inject_fault(self, name: str, **params: Any) -> None:
@@ -226,9 +227,9 @@ class CabinetBackend(BackendABC):
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:
-        if self.client is not None:
-            self.client.close()
-            self.client = None
+        client, self.client = self.client, None
+        if client is not None:
+            client.close()
         if self.cabinet is not None:
             self.cabinet.stop()
             self.cabinet = None
