@@ -21,7 +21,8 @@ BUS_FILES = {"cabinet_csv": str(BENCHES / "cabinet.bus.toml"), "hub_csp": str(BE
 
 def _config(backend, request):
     """``fmu``; ``cabinet``: the cabinet in a thread on a ``virtual`` bus; ``hub``: the cabinet
-    in its own process, both joined through the loopback hub (socketcand)."""
+    in its own process, both joined through the loopback hub (socketcand); both on the default
+    bus file (``cabinet_analog.bus.toml``, the DA code), ``cabinet_csv`` / ``hub_csp`` on CSV / CSP."""
     if backend == "fmu":
         return BenchConfig()
     opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.05, "heartbeat_timeout_s": 2.0}
@@ -52,7 +53,7 @@ FAULTS = [  # fault, params, detection bound (ticks), message fragment, backends
     ("drive_fault", {"axis": 5, "code": "FAULT_TORQUE"}, 2, "axis 5", ("fmu", "cabinet", "hub")),
     ("can_drop", {"axis": 6, "frames": 100}, 4 + 1, "link", ("cabinet", "hub")),
     ("cabinet_kill", {}, 4 + 1, "link", ("cabinet", "hub")),
-    ("plant_error", {}, 2, "EMCY 0x6100, the cabinet's plant failed", ("cabinet", "hub")),
+    ("plant_error", {}, 2, "EMCY 0x6100 internal software", ("cabinet", "hub")),  # the drives' last EMCY
 ]
 # the cabinet in its own process (over the hub) is the slow end-to-end variant
 SLOW = {"hub", "hub_csp"}
@@ -69,8 +70,6 @@ CASES = [pytest.param(be, f, p, bound, frag, id=f"{be}-{f}", marks=[pytest.mark.
 
 @pytest.mark.parametrize("backend, fault, params, bound, fragment", CASES)
 def test_fault_reaction(backend, fault, params, bound, fragment, tmp_path, request):
-    if backend in BUS_FILES and fault == "plant_error":  # the master names the drives' last EMCY
-        fragment = "EMCY 0x6100 internal software"
     with Bench(_config(backend, request)) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
