@@ -174,7 +174,7 @@ def test_pytest_plugin_fixture_and_scenario_items(tmp_path):
 @pytest.mark.parametrize("name", ["paper_experiment", "faults"])
 def test_examples_pass_on_cabinet_over_the_hub(name, tmp_path, hub_config):
     """As the shipped hub bench runs them: the drives booted as CiA 402 (CSV) from the bus file
-    (the private PDO set in a thread: test_examples_pass_on_cabinet_backend)."""
+    (cabinet_analog.bus.toml in a thread: test_examples_pass_on_cabinet_backend)."""
     from hil.scenario import ScenarioRunner
 
     sc = load_scenario(EXAMPLES / f"{name}.scenario.toml")
