@@ -62,7 +62,8 @@ def main() -> None:
         for name, cfg in cases:
             lat, loop, missed = _run(cfg, args.seconds)
             s = summary(lat)
-            print(f"{name:54s} {s['n']:7d} {s['p50']:10.1f} {s['p99']:8.1f} "
+            p50, p99 = ("-", "-") if not s["n"] else (f"{s['p50']:.1f}", f"{s['p99']:.1f}")
+            print(f"{name:54s} {s['n']:7d} {p50:>10s} {p99:>8s} "
                   f"{missed:7d} {loop['overruns']:9d} {loop['skipped']:8d}")
     print("cycle = RPDOs + SYNC sent -> the 6 TPDOs and 3 accelerometer frames answering it received;\n"
           "real-time rows: the cabinet answers while the loop sleeps; 'missed' cycles had not all\n"
