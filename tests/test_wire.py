@@ -375,3 +375,17 @@ def test_the_cabinet_knows_the_top_level_keys_of_a_bench_file():
     from hil.emulator.cabinet_config import BENCH_FILE_KEYS
 
     assert BENCH_FILE_KEYS == bench._BENCH_KEYS
+
+
+def test_the_analog_mode_needs_its_command_and_its_counter_mapped(tmp_path):
+    from hil.canopen_master import BusFileError, load_bus_file
+
+    shipped = ROOT / "hil" / "benches" / "cabinet_analog.bus.toml"
+    text = shipped.read_text().replace('eds = "../wire/drive.eds"', f'eds = "{F.EDS_PATH}"')
+    for old, new, missing in (('"0x6040:00", "0x2001:00"', '"0x6040:00", "0x60FF:00"', "0x2001:00 in an RPDO"),
+                              ('"0x6041:00", "0x6063:00", "0x603F:00"', '"0x6041:00", "0x6064:00", "0x603F:00"',
+                               "0x6063:00 in a TPDO")):
+        assert old in text
+        (tmp_path / "b.bus.toml").write_text(text.replace(old, new))
+        with pytest.raises(BusFileError, match=f"key 'defaults.(rpdo|tpdo)': mode 'analog' needs {missing}"):
+            load_bus_file(tmp_path / "b.bus.toml")
