@@ -21,6 +21,7 @@ from controller.robot import Robot, default_robot
 from controller.servo_enable import ServoEnableConfig
 from controller.task import ControllerConfig
 from hil.backends import UnknownBackend, backend_class
+from hil.bench_file_keys import BENCH_KEYS
 from hil.live.config import LiveConfig
 from hil.loop import PERIOD_MAX_S, PERIOD_MIN_S, LoopConfig
 from hil.recording.table import RecordingSpec, recording_from_table
@@ -57,7 +58,6 @@ class BenchConfig:
 
 
 #: the top-level keys of a bench file (the one list; the cabinet's reader uses it too)
-BENCH_KEYS = frozenset({"robot", "period_s", "realtime", "backend", "controller", "loop", "live", "recording"})
 #: keys a bench file no longer takes, with why (refused as unknown keys, with this hint)
 _REMOVED_KEYS = {"record_capacity_s": "removed: the recording streams to disk, its length is bounded by "
                                       "nothing in memory; delete the key"}

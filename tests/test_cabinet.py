@@ -17,9 +17,10 @@ from controller.task import State
 from hil.bench import Bench, BenchError
 from hil.bench_config import BenchConfig, load_bench
 from hil.steps import Enable, MoveLinear, Wait
-from hil.backends.cabinet import drive_status
+from hil.backends.cia402_client import drive_status
 from hil.backends.rs232_client import SerialLinkError, read_absolute
-from hil.cabinet.serial_link import PtyResponder
+from hil.emulator.rs232_responder import PtyResponder
+from hil.transport.busload import CanFrameSpec, bus_load
 from hil.wire import canopen_frames as P
 from hil.wire import rs232
 from hil.wire.cia402 import State as Ds
@@ -44,13 +45,13 @@ def test_rs232_frames_round_trip_and_checksum():
 def test_client_decodes_statusword_and_error_code_to_drive_status():
     for st in Ds:
         assert state_from_statusword(st.value) is st
-    assert drive_status(0x0218, 0x8400) is DriveStatus.FAULT_OVERSPEED
-    assert drive_status(0x0218, 0x2310) is DriveStatus.FAULT_TORQUE
-    assert drive_status(0x0218, 0x8611) is DriveStatus.FAULT_FOLLOWING
-    assert drive_status(0x021F, 0x8611) is DriveStatus.FAULT_FOLLOWING  # fault reaction active
-    assert drive_status(0x0218, 0x1234) is DriveStatus.FAULT
-    assert drive_status(0x0237, 0) is DriveStatus.ENABLED
-    assert drive_status(0x0000, 0) is DriveStatus.NOT_READY
+    assert drive_status(state_from_statusword(0x0218), 0x8400) is DriveStatus.FAULT_OVERSPEED
+    assert drive_status(state_from_statusword(0x0218), 0x2310) is DriveStatus.FAULT_TORQUE
+    assert drive_status(state_from_statusword(0x0218), 0x8611) is DriveStatus.FAULT_FOLLOWING
+    assert drive_status(state_from_statusword(0x021F), 0x8611) is DriveStatus.FAULT_FOLLOWING  # fault reaction active
+    assert drive_status(state_from_statusword(0x0218), 0x1234) is DriveStatus.FAULT
+    assert drive_status(state_from_statusword(0x0237), 0) is DriveStatus.ENABLED
+    assert drive_status(state_from_statusword(0x0000), 0) is DriveStatus.NOT_READY
     for sw in (0x0250, 0x0231, 0x0233, 0x0217):
         assert drive_status(sw, 0) is DriveStatus.READY
 
@@ -110,7 +111,7 @@ def test_drive_fault_over_can_stops_safely(cabinet_config):
         res = b.run([Wait(0.5)])
         assert not res.ok and "axis 3" in res.message and "FAULT_OVERSPEED" in res.message
         assert b.controller.state is State.FAULT
-        enable = np.column_stack([b.recorder.column(f"enable{i}") for i in range(1, 7)])
+        enable = np.column_stack([b.recorder.column(f"joint{i}.enable") for i in range(1, 7)])
         assert not enable[-1].any()  # every drive disabled at the end
         assert (3, 0x8400) in b.backend.emcy
 
@@ -203,7 +204,7 @@ def test_killed_cabinet_process_detected_then_restarted_one_brought_up(hub_confi
         res = b.run([Wait(2.0)])
         assert not res.ok and "link" in res.message
         assert b.controller.fault_tick - t_kill <= 6
-        assert not np.column_stack([b.recorder.column(f"enable{i}") for i in range(1, 7)])[-1].any()
+        assert not np.column_stack([b.recorder.column(f"joint{i}.enable") for i in range(1, 7)])[-1].any()
     with Bench(cfg) as b:  # a new cabinet process on the same hub comes up normally
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
@@ -219,7 +220,8 @@ def test_cli_demo_fails_cleanly_when_no_cabinet_answers(tmp_path, capsys, hub):
     rc = main(["demo", "--bench", str(bench), "--out", str(tmp_path / "o"), "--no-progress"])
     assert rc == 2
     err = capsys.readouterr().err
-    assert "no heartbeat from CANopen node(s) [1, 2, 3, 4, 5, 6]" in err and "Traceback" not in err
+    assert "no boot-up from node(s) 1 ('S'), 2 ('L'), 3 ('U'), 4 ('R'), 5 ('B'), 6 ('T')" in err
+    assert "Traceback" not in err
 
 
 def test_bus_cycle_a_multiple_of_the_control_period(cabinet_config):
@@ -228,11 +230,15 @@ def test_bus_cycle_a_multiple_of_the_control_period(cabinet_config):
         b.power_on()
         assert b.run([Enable(), Wait(0.2)]).ok
         assert b.backend.cycles == (b.tick + 1) // 2
-        assert b.backend.bus_load.load == pytest.approx(2080 / 2000)  # 16 frames, 2080 bits per 2 ms
+        # cabinet_analog.bus.toml per SYNC: SYNC (DLC 0), per node RPDO1 (controlword + DA code,
+        # DLC 4) and TPDO1 (statusword + counter + error code, DLC 8), the accelerometer's three (DLC 8)
+        frames = [CanFrameSpec(0)] + [CanFrameSpec(4), CanFrameSpec(8)] * 6 + [CanFrameSpec(8)] * 3
+        assert b.backend.bus_load.frames == tuple(frames)
+        assert b.backend.bus_load.load == pytest.approx(bus_load(frames, 2e-3, 1e6).load)
 
 
 def test_cabinet_cli_flags_override_single_can_keys():
-    from hil.cabinet.cabinet import cabinet_from_bench
+    from hil.emulator.virtual_cabinet import cabinet_from_bench
 
     hub_bench = Path(__file__).resolve().parent.parent / "hil" / "benches" / "cabinet_hub.toml"
     cab = cabinet_from_bench(str(hub_bench), {"can": {"port": 29998}})
@@ -243,33 +249,47 @@ def test_cabinet_cli_flags_override_single_can_keys():
     assert cab.config.can["interface"] == "socketcand"
 
 
-def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
-    from hil.cabinet.cabinet import cabinet_from_bench
-    from hil.cabinet.config import CabinetConfigError
+def _shipped_bus_file_with_ids(path: Path, shipped: str, first_id: int) -> None:
+    """A copy of a shipped bus file at ``path`` whose six nodes are ``first_id`` .. ``first_id + 5``."""
+    src = Path(__file__).resolve().parents[1] / "hil" / "benches" / shipped
+    text = src.read_text().replace('eds = "../wire/drive.eds"', f'eds = "{src.parent.parent / "wire" / "drive.eds"}"')
+    for n in range(1, 7):
+        text = text.replace(f"id = {n}\n", f"id = {first_id - 1 + n}\n")
+    path.write_text(text)
 
+
+def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
+    from hil.emulator.virtual_cabinet import cabinet_from_bench
+    from hil.emulator.cabinet_config import CabinetConfigError
+
+    _shipped_bus_file_with_ids(tmp_path / "ids.bus.toml", "cabinet_analog.bus.toml", 11)
     bench = tmp_path / "b.toml"
     bench.write_text("period_s = 0.002\n[backend]\nname = 'cabinet'\ncabinet = 'process'\nbus_cycle_ticks = 3\n"
-                     "tpdo_timeout_cycles = 9\nserial_port = '/dev/ttyUSB7'\nnode_ids = [11, 12, 13, 14, 15, 16]\n"
+                     "tpdo_timeout_cycles = 9\nserial_port = '/dev/ttyUSB7'\nbus = 'ids.bus.toml'\n"
                      "counter_offset = 5\ncan = { interface = 'socketcan', channel = 'vcan9' }\n")
     cab = cabinet_from_bench(str(bench), {"serial_link": str(tmp_path / "tty")})
     c = cab.config
+    # the bus file's node IDs (relative to the bench file), its cycle overridden by bus_cycle_ticks
     assert c.bus_cycle_s == pytest.approx(0.006) and c.node_ids == (11, 12, 13, 14, 15, 16)
     assert c.counter_offset == 5 and c.plant_options().counter_offset == 5
     assert c.serial_link == str(tmp_path / "tty")  # the --serial-link flag; the client's serial_port is not the cabinet's
     assert dict(c.can) == {"interface": "socketcan", "channel": "vcan9"}
-    bench.write_text("[backend]\nname = 'cabinet'\nnode_id = [1, 2, 3, 4, 5, 6]\n")
-    with pytest.raises(CabinetConfigError, match=r"key 'backend.node_id': unknown key \(did you mean 'node_ids'\?\)"):
+    bench.write_text("[backend]\nname = 'cabinet'\nbus_cycle_tick = 2\n")
+    with pytest.raises(CabinetConfigError, match=r"key 'backend.bus_cycle_tick': unknown key \(did you mean 'bus_cycle_ticks'\?\)"):
         cabinet_from_bench(str(bench))
-    bench.write_text("[backend]\nname = 'cabinet'\nnode_ids = [1, 2, 3]\n")
-    with pytest.raises(CabinetConfigError, match="exactly six drives"):
+    bench.write_text("[backend]\nname = 'cabinet'\nbus = 'missing.bus.toml'\n")
+    with pytest.raises(CabinetConfigError, match="key 'backend.bus'"):
         cabinet_from_bench(str(bench))
     bench.write_text("[backend]\nname = 'cabinet'\nbaud = 'fast'\n")
     with pytest.raises(CabinetConfigError, match="key 'backend.baud': must be an integer"):
         cabinet_from_bench(str(bench))
+    bench.write_text("period_s = 1e-6\n[backend]\nname = 'cabinet'\n")  # the bench's own period range
+    with pytest.raises(CabinetConfigError, match=r"period_s.*\[2e-05, 0.1\] s"):
+        cabinet_from_bench(str(bench))
 
 
 def test_cabinet_without_its_bus_is_one_clear_error(capsys):
-    from hil.cabinet.cabinet import main as cabinet_main
+    from hil.emulator.virtual_cabinet import main as cabinet_main
 
     rc = cabinet_main(["--interface", "socketcan", "--channel", "nope0"])
     err = capsys.readouterr().err
@@ -277,10 +297,10 @@ def test_cabinet_without_its_bus_is_one_clear_error(capsys):
 
 
 def test_bus_load_between_70_and_100_pct_warns_with_what_would_fit(cabinet_config):
-    # 16 frames (2080 bits worst case) every 3 ms at 800 kbit/s: 2.6 ms busy, 86.7 %
+    # 16 frames (1840 bits worst case) every 3 ms at 800 kbit/s: 2.3 ms busy, 76.7 %
     with Bench(cabinet_config(bitrate=800_000, bus_cycle_ticks=3)) as b:
         msg = b.backend.bus_load_message
-    assert "87 %" in msg and "fits, above 70 %" in msg and "longer bus cycle" in msg and "CAN FD" in msg
+    assert "77 %" in msg and "fits, above 70 %" in msg and "longer bus cycle" in msg and "CAN FD" in msg
 
 
 # ---------------------------------------------------------------------------- child lifetime
@@ -296,7 +316,7 @@ def _guarded_children(parent_pid: int) -> list[tuple[int, list[str]]]:
         except OSError:
             continue
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == parent_pid and b"hil.backends.child_guard" in argv:
+        if ppid == parent_pid and b"hil.emulator.child_guard" in argv:
             out.append((int(d.name), [a.decode() for a in argv if a]))
     return out
 
@@ -397,24 +417,25 @@ def test_29_bit_frames_with_the_tpdo_numbers_are_not_feedback(cabinet_config):
         b.power_on()
         assert b.run([Enable(), Wait(0.02)]).ok
         with can.Bus(**cfg.backend_options["can"]) as other:
-            bogus = P.TPDO.pack(0x0218, 123456, ERROR_CODE_TORQUE)  # FAULT, far-away counter
+            tpdo1 = b.backend.file.nodes[2].tpdo[0]  # statusword, counter 0x6063, error code
+            bogus = tpdo1.layout.pack(0x0218, 123456, ERROR_CODE_TORQUE)  # FAULT, far-away counter
             for _ in range(10):
                 other.send(can.Message(arbitration_id=P.TPDO1_BASE + 3, data=bogus, is_extended_id=True))
                 res = b.run([Wait(0.002)])
                 assert res.ok, res.message
-        assert (b.backend._status[2] & 0x6F) == 0x27  # still operation enabled
+        assert (b.backend.client.master.inputs[(0x6041, 0)][2] & 0x6F) == 0x27  # still operation enabled
         assert b.run([Wait(0.02)]).ok
 
 
 @pytest.mark.parametrize("opts, fragment", [
-    ({"node_ids": [1, 2, 3, 4, 5, 128]}, "node_ids"),
-    ({"node_ids": [0, 2, 3, 4, 5, 6]}, "node_ids"),
-    ({"node_ids": [1, 1, 3, 4, 5, 6]}, "node_ids"),
+    ({"accel_node": 128}, "accel_node"),
+    ({"bus_cycle_ticks": 0}, "bus_cycle_ticks"),
+    ({"node_ids": [1, 2, 3, 4, 5, 6]}, "node_ids"),  # the bus file's, not an option
     ({"lockstep_timeout_s": float("nan")}, "lockstep_timeout_s"),
     ({"heartbeat_timeout_s": float("inf")}, "heartbeat_timeout_s"),
     ({"heartbeat_timeout_s": -1.0}, "heartbeat_timeout_s"),
     ({"tpdo_timeout_cycles": 0}, "tpdo_timeout_cycles"),
-    ({"mode": "csv"}, "needs a bus file"),
+    ({"mode": "velocity"}, "mode"),
 ])
 def test_bad_link_options_are_refused_in_one_line(cabinet_config, opts, fragment):
     from hil.bench_config import BenchFileError
@@ -429,7 +450,7 @@ BUS_CSP = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet
 
 
 def _motion_start(rec) -> int:
-    q_set = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    q_set = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
     return int(np.argmax(np.abs(np.diff(q_set, axis=0)).max(axis=1) > 0))
 
 
@@ -439,9 +460,9 @@ def test_csv_on_the_master_matches_the_fmu_backend_within_one_encoder_count(cabi
     differ each tick by the DA code's rounding (<= 1/2 code) and 0x60FF's (<= 1/2 inc/s, i.e.
     2π/10 000/2 rad/s at the motor): their integral over the move stays below one count of the
     10 000-count motor encoder, the controller's resolution, so the measured joint angles agree
-    to one count (2π / (10 000 · reducer ratio) at the joint). The CiA 402 enable takes one SYNC
-    more (SWITCH ON DISABLED → READY → SWITCHED ON → OPERATION ENABLED): compared from the start
-    of the motion."""
+    to one count (2π / (10 000 · reducer ratio) at the joint). Compared from the start of the
+    motion (the same tick: the emulated drive takes the master's 0x0F from READY TO SWITCH ON
+    through transitions 3 + 4 at once)."""
     recs = {}
     for name, cfg in (("fmu", BenchConfig()), ("csv", cabinet_config(bus=BUS_CSV))):
         with Bench(cfg) as b:
@@ -451,17 +472,17 @@ def test_csv_on_the_master_matches_the_fmu_backend_within_one_encoder_count(cabi
             recs[name] = b.recorder
     a, c = recs["fmu"], recs["csv"]
     sa, sc = _motion_start(a), _motion_start(c)
-    assert sc == sa + 1
+    assert sc == sa
     n = min(a.ticks - sa, c.ticks - sc)
     robot = default_robot()
     count_rad = 2 * np.pi / (robot.incremental_counts_per_rev * np.asarray(robot.reducer_ratio))
-    q_a = np.column_stack([a.column(f"q{i}")[sa:sa + n] for i in range(1, 7)])
-    q_c = np.column_stack([c.column(f"q{i}")[sc:sc + n] for i in range(1, 7)])
+    q_a = np.column_stack([a.column(f"joint{i}.q_rad")[sa:sa + n] for i in range(1, 7)])
+    q_c = np.column_stack([c.column(f"joint{i}.q_rad")[sc:sc + n] for i in range(1, 7)])
     assert (np.abs(q_a - q_c) <= count_rad * (1 + 1e-9)).all(), np.abs(q_a - q_c).max(axis=0) / count_rad
     assert np.abs(q_a - q_c).max() > 0  # two different command paths: not the same numbers
-    for k in ("q_set1", "q_set6"):  # the same plan, sampled at the same motion times
+    for k in ("joint1.q_set_rad", "joint6.q_set_rad"):  # the same plan, sampled at the same motion times
         assert np.array_equal(a.column(k)[sa:sa + n], c.column(k)[sc:sc + n])
-    assert np.abs(c.column("da_code2")).max() > 0  # the DA code is still computed and recorded
+    assert np.abs(c.column("joint2.da_code")).max() > 0  # the DA code is still computed and recorded
 
 
 @pytest.mark.slow
@@ -549,5 +570,29 @@ def test_a_window_of_a_recording_with_its_can_traffic_is_that_window(cabinet_con
         frames = read_can_frames(b.recorder.path)
     assert frames is not None and frames["ID"].size > full.data.shape[0]
     assert w.data.shape == (30, full.data.shape[1])
-    for name in ("q_set1", "q1", "accel_z"):
+    for name in ("joint1.q_set_rad", "joint1.q_rad", "tool.accel_z_m_s2"):
         assert np.array_equal(w.column(name), full.column(name)[20:50]), name
+
+
+def test_cabinet_from_a_bench_file_serves_what_that_benchs_client_expects(tmp_path):
+    """``robot-hil cabinet --bench FILE`` for a second shell: the cabinet takes the bench's bus
+    file (here CSP on node IDs 21..26, not the defaults) and the bench's client, pointed at it as
+    an external cabinet, boots and runs those drives in that mode."""
+    from hil.emulator.virtual_cabinet import cabinet_from_bench
+
+    _shipped_bus_file_with_ids(tmp_path / "ids.bus.toml", "cabinet_csp.bus.toml", 21)
+    tty = tmp_path / "tty"
+    bench = tmp_path / "bench.toml"
+    bench.write_text(f"[backend]\nname = 'cabinet'\ncabinet = 'external'\nserial_port = '{tty}'\n"
+                     f"bus = 'ids.bus.toml'\ncan = {{ interface = 'virtual', channel = 'serve-{time.monotonic_ns()}' }}\n")
+    cab = cabinet_from_bench(str(bench), {"serial_link": str(tty), "pace_serial": False}).start()
+    try:
+        assert cab.config.node_ids == (21, 22, 23, 24, 25, 26)
+        with Bench(load_bench(bench)) as b:
+            b.power_on()
+            assert b.run([Enable(), Wait(0.05)]).ok
+            assert b.backend.nodes == (21, 22, 23, 24, 25, 26)
+        assert [d.mode_display for d in cab.drives] == [8] * 6  # CSP, as the bench's bus file says
+        assert cab.syncs > 40
+    finally:
+        cab.stop()

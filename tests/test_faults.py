@@ -23,7 +23,8 @@ BUS_FILES = {"cabinet_csv": str(BENCHES / "cabinet.bus.toml"), "hub_csp": str(BE
 
 def _config(backend, request):
     """``fmu``; ``cabinet``: the cabinet in a thread on a ``virtual`` bus; ``hub``: the cabinet
-    in its own process, both joined through the loopback hub (socketcand)."""
+    in its own process, both joined through the loopback hub (socketcand); both on the default
+    bus file (``cabinet_analog.bus.toml``, the DA code), ``cabinet_csv`` / ``hub_csp`` on CSV / CSP."""
     if backend == "fmu":
         return BenchConfig()
     opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.05, "heartbeat_timeout_s": 2.0}
@@ -54,7 +55,7 @@ FAULTS = [  # fault, params, detection bound (ticks), message fragment, backends
     ("drive_fault", {"axis": 5, "code": "FAULT_TORQUE"}, 2, "axis 5", ("fmu", "cabinet", "hub")),
     ("can_drop", {"axis": 6, "frames": 100}, 4 + 1, "link", ("cabinet", "hub")),
     ("cabinet_kill", {}, 4 + 1, "link", ("cabinet", "hub")),
-    ("plant_error", {}, 2, "EMCY 0x6100, the cabinet's plant failed", ("cabinet", "hub")),
+    ("plant_error", {}, 2, "EMCY 0x6100 internal software", ("cabinet", "hub")),  # the drives' last EMCY
 ]
 # the cabinet in its own process (over the hub) is the slow end-to-end variant
 SLOW = {"hub", "hub_csp"}
@@ -71,8 +72,6 @@ CASES = [pytest.param(be, f, p, bound, frag, id=f"{be}-{f}", marks=[pytest.mark.
 
 @pytest.mark.parametrize("backend, fault, params, bound, fragment", CASES)
 def test_fault_reaction(backend, fault, params, bound, fragment, tmp_path, request):
-    if backend in BUS_FILES and fault == "plant_error":  # the master names the drives' last EMCY
-        fragment = "EMCY 0x6100 internal software"
     with Bench(_config(backend, request)) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
@@ -86,9 +85,9 @@ def test_fault_reaction(backend, fault, params, bound, fragment, tmp_path, reque
         assert fragment in res.message, res.message
         assert ctl.fault_tick is not None and ctl.fault_tick - t_inject <= bound, (ctl.fault_tick, t_inject)
         rec = b.recorder
-        enable = np.column_stack([rec.column(f"enable{i}") for i in range(1, 7)])
+        enable = np.column_stack([rec.column(f"joint{i}.enable") for i in range(1, 7)])
         assert not enable[-1].any(), "drives must end disabled"
-        q_set = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+        q_set = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
         steps = np.abs(np.diff(q_set, axis=0)).max(axis=1)
         k = ctl.fault_tick
         # no setpoint jump: continuous up to the fault, then the setpoint holds still
@@ -145,7 +144,7 @@ def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
             if delay_us:  # the delay really acted: a sleep of delay_us sits in every cycle since
                 last = be.cycle_ns[(be.cycles - 100) & 0xFFFF:be.cycles & 0xFFFF] / 1e3  # µs, SYNC -> TPDOs
                 assert np.median(last) >= delay_us, np.median(last)
-            recs.append({k: b.recorder.column(k).copy() for k in ("da_code1", "da_code4", "counts2", "accel_x", "q_set3")})
+            recs.append({k: b.recorder.column(k).copy() for k in ("joint1.da_code", "joint4.da_code", "joint2.counts", "tool.accel_x_m_s2", "joint3.q_set_rad")})
     for k in recs[0]:
         assert np.array_equal(recs[0][k], recs[1][k]), k
 

@@ -55,6 +55,16 @@ def test_the_leaf_modules_import_nothing_of_the_project():
         assert not {_top(n) for n in _imports(ROOT / leaf)} & {"controller", "hil", "plant_fmu", "tools"}, leaf
 
 
+def test_the_emulator_imports_no_backend_nor_the_bench():
+    """The emulator stands alone: nothing under hil/emulator imports the client side (lazy and
+    TYPE_CHECKING imports included: every import statement of the file is read)."""
+    files = _modules("hil/emulator")
+    assert files
+    for path in files:
+        names = _imports(path)
+        assert not {n for n in names if n.split(".")[:2] in (["hil", "backends"], ["hil", "io"], ["hil", "bench"])}, path
+
+
 def test_the_installed_packages_do_not_include_tools():
     import tomllib
 
@@ -146,13 +156,8 @@ def test_the_graph_sees_lazy_and_type_checking_imports():
     assert "hil.live.session" in graph["hil.bench"]  # imported when a live view starts
 
 
-#: a cycle being removed on another branch (master.py imports its own package's __init__, which
-#: imports master.py): delete this exception when it is merged
-_BEING_REMOVED = "hil.canopen_master"
-
-
 def test_no_import_cycle_lazy_and_type_checking_imports_included():
-    cycles = [c for c in _cycles(_graph()) if not all(m.startswith(_BEING_REMOVED) for m in c)]
+    cycles = _cycles(_graph())
     assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
 
 

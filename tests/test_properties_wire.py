@@ -23,9 +23,9 @@ from hypothesis import strategies as st
 
 from controller.robot import default_robot
 from hil.backends.rs232_client import SerialLinkError, read_absolute
-from hil.cabinet.cabinet import Cabinet
-from hil.cabinet.config import CabinetConfig
-from hil.cabinet.serial_link import PtyResponder
+from hil.emulator.virtual_cabinet import Cabinet
+from hil.emulator.cabinet_config import CabinetConfig
+from hil.emulator.rs232_responder import PtyResponder
 from hil.wire import canopen_frames as P
 from hil.wire import rs232 as R
 
@@ -87,13 +87,14 @@ class _Errors(logging.Handler):
         self.records.append(record)
 
 
-@pytest.fixture(scope="module", params=["private", "cia402"])
-def cabinet_on_bus(request):
-    """(cabinet, a plain bus on its channel, error log records): one cabinet per dialect."""
-    cfg = {"interface": "virtual", "channel": f"wire-{request.param}-{time.monotonic_ns()}"}
+@pytest.fixture(scope="module")
+def cabinet_on_bus():
+    """(cabinet, a plain bus on its channel, error log records): the drives as they boot (the
+    CiA 402 default PDO set)."""
+    cfg = {"interface": "virtual", "channel": f"wire-{time.monotonic_ns()}"}
     errors = _Errors()
     logging.getLogger("robot_hil.cabinet").addHandler(errors)
-    cab = Cabinet(default_robot(), CabinetConfig(can=cfg, dialect=request.param, pace_serial=False)).start()
+    cab = Cabinet(default_robot(), CabinetConfig(can=cfg, pace_serial=False)).start()
     bus = can.Bus(**cfg)
     try:
         yield cab, bus, errors
@@ -144,7 +145,7 @@ def _answers_sync(bus: can.BusABC) -> bool:
 
 def _joints(cab: Cabinet) -> np.ndarray:
     with cab._lock:
-        return np.array(cab.plant._y[:6], dtype=float)
+        return np.array(cab.plant.outputs()[:6], dtype=float)
 
 
 @SETTINGS
