@@ -7,8 +7,11 @@ quantisation error are counted per axis.
 
 from __future__ import annotations
 
+from math import isfinite
+
 import numpy as np
 
+from controller.frames import as_list
 from controller.robot import Robot
 
 
@@ -23,27 +26,29 @@ class DaOutput:
         self.full_scale_V = robot.da_full_scale_V
         self.code_max = (1 << (self.bits - 1)) - 1
         self.code_min = -(1 << (self.bits - 1))
-        self._scale = self.code_max / np.asarray(robot.motor_max_speed_rad_s, dtype=float)
+        # codes per motor rad/s, as plain floats (the per-tick work is on six plain numbers)
+        self._scale = (self.code_max / np.asarray(robot.motor_max_speed_rad_s, dtype=float)).tolist()
         self.saturated_ticks = np.zeros(len(self._scale), dtype=np.int64)
         self.max_quantisation_error = np.zeros(len(self._scale))  # in codes (<= 0.5 unsaturated)
-        self._x = np.zeros(len(self._scale))
-        self._r = np.zeros(len(self._scale))
 
     def step(self, speed_cmd_rad_s: np.ndarray, code_out: np.ndarray) -> np.ndarray:
         """Write the DA codes for a motor speed command into ``code_out`` (int array)."""
-        np.multiply(speed_cmd_rad_s, self._scale, out=self._x)
-        if not np.isfinite(self._x).all():  # NaN/inf is no speed: output 0 and count it saturated
-            bad = ~np.isfinite(self._x)
-            self.saturated_ticks += bad
-            self._x[bad] = 0.0
-        np.rint(self._x, out=self._r)
-        sat = (self._r > self.code_max) | (self._r < self.code_min)
-        if sat.any():
-            self.saturated_ticks += sat
-            np.clip(self._r, self.code_min, self.code_max, out=self._r)
-        np.subtract(self._r, self._x, out=self._x)
-        np.abs(self._x, out=self._x)
-        self._x[sat] = 0.0
-        np.maximum(self.max_quantisation_error, self._x, out=self.max_quantisation_error)
-        code_out[:] = self._r
+        hi, lo = self.code_max, self.code_min
+        worst = self.max_quantisation_error.tolist()
+        codes = []
+        for i, (w, scale) in enumerate(zip(as_list(speed_cmd_rad_s), self._scale)):
+            x = w * scale
+            if not isfinite(x):  # NaN/inf is no speed: output 0 and count it saturated
+                self.saturated_ticks[i] += 1
+                x = 0.0
+            r = round(x)  # to the nearest code, ties to even (as np.rint)
+            if r > hi or r < lo:
+                self.saturated_ticks[i] += 1
+                r = hi if r > hi else lo
+            else:
+                e = abs(r - x)
+                if e > worst[i]:
+                    self.max_quantisation_error[i] = e
+            codes.append(r)
+        code_out[:] = codes
         return code_out

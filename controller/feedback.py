@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-from controller.frames import AbsolutePosition
+from controller.frames import AbsolutePosition, as_list
 from controller.robot import Robot
 from controller.errors import UserError
 
@@ -32,6 +32,7 @@ class Feedback:
         self.fault: str | None = None
         self.ratio = [float(x) for x in robot.reducer_ratio]
         self.cpr = robot.incremental_counts_per_rev
+        self._rad_per_count = 2 * math.pi / self.cpr  # motor rad per incremental count
         self.single_turn_range = 1 << robot.abs_single_turn_bits
         self.multi_turn_half = 1 << (robot.abs_multi_turn_bits - 1)
         self._mod = 1 << robot.incremental_counter_bits
@@ -73,27 +74,29 @@ class Feedback:
         bound = self.max_counts_per_tick
         if bound is not None and periods > 1:
             bound *= periods
-        for i, c in enumerate(counts):
+        last, delta = self._last, self._delta
+        for i, c in enumerate(as_list(counts)):
             c = int(c) % mod
-            d = (c - self._last[i]) % mod
+            d = (c - last[i]) % mod
             if d >= half:
                 d -= mod
             if bound is not None and abs(d) > bound and self.fault is None:
                 span = "one tick" if periods <= 1 else f"{periods} periods"
                 self.fault = (f"encoder of axis {i + 1}: counter jumped {d:+d} counts in {span} "
                               f"(plausible at most ±{bound})")
-            self._delta[i] += d
-            self._last[i] = c
+            delta[i] += d
+            last[i] = c
         self._update()
         return self.q
 
     def motor_angle(self, i: int) -> float:
         """Motor shaft angle of axis i (rad, multi-turn)."""
-        return self._abs_motor_rad[i] + self._delta[i] * (2 * math.pi / self.cpr)
+        return self._abs_motor_rad[i] + self._delta[i] * self._rad_per_count
 
     def _update(self) -> None:
-        for i in range(len(self.ratio)):
-            self.q[i] = self.motor_angle(i) / self.ratio[i]
+        # motor_angle(i) / ratio[i] for every axis, one write into the array
+        k = self._rad_per_count
+        self.q[:] = [(a + d * k) / r for a, d, r in zip(self._abs_motor_rad, self._delta, self.ratio)]
 
 
 def encode_absolute(motor_angle_rad: float, single_turn_bits: int) -> AbsolutePosition:

@@ -14,6 +14,12 @@ import numpy as np
 N_AXES = 6
 
 
+def as_list(values) -> list:
+    """The values of a frame array (or any sequence) as a list of Python scalars: the hot paths
+    compute on plain floats and ints, several times cheaper than numpy calls on six values."""
+    return values.tolist() if type(values) is np.ndarray else list(values)
+
+
 class DriveStatus(enum.IntEnum):
     """Drive status as reported by every backend (the plant FMU's ``drive{i}.status`` codes)."""
 

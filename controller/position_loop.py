@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.checks import number, numbers
+from controller.frames import as_list
 from controller.errors import UserError
 from controller.robot import Robot
 
@@ -49,25 +50,42 @@ class PositionLoop:
     following_axis: int = -1
 
     def __post_init__(self) -> None:
-        self._kp = np.array(self.config.kp_1_s)
-        self._lim = np.array(self.config.following_error_limit_rad)
-        self._ratio = np.asarray(self.robot.reducer_ratio, dtype=float)
-        self._wmax = np.asarray(self.robot.motor_max_speed_rad_s, dtype=float)
-        self._tmp = np.zeros(6)
+        # plain floats: for six values several times cheaper than numpy calls (same IEEE results)
+        self._kp = [float(x) for x in self.config.kp_1_s]
+        self._kff = float(self.config.velocity_feedforward)
+        self._lim = [float(x) for x in self.config.following_error_limit_rad]
+        self._ratio = [float(x) for x in self.robot.reducer_ratio]
+        self._wmax = [float(x) for x in self.robot.motor_max_speed_rad_s]
+        #: False when the last :meth:`step` gave a non-finite command (a NaN setpoint or feedback)
+        self.finite = True
 
     def step(self, q_set: np.ndarray, qd_set: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Motor speed command (rad/s) for setpoint ``q_set``/``qd_set`` and feedback ``q``."""
-        np.subtract(q_set, q, out=self.error)
-        np.multiply(self._kp, self.error, out=self.speed_cmd)
-        np.multiply(qd_set, self.config.velocity_feedforward, out=self._tmp)
-        self.speed_cmd += self._tmp
-        self.speed_cmd *= self._ratio
-        np.clip(self.speed_cmd, -self._wmax, self._wmax, out=self.speed_cmd)
-        np.abs(self.error, out=self._tmp)
-        over = self._tmp > self._lim
-        if over.any() and not self.following_fault:
+        kff = self._kff
+        err = []
+        speed = []
+        finite = True
+        over = -1
+        for qs, qd, qi, kp, r, w, lim in zip(as_list(q_set), as_list(qd_set), as_list(q), self._kp,
+                                             self._ratio, self._wmax, self._lim):
+            e = qs - qi
+            x = (kp * e + qd * kff) * r
+            if x > w:  # clamped to ± the motor's top speed (NaN passes: it is caught below)
+                x = w
+            elif x < -w:
+                x = -w
+            elif x != x:
+                finite = False
+            if over < 0 and abs(e) > lim:
+                over = len(err)
+            err.append(e)
+            speed.append(x)
+        self.error[:] = err
+        self.speed_cmd[:] = speed
+        self.finite = finite
+        if over >= 0 and not self.following_fault:
             self.following_fault = True
-            self.following_axis = int(np.argmax(over))
+            self.following_axis = over
         return self.speed_cmd
 
     def zero(self) -> np.ndarray:

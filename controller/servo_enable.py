@@ -20,7 +20,7 @@ from typing import Sequence
 
 from controller.checks import integer
 from controller.errors import UserError
-from controller.frames import N_AXES, DriveStatus
+from controller.frames import N_AXES, DriveStatus, as_list
 
 #: the longest counted timeout (ticks): 60 s at 1 kHz; a longer one switches the check off
 MAX_TIMEOUT_TICKS = 60_000
@@ -97,6 +97,10 @@ class ServoEnable:
         self._reset = 0  # ticks a fault reset stays pending
         self.fault_reason: list[str | None] = [None] * n_axes
         self._last: list[tuple | None] = [None] * n_axes  # (state, status, requests) of a quiet tick
+        #: (status codes, requests) of the last tick if then every axis was quiet (no change, no
+        #: timeout running): the same again is a quiet tick for all axes at once
+        self._quiet: tuple[list[int], tuple] | None = None
+        self._summarise()
 
     # commands (take effect at the next step)
     def request_enable(self) -> None:
@@ -113,11 +117,11 @@ class ServoEnable:
 
     @property
     def all_enabled(self) -> bool:
-        return all(s is S.ENABLED for s in self.states)
+        return self._all_enabled
 
     @property
     def any_fault(self) -> bool:
-        return any(s is S.FAULT for s in self.states)
+        return self._any_fault
 
     @property
     def resetting(self) -> bool:
@@ -126,7 +130,14 @@ class ServoEnable:
 
     @property
     def stopping(self) -> bool:
-        return any(s is S.QUICK_STOP for s in self.states)
+        return self._stopping
+
+    def _summarise(self) -> None:
+        """The flags of :attr:`states` (kept, since the states change only in :meth:`step`)."""
+        states = self.states
+        self._all_enabled = all(s is S.ENABLED for s in states)
+        self._any_fault = any(s is S.FAULT for s in states)
+        self._stopping = any(s is S.QUICK_STOP for s in states)
 
     def _events(self, i: int, code: int) -> list[Event]:
         st = self.states[i]
@@ -153,12 +164,29 @@ class ServoEnable:
     def step(self, status: Sequence[int], enable_out) -> None:
         """Advance every axis one tick from the drive ``status`` codes; writes ``enable_out``."""
         flags = (self._request_on, self._quick_stop, self._reset > 0)
-        for i, code in enumerate(status):
+        codes = as_list(status)
+        ticks = self._ticks_in_state
+        if self._quiet is not None and self._quiet[1] == flags and self._quiet[0] == codes:
+            # every axis: the same state, status and requests as last tick, no timeout running
+            for i in range(len(ticks)):
+                ticks[i] += 1
+        else:
+            self._step_axes(codes, flags, enable_out)
+        if self._reset:
+            self._reset = 0 if not self._any_fault else self._reset - 1
+        if self._quick_stop and not self._stopping:
+            self._quick_stop = False
+
+    def _step_axes(self, codes: list, flags: tuple, enable_out) -> None:
+        """Step each axis through the state table (the tick after a change)."""
+        states, ticks, last = self.states, self._ticks_in_state, self._last
+        changed = False
+        for i, code in enumerate(codes):
             code = int(code)
-            st = self.states[i]
+            st = states[i]
             # fast path: the same state, status and requests as last tick, no timeout running
-            if (st, code, flags) == self._last[i] and st is not S.ENABLING and st is not S.QUICK_STOP:
-                self._ticks_in_state[i] += 1
+            if (st, code, flags) == last[i] and st is not S.ENABLING and st is not S.QUICK_STOP:
+                ticks[i] += 1
                 continue
             for ev in self._events(i, code):
                 nxt = TRANSITIONS.get((st, ev))
@@ -170,15 +198,17 @@ class ServoEnable:
                                                 else f"axis {i + 1}: {ev.value} (status {code})")
                     st = nxt
                     break
-            if st is self.states[i]:
-                self._ticks_in_state[i] += 1
-                self._last[i] = (st, code, flags)
+            if st is states[i]:
+                ticks[i] += 1
+                last[i] = (st, code, flags)
             else:
-                self.states[i] = st
-                self._ticks_in_state[i] = 0
-                self._last[i] = None
+                states[i] = st
+                ticks[i] = 0
+                last[i] = None
+                changed = True
             enable_out[i] = st in ENABLE_ON
-        if self._reset:
-            self._reset = 0 if not self.any_fault else self._reset - 1
-        if self._quick_stop and not self.stopping:
-            self._quick_stop = False
+        if changed:
+            self._summarise()
+        quiet = all(x is not None for x in last) and not any(
+            st is S.ENABLING or st is S.QUICK_STOP for st in states)
+        self._quiet = ([int(c) for c in codes], flags) if quiet else None

@@ -294,7 +294,7 @@ class Controller:
         if self.servo.all_enabled and self.fault is None:
             self.modes.step(t)
             speed = self.loop.step(self.modes.q_set, self.modes.qd_set, q)
-            if not np.isfinite(speed).all():  # never drive on bad numbers
+            if not self.loop.finite:  # never drive on bad numbers
                 self._raise_fault("non-finite speed command (setpoint or feedback is NaN/inf)")
                 speed = self.loop.zero()
             elif self.loop.following_fault:
