@@ -10,11 +10,12 @@ Real-time mode
   clock :func:`time.sleep` sleeps on). Deadline 0 is one period after the set-up finished.
   The loop sleeps until ``spin_s`` before the deadline, then busy-waits; the tick starts at the
   first clock read at or after its deadline, never before.
-* Where permitted (each failure is said in :attr:`LoopReport.notes`): SCHED_FIFO for the calling
-  thread, CPU affinity, timer slack 1 ns (``prctl(PR_SET_TIMERSLACK)``, so ``time.sleep`` wakes
-  when asked instead of up to 50 µs later), ``mlockall(MCL_CURRENT | MCL_FUTURE)``, and
-  ``gc.collect(); gc.freeze(); gc.disable()``. Every setting is restored after the run, also on
-  exceptions and Ctrl-C.
+* Real-time hygiene, where permitted (:mod:`hil.realtime`): ``gc.freeze()`` with the collector
+  off, ``mlockall``, the loop thread pinned to one CPU and every helper thread (and child
+  process) to the others, timer slack 1 ns, a 0.1 ms switch interval, SCHED_FIFO. The report
+  lists each item as applied, refused (why; also in :attr:`LoopReport.notes`) or skipped
+  (:attr:`LoopReport.settings`); a refusal stops nothing. Every setting is restored after the
+  run, also on exceptions and Ctrl-C.
 * The loop allocates nothing per tick that the garbage collector tracks: lateness and work
   samples go into preallocated ``int64`` arrays (ns). For ``n_ticks=None`` the arrays are a ring
   of the last ``2**20`` ticks (≈ 17 min at 1 kHz); counters and maxima stay exact over the
@@ -48,18 +49,12 @@ lateness is not defined (``None``). No scheduler/memory/GC changes are made in v
 (GC pauses do not matter there, and disabling GC in a long simulation could grow memory).
 
 Caveat (docs/ARCHITECTURE.md): a CPU-bound second Python thread ruins real-time timing unless
-``sys.setswitchinterval(1e-4)``; the loop only says so in the notes, it does not change it.
+the switch interval is short; the real-time loop sets it (``switch_interval_s``, 0.1 ms) for its
+run, and says so in the notes when it is left long with other threads alive.
 """
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
-import errno as _errno
-import gc
-import os
-import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -69,6 +64,7 @@ import numpy as np
 from controller.checks import integer, number
 from controller.errors import UserError
 from hil.plain_data import plain
+from hil.realtime import ITEMS, RealtimeSettings
 from hil.stats import format_summary, summary
 
 __all__ = ["LoopConfig", "LoopReport", "FixedStepLoop", "clock_ns"]
@@ -78,10 +74,6 @@ __all__ = ["LoopConfig", "LoopReport", "FixedStepLoop", "clock_ns"]
 clock_ns: Callable[[], int] = time.perf_counter_ns
 
 _RING_CAPACITY = 1 << 20          # samples kept when n_ticks is None
-_PR_SET_TIMERSLACK = 29
-_PR_GET_TIMERSLACK = 30
-_MCL_CURRENT = 1
-_MCL_FUTURE = 2
 _STAT_KEYS = ("p50", "p99", "p99_9", "max")  # the report's keys of hil.stats.summary
 
 
@@ -95,6 +87,9 @@ PERIOD_MIN_S = 20e-6
 PERIOD_MAX_S = 0.1
 #: the busy-wait before a deadline is at most one second
 SPIN_MAX_S = 1.0
+#: the interpreter's switch interval range (s) the loop may set for its run
+SWITCH_INTERVAL_MIN_S = 1e-6
+SWITCH_INTERVAL_MAX_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -109,7 +104,12 @@ class LoopConfig:
             ``None``: do not try.
         lock_memory: real time: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the run.
         freeze_gc: real time: ``gc.collect(); gc.freeze()`` and GC disabled during the run.
-        cpu: real time: pin the loop thread to this CPU (affinity); ``None``: leave it.
+        cpu: real time: pin the loop thread to this CPU (affinity); ``"auto"``: the highest
+            allowed CPU when there are several; ``"off"`` (or ``None``): leave it.
+        pin_helpers: real time, the loop pinned: every other thread of the process and of its
+            child processes on the other CPUs for the run (:mod:`hil.realtime`).
+        switch_interval_s: real time: the interpreter's switch interval for the run (s);
+            ``None``: leave it.
     """
 
     period_s: float = 1e-3
@@ -118,16 +118,24 @@ class LoopConfig:
     sched_fifo_priority: int | None = 80
     lock_memory: bool = True
     freeze_gc: bool = True
-    cpu: int | None = None
+    cpu: int | str | None = "auto"
+    pin_helpers: bool = True
+    switch_interval_s: float | None = 1e-4
 
     def __post_init__(self) -> None:
         number(self.period_s, "period_s", PERIOD_MIN_S, PERIOD_MAX_S, "s", error=LoopConfigError)
         number(self.spin_s, "spin_s", 0.0, SPIN_MAX_S, "s", error=LoopConfigError)
         if self.sched_fifo_priority is not None:
             integer(self.sched_fifo_priority, "sched_fifo_priority", 1, 99, error=LoopConfigError)
-        if self.cpu is not None:
+        if isinstance(self.cpu, str):
+            if self.cpu not in ("auto", "off"):
+                raise LoopConfigError(f"cpu must be a CPU number, \"auto\" or \"off\", got {self.cpu!r}")
+        elif self.cpu is not None:
             integer(self.cpu, "cpu", 0, 4095, error=LoopConfigError)
-        for name in ("realtime", "lock_memory", "freeze_gc"):
+        if self.switch_interval_s is not None:
+            number(self.switch_interval_s, "switch_interval_s", SWITCH_INTERVAL_MIN_S, SWITCH_INTERVAL_MAX_S,
+                   "s", error=LoopConfigError)
+        for name in ("realtime", "lock_memory", "freeze_gc", "pin_helpers"):
             if not isinstance(getattr(self, name), bool):
                 raise LoopConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
@@ -153,6 +161,10 @@ class LoopReport:
             ``"keyboard_interrupt"``.
         sim_time_s: simulated time covered (s): ``slots * period_s``, skipped slots included.
         last_k: index of the last tick called (``-1`` if none).
+        settings: real time: each item of :data:`hil.realtime.ITEMS` -> ``(status, detail)``,
+            status ``"applied"``, ``"refused"`` (why: in the detail and the notes) or
+            ``"skipped"``; empty in virtual time (nothing is changed there).
+        cpu: the CPU the loop thread ran on when it was pinned, else ``None``.
     """
 
     mode: str
@@ -168,6 +180,8 @@ class LoopReport:
     stopped_by: str
     sim_time_s: float = 0.0
     last_k: int = -1
+    settings: dict[str, tuple[str, str]] = field(default_factory=dict)
+    cpu: int | None = None
     # per tick, in tick order (the last ring-capacity ticks): work and lateness (ns; lateness
     # None in virtual time); kept out of to_dict()
     work_ns: np.ndarray | None = field(default=None, repr=False, compare=False)
@@ -189,6 +203,8 @@ class LoopReport:
             "stopped_by": self.stopped_by,
             "sim_time_s": float(self.sim_time_s),
             "last_k": int(self.last_k),
+            "settings": {k: {"status": st, "detail": d} for k, (st, d) in self.settings.items()},
+            "cpu": self.cpu,
         }
 
     def format(self) -> str:
@@ -205,8 +221,16 @@ class LoopReport:
             f"  lateness us: {stats(self.lateness_us)}",
             f"  work us:     {stats(self.work_us)}",
         ]
-        lines += [f"  note: {n}" for n in self.notes]
+        for status in ("applied", "refused", "skipped"):
+            names = [k for k in ITEMS if self.settings.get(k, ("",))[0] == status]
+            if names:
+                lines.append(f"  {status}: " + "; ".join(f"{k} ({self.settings[k][1]})" for k in names))
+        lines += [f"  note: {n}" for n in self.notes if not self._said(n)]
         return "\n".join(lines)
+
+    def _said(self, note: str) -> bool:
+        """The note is the detail of a refused setting (printed with it)."""
+        return any(st == "refused" and d == note for st, d in self.settings.values())
 
 
 def _stats_us(samples_ns: np.ndarray, max_ns: int | None) -> dict[str, float | None]:
@@ -219,125 +243,6 @@ def _stats_us(samples_ns: np.ndarray, max_ns: int | None) -> dict[str, float | N
     return out
 
 
-class _Libc:
-    """ctypes access to prctl/mlockall/munlockall (loaded lazily, None where unavailable)."""
-
-    _lib: Any = None
-    _loaded = False
-
-    @classmethod
-    def get(cls) -> Any:
-        if not cls._loaded:
-            cls._loaded = True
-            try:
-                cls._lib = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
-            except OSError:
-                cls._lib = None
-        return cls._lib
-
-
-def _errname(e: int) -> str:
-    return _errno.errorcode.get(e, str(e))
-
-
-def _vm_locked_kb() -> int | None:
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmLck:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return None
-
-
-class _RealtimeSettings:
-    """Applies the real-time settings of a :class:`LoopConfig` and restores them (per step)."""
-
-    def __init__(self, cfg: LoopConfig, notes: list[str]) -> None:
-        self.cfg = cfg
-        self.notes = notes
-        self._undo: list[tuple[str, Callable[[], None]]] = []
-
-    def apply(self) -> None:
-        cfg, notes = self.cfg, self.notes
-        if cfg.freeze_gc:
-            was_enabled = gc.isenabled()
-            frozen_before = gc.get_freeze_count()
-            gc.collect()
-            gc.freeze()
-            gc.disable()
-
-            def undo_gc() -> None:
-                if frozen_before == 0:
-                    gc.unfreeze()
-                if was_enabled:
-                    gc.enable()
-
-            self._undo.append(("gc", undo_gc))
-            if frozen_before:
-                notes.append("gc: objects were already frozen before the run; left frozen")
-
-        if cfg.lock_memory:
-            lib = _Libc.get()
-            if lib is None:
-                notes.append("memory not locked: libc not found")
-            else:
-                locked_before = _vm_locked_kb()
-                if lib.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
-                    e = ctypes.get_errno()
-                    notes.append(f"memory not locked: mlockall failed ({_errname(e)}: {os.strerror(e)})")
-                elif not locked_before:
-                    self._undo.append(("munlockall", lambda: lib.munlockall()))
-                else:
-                    notes.append("memory was already locked before the run; left locked")
-
-        if cfg.cpu is not None:
-            try:
-                old_aff = os.sched_getaffinity(0)
-                os.sched_setaffinity(0, {cfg.cpu})
-                self._undo.append(("affinity", lambda: os.sched_setaffinity(0, old_aff)))
-            except (OSError, AttributeError, ValueError) as e:
-                notes.append(f"CPU affinity {cfg.cpu} not set ({e})")
-
-        lib = _Libc.get()
-        if lib is not None and sys.platform.startswith("linux"):
-            old_slack = lib.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
-            if old_slack >= 0 and lib.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
-                self._undo.append(("timerslack",
-                                   lambda: lib.prctl(_PR_SET_TIMERSLACK, old_slack, 0, 0, 0)))
-            else:
-                notes.append(f"timer slack not set ({_errname(ctypes.get_errno())})")
-        else:
-            notes.append("timer slack not set (no prctl)")
-
-        if cfg.sched_fifo_priority is not None:
-            try:
-                old_pol = os.sched_getscheduler(0)
-                old_par = os.sched_getparam(0)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_fifo_priority))
-                self._undo.append(("scheduler",
-                                   lambda: os.sched_setscheduler(0, old_pol, old_par)))
-            except PermissionError:
-                notes.append("SCHED_FIFO not permitted (EPERM): running SCHED_OTHER")
-            except (OSError, AttributeError) as e:
-                notes.append(f"SCHED_FIFO not set ({e}): running SCHED_OTHER")
-
-        if threading.active_count() > 1 and sys.getswitchinterval() > 1e-3:
-            notes.append(f"{threading.active_count() - 1} other Python thread(s) alive and "
-                         f"switch interval {sys.getswitchinterval() * 1e3:g} ms: a CPU-bound one "
-                         "will ruin timing (sys.setswitchinterval(1e-4))")
-
-    def restore(self) -> None:
-        """Undo every applied setting, last first; a failing step is noted, not raised."""
-        while self._undo:
-            name, fn = self._undo.pop()
-            try:
-                fn()
-            except Exception as e:  # restore as much as possible
-                self.notes.append(f"restoring {name} failed: {e}")
-
-
 class FixedStepLoop:
     """Calls ``tick(k, t_s)`` once per period, in virtual or real time (see the module doc).
 
@@ -346,12 +251,16 @@ class FixedStepLoop:
         last_report: the report of the last (or the interrupted) run, ``None`` before any.
         t0_ns: :data:`clock_ns` time of deadline 0 of the current/last real-time run, so the
             deadline of slot ``k`` is ``t0_ns + int(k * period_s * 1e9)``; ``None`` before.
+        cpu: the CPU the loop thread is pinned to in the current/last real-time run (set before
+            its first tick; ``None``: not pinned): helper processes started meanwhile belong on
+            :func:`hil.realtime.helper_cpus` ``(loop.cpu)``.
     """
 
     def __init__(self, config: LoopConfig = LoopConfig()) -> None:
         self.config = config
         self.last_report: LoopReport | None = None
         self.t0_ns: int | None = None
+        self.cpu: int | None = None
 
     def deadline_ns(self, k: int) -> int:
         """:data:`clock_ns` deadline of slot ``k`` of the current/last real-time run (ns)."""
@@ -455,7 +364,7 @@ class FixedStepLoop:
         work.fill(0)
         notes: list[str] = []
         st = _State()
-        settings = _RealtimeSettings(cfg, notes)
+        settings = RealtimeSettings(cfg, notes)
         clock = clock_ns
         sleep = time.sleep
         limit = n_ticks if n_ticks is not None else -1
@@ -463,6 +372,7 @@ class FixedStepLoop:
         k = 0
         try:
             settings.apply()
+            self.cpu = settings.cpu
             t0 = clock() + int(period_ns)
             self.t0_ns = t0
             st.end_ns = t0
@@ -530,15 +440,16 @@ class FixedStepLoop:
             if st.end_ns < t0 or st.ticks == 0:
                 st.end_ns = max(clock(), t0)
             report = self._report("realtime", st, lat, work, t0, notes,
-                                  slots=st.last_k + 1 if st.last_k >= 0 else 0)
+                                  slots=st.last_k + 1 if st.last_k >= 0 else 0, settings=settings)
             _attach(exc, report)
             raise
         settings.restore()
-        return self._report("realtime", st, lat, work, t0, notes, slots=k)
+        return self._report("realtime", st, lat, work, t0, notes, slots=k, settings=settings)
 
     # ------------------------------------------------------------------ report
     def _report(self, mode: str, st: "_State", lat: np.ndarray | None, work: np.ndarray,
-                t_begin_ns: int, notes: list[str], *, slots: int) -> LoopReport:
+                t_begin_ns: int, notes: list[str], *, slots: int,
+                settings: RealtimeSettings | None = None) -> LoopReport:
         n = min(st.ticks, work.size)
         if st.ticks > work.size:
             notes.append(f"percentiles over the last {work.size} ticks only (ring buffer); "
@@ -573,6 +484,8 @@ class FixedStepLoop:
             last_k=st.last_k,
             work_ns=in_order(work),
             lateness_ns=None if lat is None else in_order(lat),
+            settings=dict(settings.items) if settings is not None else {},
+            cpu=settings.cpu if settings is not None else None,
         )
         self.last_report = report
         return report

@@ -11,12 +11,17 @@ import ctypes.util
 import gc
 import json
 import os
+import subprocess
+import sys
+import threading
 import time
 
 import numpy as np
 import pytest
 
+from controller.errors import UserError
 from hil.loop import FixedStepLoop, LoopConfig, LoopReport, clock_ns
+from hil.realtime import APPLIED, ITEMS, REFUSED, SKIPPED, helper_cpus
 
 PERIOD = 1e-3
 STAT_KEYS = {"p50", "p99", "p99_9", "max"}
@@ -282,3 +287,104 @@ def test_missing_privilege_is_noted_not_fatal(monkeypatch: pytest.MonkeyPatch) -
     assert "SCHED_FIFO not permitted (EPERM): running SCHED_OTHER" in rep.notes
     assert rep.ticks + rep.skipped == 20
     assert _thread_state() == before
+
+
+# --------------------------------------------------------------------------- real-time hygiene
+def test_realtime_report_lists_every_setting_applied_refused_or_skipped() -> None:
+    rep = _rt_loop().run(lambda k, t: True, 20)
+    assert set(rep.settings) == set(ITEMS)
+    assert {st for st, _ in rep.settings.values()} <= {APPLIED, REFUSED, SKIPPED}
+    for st, detail in rep.settings.values():
+        assert detail
+        if st == REFUSED:
+            assert detail in rep.notes                  # a refusal is said with its reason
+    d = json.loads(json.dumps(rep.to_dict()))
+    assert d["settings"]["sched_fifo"]["status"] == rep.settings["sched_fifo"][0]
+    text = rep.format()
+    for name in ITEMS:
+        assert name in text
+    # virtual time changes nothing, so it lists nothing
+    assert FixedStepLoop(LoopConfig(period_s=PERIOD)).run(lambda k, t: True, 3).settings == {}
+
+
+def test_sched_fifo_refused_is_listed_and_the_loop_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    def deny(*args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", deny)
+    ticks: list[int] = []
+    rep = _rt_loop().run(lambda k, t: ticks.append(k) or True, 30)
+    assert rep.settings["sched_fifo"][0] == REFUSED and "EPERM" in rep.settings["sched_fifo"][1]
+    assert rep.stopped_by == "n_ticks" and rep.ticks == len(ticks) and rep.ticks + rep.skipped == 30
+    assert rep.settings["gc"][0] == APPLIED            # the other items went on regardless
+
+
+def test_switch_interval_set_for_the_run_and_restored() -> None:
+    before = sys.getswitchinterval()
+    seen: list[float] = []
+    rep = _rt_loop(switch_interval_s=2e-4).run(lambda k, t: seen.append(sys.getswitchinterval()) or True, 5)
+    assert rep.settings["switch_interval"][0] == APPLIED
+    assert seen and all(abs(s - 2e-4) < 1e-9 for s in seen)
+    assert sys.getswitchinterval() == before
+    rep = _rt_loop(switch_interval_s=None).run(lambda k, t: True, 5)
+    assert rep.settings["switch_interval"][0] == SKIPPED
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_loop_on_one_cpu_helpers_and_children_on_the_others() -> None:
+    allowed = set(os.sched_getaffinity(0))
+    stop = threading.Event()
+    helper_aff: list[set[int]] = []
+
+    def helper() -> None:  # a helper thread alive during the run reads its own affinity
+        while not stop.wait(0.002):
+            helper_aff.append(set(os.sched_getaffinity(0)))
+
+    th = threading.Thread(target=helper, daemon=True)
+    th.start()
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    during: dict[str, object] = {}
+    loop = _rt_loop()
+    try:
+        def tick(k: int, t: float) -> bool:
+            if k == 100:
+                during.update(loop=set(os.sched_getaffinity(0)), child=set(os.sched_getaffinity(child.pid)),
+                              cpu=loop.cpu)
+            return True
+
+        before = _thread_state()
+        rep = loop.run(tick, 200)
+        after_child = set(os.sched_getaffinity(child.pid))
+    finally:
+        stop.set()
+        th.join()
+        child.kill()
+        child.wait()
+    cpu = max(allowed)
+    assert rep.settings["cpu"][0] == APPLIED and rep.cpu == cpu and during["cpu"] == cpu
+    assert during["loop"] == {cpu}
+    assert rep.settings["helpers"][0] == APPLIED
+    assert during["child"] == allowed - {cpu} == helper_cpus(cpu, allowed)
+    assert allowed - {cpu} in helper_aff                # the thread ran on the other CPUs meanwhile
+    assert after_child == allowed and _thread_state() == before   # all restored after the run
+
+
+def test_cpu_off_leaves_affinity_alone() -> None:
+    seen: list[frozenset[int]] = []
+    before = frozenset(os.sched_getaffinity(0))
+    rep = _rt_loop(cpu="off").run(lambda k, t: seen.append(frozenset(os.sched_getaffinity(0))) or True, 5)
+    assert rep.settings["cpu"][0] == SKIPPED and rep.settings["helpers"][0] == SKIPPED and rep.cpu is None
+    assert set(seen) == {before}
+
+
+def test_helper_cpus_are_the_others() -> None:
+    assert helper_cpus(3, {0, 1, 2, 3}) == {0, 1, 2}
+    assert helper_cpus(0, {0}) == {0}                   # one CPU: the helpers share it
+    assert helper_cpus(None, {0, 1}) == {0, 1}          # loop not pinned: anywhere
+
+
+@pytest.mark.parametrize("kw", [{"cpu": "first"}, {"cpu": -1}, {"switch_interval_s": 0.0},
+                                {"switch_interval_s": 1.0}, {"pin_helpers": 1}])
+def test_bad_realtime_settings_refused(kw: dict) -> None:
+    with pytest.raises(UserError):
+        LoopConfig(**kw)
