@@ -14,9 +14,11 @@ Port-map format (TOML or dict)::
     "joint1.angle_rad" = "joint1.angle_rad"
 
 Hot path (no allocation per call): :meth:`FmuPlant.set_inputs`, :meth:`FmuPlant.step`,
-:meth:`FmuPlant.outputs` use preallocated ctypes buffers, numpy views on them and the raw ctypes
-function pointers of the FMU's shared library (prototypes bound here, not fmpy's checking
-wrappers).
+:meth:`FmuPlant.outputs` use preallocated ctypes buffers and the raw ctypes function pointers of
+the FMU's shared library (prototypes bound here, not fmpy's checking wrappers). Float64 outputs
+are written by the FMU straight into the result array (one getter call per run of consecutive
+ports); float64 inputs are read in place from the caller's array once it passes the same array
+twice in a row (the backend's, every tick); Booleans and integers go through their own buffer.
 
 Step-size check (done once, at construction): the FMU's fixed step is FMI 3
 ``CoSimulation/@fixedInternalStepSize`` if present, else ``DefaultExperiment/@stepSize`` if
@@ -322,18 +324,9 @@ class FmuPlant:
             raise
         self._closed = False
 
-        self._build_ops()
         self._n_in = len(self.input_names)
-
-        # output array: a single real group in order is read straight into the result array
-        n_out = len(self.output_names)
-        if (len(self._out_groups) == 1 and self._out_groups[0].kind == "real"
-                and self._out_groups[0].sl == slice(0, n_out) and self._out_groups[0].view.dtype == np.float64):
-            self._out = self._out_groups[0].view
-            self._out_copy = False
-        else:
-            self._out = np.zeros(n_out, dtype=np.float64)
-            self._out_copy = True
+        self._out = np.zeros(len(self.output_names), dtype=np.float64)  # outputs(): reused
+        self._build_ops()
 
     # ------------------------------------------------------------------ set-up helpers
     def _check_step(self, md: Any, fixed_step_s: float | str | None) -> float | None:
@@ -530,51 +523,117 @@ class FmuPlant:
                                  f"FMU log: {_format_log(self._log)}")
 
     def _build_ops(self) -> None:
-        """Flatten the groups into tuples of ready-made call arguments for the hot path."""
+        """Flatten the groups into ready-made calls for the hot path: the FMI getter of every
+        run of consecutive float64 outputs writes straight into the result array; other
+        groups go through their own buffer (a copy with conversion)."""
         comp = ctypes.c_void_p(self._comp)
         self._comp_arg = comp
-
-        def call_args(g: _Group) -> tuple[Any, ...]:
-            n = ctypes.c_size_t(g.n)
-            return (comp, g.vrs, n, g.buf) if self._fmi == 2 else (comp, g.vrs, n, g.buf, n)
-
-        self._in_ops: list[tuple[int, Any, np.ndarray, np.ndarray, Callable[..., int], tuple[Any, ...], str]] = []
-        for g in self._in_groups:
-            assert g.tmp is not None
-            view = g.view
-            if g.kind == "bool" and view.dtype.itemsize > 1 and sys.byteorder == "little":
-                # write the Booleans as bytes into the low byte of each fmi2Boolean (int32):
-                # ufunc output without a cast (the other bytes stay 0)
-                view = view.view(np.uint8)[::view.dtype.itemsize].view(np.bool_)
-            kind = {"real": 0, "bool": 1, "int": 2}[g.kind]
-            index: Any = g.sl if g.sl is not None else g.positions
-            self._in_ops.append((kind, index, view, g.tmp, g.setter, call_args(g), g.set_name))  # type: ignore[arg-type]
-        self._out_ops: list[tuple[Callable[..., int], tuple[Any, ...], str, Any, np.ndarray]] = []
+        self._in_src: Any = None      # the array the input calls read in place (set_inputs)
+        self._in_last: Any = None     # the array of the last set_inputs call
+        self._copy_calls = self._input_calls(None)
+        self._in_calls = self._copy_calls
+        self._out_calls: list[tuple[Callable[..., int], tuple[Any, ...], str, Any, np.ndarray | None]] = []
         for g in self._out_groups:
-            index = g.sl if g.sl is not None else g.positions
-            self._out_ops.append((g.getter, call_args(g), g.get_name, index, g.view))  # type: ignore[arg-type]
+            assert g.getter is not None
+            runs = self._direct_runs(g, self._out)
+            if runs is None:
+                index = g.sl if g.sl is not None else g.positions
+                self._out_calls.append((g.getter, self._call_args(g.vrs, g.n, g.buf), g.get_name, index, g.view))
+            else:
+                self._out_calls += [(g.getter, args, g.get_name, None, None) for args in runs]
+
+    def _call_args(self, vrs: Any, n: int, buf: Any) -> tuple[Any, ...]:
+        c_n = ctypes.c_size_t(n)
+        return (self._comp_arg, vrs, c_n, buf) if self._fmi == 2 else (self._comp_arg, vrs, c_n, buf, c_n)
+
+    def _direct_runs(self, g: _Group, array: Any) -> list[tuple[Any, ...]] | None:
+        """Call arguments that pass the FMI call a pointer into ``array`` (one per run of
+        consecutive positions of ``g``), or None where that is not possible (not a float64
+        group, not a writable contiguous float64 array)."""
+        if g.kind != "real" or g.buf._type_ is not ctypes.c_double:
+            return None
+        if not (isinstance(array, np.ndarray) and array.dtype == np.float64 and array.ndim == 1
+                and array.flags.c_contiguous and array.flags.writeable):
+            return None
+        pos = [int(p) for p in g.positions]
+        vrs = list(g.vrs)
+        out = []
+        start = 0
+        for i in range(1, len(pos) + 1):
+            if i == len(pos) or pos[i] != pos[i - 1] + 1:
+                m = i - start
+                buf = (ctypes.c_double * m).from_buffer(array, 8 * pos[start])
+                out.append(self._call_args((ctypes.c_uint * m)(*vrs[start:i]), m, buf))
+                start = i
+        return out
+
+    def _input_calls(self, values: Any) -> list[tuple[Callable[..., int], tuple[Any, ...], str,
+                                                     Callable[[Any], Any] | None]]:
+        """The input calls: with ``values`` given, its float64 runs read by the FMI setter in
+        place; otherwise (and for Booleans, integers) converted into the group's buffer."""
+        calls: list[tuple[Callable[..., int], tuple[Any, ...], str, Callable[[Any], Any] | None]] = []
+        for g in self._in_groups:
+            assert g.setter is not None
+            runs = None if values is None else self._direct_runs(g, values)
+            if runs is not None:
+                calls += [(g.setter, args, g.set_name, None) for args in runs]
+            else:
+                calls.append((g.setter, self._call_args(g.vrs, g.n, g.buf), g.set_name, self._converter(g)))
+        return calls
+
+    @staticmethod
+    def _converter(g: _Group) -> Callable[[Any], Any]:
+        """``convert(values)`` copies ``values`` of ``g``'s ports into its buffer (Booleans:
+        != 0; integers: rounded)."""
+        view = g.view
+        tmp = g.tmp
+        assert tmp is not None
+        if g.kind == "bool" and view.dtype.itemsize > 1 and sys.byteorder == "little":
+            # write the Booleans as bytes into the low byte of each fmi2Boolean (int32):
+            # ufunc output without a cast (the other bytes stay 0)
+            view = view.view(np.uint8)[::view.dtype.itemsize].view(np.bool_)
+        index: Any = g.sl if g.sl is not None else g.positions
+
+        def take(values: Any) -> Any:
+            return values[index] if type(index) is slice else np.take(values, index, out=tmp)
+
+        if g.kind == "real":
+            if type(index) is slice:
+                def convert(values: Any) -> Any:
+                    view[:] = values[index]
+            else:
+                def convert(values: Any) -> Any:
+                    np.take(values, index, out=view)
+        elif g.kind == "bool":
+            def convert(values: Any) -> Any:
+                np.not_equal(take(values), 0.0, out=view)
+        else:
+            def convert(values: Any) -> Any:
+                np.rint(take(values), out=tmp)
+                np.copyto(view, tmp, casting="unsafe")
+        return convert
 
     # ------------------------------------------------------------------ hot path
     def set_inputs(self, values: np.ndarray) -> None:
         """Set all inputs: float64 array in the order of ``inputs`` (Booleans: value != 0,
-        integers rounded)."""
+        integers rounded). Passing the same array every tick is the fast path (its float64
+        values are then read in place by the FMU's setter)."""
         if self._closed:
             raise PlantError("the plant is closed")
-        if len(values) != self._n_in:
-            raise PlantError(f"set_inputs: expected {self._n_in} values (one per input port), got {len(values)}")
-        for kind, index, view, tmp, fn, args, name in self._in_ops:
-            if kind == 0:
-                if type(index) is slice:
-                    view[:] = values[index]
-                else:
-                    np.take(values, index, out=view)
+        if values is self._in_src:
+            calls = self._in_calls
+        else:
+            if len(values) != self._n_in:
+                raise PlantError(f"set_inputs: expected {self._n_in} values (one per input port), got {len(values)}")
+            if values is self._in_last:  # the same array twice in a row: read it in place from now on
+                self._in_calls = calls = self._input_calls(values)
+                self._in_src = values
             else:
-                src = values[index] if type(index) is slice else np.take(values, index, out=tmp)
-                if kind == 1:
-                    np.not_equal(src, 0.0, out=view)
-                else:
-                    np.rint(src, out=tmp)
-                    np.copyto(view, tmp, casting="unsafe")
+                calls = self._copy_calls
+            self._in_last = values
+        for fn, args, name, convert in calls:
+            if convert is not None:
+                convert(values)
             status = fn(*args)
             if status > 1:
                 self._fail(name, status)
@@ -596,12 +655,11 @@ class FmuPlant:
         if self._closed:
             raise PlantError("the plant is closed")
         out = self._out
-        copy = self._out_copy
-        for fn, args, name, index, view in self._out_ops:
+        for fn, args, name, index, view in self._out_calls:
             status = fn(*args)
             if status > 1:
                 self._fail(name, status)
-            if copy:
+            if view is not None:
                 out[index] = view
         return out
 

@@ -441,6 +441,31 @@ def test_determinism_two_instances(robot_fmu: Path, robot) -> None:
     np.testing.assert_array_equal(ya[:, col("joint2.angle_rad")], yc[:, col("joint2.angle_rad")])
 
 
+def test_inputs_read_in_place_and_outputs_in_any_order(robot_fmu: Path, robot) -> None:
+    """The hot path's two ways agree bit for bit: an input array passed every tick (read in
+    place by the FMU's setter) and a fresh array per tick (copied); outputs in another port
+    order (float64 runs split by integer ports, read straight into the result) give the same
+    values by name."""
+    rng = np.random.default_rng(7)
+    cmds = rng.uniform(-0.3, 0.3, size=(200, N_AX))
+    shuffled = [OUTPUTS[i] for i in rng.permutation(len(OUTPUTS))]
+    u = np.zeros(2 * N_AX)
+    with make_plant(robot_fmu, robot) as a, make_plant(robot_fmu, robot) as b, \
+            FmuPlant(robot_fmu, inputs=INPUTS, outputs=shuffled, start_values=fmu_start_values(robot)) as c:
+        for k in range(200):
+            u[:] = enable_all(cmds[k])
+            u[N_AX + k % N_AX] = 0.0 if k % 50 > 40 else 1.0   # enables change now and then
+            a.set_inputs(u)                  # the same array every tick
+            b.set_inputs(u.copy())           # a new one every tick
+            c.set_inputs(u.copy() if k % 2 else u)
+            for p in (a, b, c):
+                p.step()
+            ya, yb, yc = a.outputs(), b.outputs(), c.outputs()
+            assert ya.tobytes() == yb.tobytes()
+            assert [yc[shuffled.index(n)] for n in OUTPUTS] == ya.tolist()
+        assert a._in_src is u and b._in_src is None  # the in-place path was taken, and not taken
+
+
 def test_fmu_state_get_set_and_serialize(robot_fmu: Path) -> None:
     """canGetAndSetFMUstate / canSerializeFMUstate: restoring a state replays bit-identically."""
     from fmpy import extract, read_model_description
