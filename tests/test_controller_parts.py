@@ -195,3 +195,83 @@ def test_controller_faults_on_nan_setpoint_and_never_drives_it():
         da = np.column_stack([b.recorder.column(f"da_code{i}") for i in range(1, 7)])
         k = b.controller.fault_tick
         assert not da[k:].any()
+
+
+# ------------------------------------------------------------------ plain floats vs the numpy formula
+def _awkward(rng, n, scale):
+    """Random values with the awkward ones mixed in: NaN, ±inf, ±0, huge."""
+    x = rng.uniform(-1, 1, (n, 6)) * scale
+    special = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e300, -1e300])
+    mask = rng.random((n, 6)) < 0.05
+    x[mask] = rng.choice(special, mask.sum())
+    return x
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # NaN/inf on purpose
+def test_position_loop_bit_identical_to_the_numpy_formula(robot):
+    """The per-joint plain-float loop gives exactly the docstring's formula in numpy (same IEEE
+    operations in the same order), NaN and saturation included."""
+    cfg = PositionLoopConfig(kp_1_s=(40.0, 35.0, 30.0, 50.0, 45.0, 20.0), velocity_feedforward=0.7,
+                             following_error_limit_rad=(0.05,) * 6)
+    pl = PositionLoop(robot, cfg)
+    rng = np.random.default_rng(11)
+    kp, lim = np.array(cfg.kp_1_s), np.array(cfg.following_error_limit_rad)
+    wmax = robot.motor_max_speed_rad_s
+    for qs, qd, q in zip(_awkward(rng, 400, 0.1), _awkward(rng, 400, 3.0), _awkward(rng, 400, 0.1)):
+        pl.following_fault, pl.following_axis = False, -1
+        w = pl.step(qs, qd, q).copy()
+        e = qs - q
+        ref = np.clip((kp * e + qd * cfg.velocity_feedforward) * robot.reducer_ratio, -wmax, wmax)
+        assert w.tobytes() == ref.tobytes() and pl.error.tobytes() == e.tobytes()
+        assert pl.finite == bool(np.isfinite(ref).all())
+        over = np.abs(e) > lim
+        assert pl.following_fault == bool(over.any())
+        if over.any():
+            assert pl.following_axis == int(np.argmax(over))
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # NaN/inf on purpose
+def test_da_output_bit_identical_to_the_numpy_formula(robot):
+    """Codes, saturation counts and the quantisation error exactly as np.rint/clip compute them."""
+    da = DaOutput(robot)
+    rng = np.random.default_rng(12)
+    scale = da.code_max / robot.motor_max_speed_rad_s
+    sat = np.zeros(6, dtype=np.int64)
+    worst = np.zeros(6)
+    codes = np.zeros(6, dtype=np.int64)
+    for w in _awkward(rng, 400, 1.2 * robot.motor_max_speed_rad_s):
+        da.step(w, codes)
+        x = w * scale
+        bad = ~np.isfinite(x)
+        sat += bad
+        x[bad] = 0.0
+        r = np.rint(x)
+        over = (r > da.code_max) | (r < da.code_min)
+        sat += over
+        r = np.clip(r, da.code_min, da.code_max)
+        err = np.abs(r - x)
+        err[over] = 0.0
+        worst = np.maximum(worst, err)
+        assert codes.tolist() == r.astype(np.int64).tolist()
+        assert da.saturated_ticks.tolist() == sat.tolist()
+        assert da.max_quantisation_error.tobytes() == worst.tobytes()
+
+
+def test_feedback_bit_identical_to_the_formula(robot):
+    """q = (absolute motor angle + delta counts · 2π/cpr) / ratio, evaluated in numpy."""
+    fb = Feedback(robot)
+    absolute = [encode_absolute(m, robot.abs_single_turn_bits) for m in (1.0, -2.0, 3.5, 0.1, -0.4, 7.0)]
+    start = np.array([2**32 - 3, 5, 2**31, 0, 2**32 - 1, 99], dtype=np.int64)
+    fb.power_on(absolute, start)
+    abs_rad = np.array([(a.multi_turn + a.single_turn / 2**robot.abs_single_turn_bits) * 2 * math.pi
+                        for a in absolute])
+    rng = np.random.default_rng(13)
+    total = np.zeros(6, dtype=np.int64)
+    counts = start.copy()
+    for _ in range(300):
+        d = rng.integers(-2000, 2000, 6)
+        total += d
+        counts = (counts + d) % 2**32
+        q = fb.step(counts)
+        ref = (abs_rad + total * (2 * math.pi / robot.incremental_counts_per_rev)) / robot.reducer_ratio
+        assert q.tobytes() == ref.tobytes()
