@@ -104,6 +104,7 @@ class Controller:
         self.tick = 0  # executed ticks
         self._t_last: float | None = None  # time of the last step (s)
         self._reset_pulse = False
+        self._pulse_out = False  # the fault-reset value last written into the actuators
         #: a feedback fault was reset: enable only after :meth:`relatch` (the absolute read)
         self.needs_absolute = False
 
@@ -280,7 +281,10 @@ class Controller:
             return act
         q = self.feedback.step(sensors.counts, periods)
         self.servo.step(sensors.status, act.enable)
-        act.fault_reset[:] = self._reset_pulse
+        pulse = self._reset_pulse
+        if pulse or self._pulse_out:  # the one-tick pulse: written when it starts and ends
+            act.fault_reset[:] = pulse
+            self._pulse_out = pulse
         self._reset_pulse = False
         if self.feedback.fault is not None:
             self._raise_fault(self.feedback.fault)
