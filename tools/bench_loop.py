@@ -169,7 +169,7 @@ class BareStep:
         self.slave.freeInstance()
 
 
-def controller_on_lines(n_moves: int = 3) -> list[float]:
+def controller_on_lines(n_moves: int = 10) -> list[float]:
     """Controller.step alone (µs) during line moves on the FMU plant."""
     from controller.kinematics import fk
     from controller.motion import CartesianLimits
