@@ -80,7 +80,7 @@ class Feedback:
             d = (c - last[i]) % mod
             if d >= half:
                 d -= mod
-            if bound is not None and abs(d) > bound and self.fault is None:
+            if bound is not None and (d > bound or d < -bound) and self.fault is None:
                 span = "one tick" if periods <= 1 else f"{periods} periods"
                 self.fault = (f"encoder of axis {i + 1}: counter jumped {d:+d} counts in {span} "
                               f"(plausible at most ±{bound})")

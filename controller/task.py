@@ -279,46 +279,47 @@ class Controller:
             act.qd_cmd_rad_s[:] = 0.0
             self.tick += 1
             return act
-        q = self.feedback.step(sensors.counts, periods)
-        self.servo.step(sensors.status, act.enable)
+        fb, servo, loop, modes = self.feedback, self.servo, self.loop, self.modes
+        q = fb.step(sensors.counts, periods)
+        servo.step(sensors.status, act.enable)
         pulse = self._reset_pulse
         if pulse or self._pulse_out:  # the one-tick pulse: written when it starts and ends
             act.fault_reset[:] = pulse
             self._pulse_out = pulse
         self._reset_pulse = False
-        if self.feedback.fault is not None:
-            self._raise_fault(self.feedback.fault)
+        if fb.fault is not None:
+            self._raise_fault(fb.fault)
         if not sensors.link_ok:
             self._raise_fault(f"backend lost the plant (link lost: {sensors.link_why or 'timeout'})")
-        elif self.servo.any_fault and self.fault is None and not self.servo.resetting:
-            i, reason = next((i, r) for i, r in enumerate(self.servo.fault_reason) if r)
+        elif servo.any_fault and self.fault is None and not servo.resetting:
+            i, reason = next((i, r) for i, r in enumerate(servo.fault_reason) if r)
             if sensors.drive_why[i]:
                 reason += f" ({sensors.drive_why[i]})"
             self._raise_fault(reason)
-        if self.servo.all_enabled and self.fault is None:
-            self.modes.step(t)
-            speed = self.loop.step(self.modes.q_set, self.modes.qd_set, q)
-            if not self.loop.finite:  # never drive on bad numbers
+        if servo.all_enabled and self.fault is None:
+            modes.step(t)
+            speed = loop.step(modes.q_set, modes.qd_set, q)
+            if not loop.finite:  # never drive on bad numbers
                 self._raise_fault("non-finite speed command (setpoint or feedback is NaN/inf)")
-                speed = self.loop.zero()
-            elif self.loop.following_fault:
-                i = self.loop.following_axis
+                speed = loop.zero()
+            elif loop.following_fault:
+                i = loop.following_axis
                 self._raise_fault(f"following error on joint {i + 1}: "
-                                  f"{abs(self.loop.error[i]):.4f} rad > "
-                                  f"{self.loop.config.following_error_limit_rad[i]} rad")
-                speed = self.loop.zero()
+                                  f"{abs(loop.error[i]):.4f} rad > "
+                                  f"{loop.config.following_error_limit_rad[i]} rad")
+                speed = loop.zero()
         else:
             # not in motion: the setpoint follows the measurement (bumpless enable) — except
             # after a fault, where the measurement may be the faulty part: the setpoint holds
             if self.fault is None:
-                self.modes.q_set[:] = q
-            self.modes.qd_set[:] = 0.0
-            if not self.servo.all_enabled:
-                self.modes.abort()  # a motion cannot go on with a drive off
-            speed = self.loop.zero()
+                modes.q_set[:] = q
+            modes.qd_set[:] = 0.0
+            if not servo.all_enabled:
+                modes.abort()  # a motion cannot go on with a drive off
+            speed = loop.zero()
         self.da.step(speed, act.da_code)
         np.divide(speed, self._reducer, out=act.qd_cmd_rad_s)
-        act.q_set_rad[:] = self.modes.q_set
+        act.q_set_rad[:] = modes.q_set
         self.tick += 1
         return act
 
