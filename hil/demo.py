@@ -26,6 +26,7 @@ from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
 from controller.profiles import SCurve, TCurve
 from hil.bench import Bench, BenchConfig, Enable, Home, Mark, MoveJoint, MoveLinear, Wait, override
+from hil.loop import format_settings
 from hil.plain_data import plain
 from hil.analysis.report import REPORT_KEYS, format_table, reduction_pct, write_report
 from hil.analysis.vibration import gravity_in_tool, vibration_metrics
@@ -374,5 +375,7 @@ def run_demo(out_dir: Path, bench_config: BenchConfig = BenchConfig(), demo: Dem
     log("")
     log(f"simulated {ticks * dt:.2f} s in {wall:.2f} s wall (x{ticks * dt / wall:.1f}); "
         f"loop: {loop.get('ticks')} ticks, {loop.get('overruns')} overruns, {loop.get('skipped')} skipped")
+    for line in format_settings(loop.get("settings") or {}):  # real time: what was applied / refused
+        log(f"  real time {line}")
     log(f"report: {out_dir / 'report.md'}")
     return report

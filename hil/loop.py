@@ -67,7 +67,7 @@ from hil.plain_data import plain
 from hil.realtime import ITEMS, RealtimeSettings
 from hil.stats import format_summary, summary
 
-__all__ = ["LoopConfig", "LoopReport", "FixedStepLoop", "clock_ns"]
+__all__ = ["LoopConfig", "LoopReport", "FixedStepLoop", "clock_ns", "format_settings"]
 
 #: The clock of the real-time deadlines (ns). Tests and ticks may read it to compare with
 #: :attr:`FixedStepLoop.t0_ns`.
@@ -221,16 +221,24 @@ class LoopReport:
             f"  lateness us: {stats(self.lateness_us)}",
             f"  work us:     {stats(self.work_us)}",
         ]
-        for status in ("applied", "refused", "skipped"):
-            names = [k for k in ITEMS if self.settings.get(k, ("",))[0] == status]
-            if names:
-                lines.append(f"  {status}: " + "; ".join(f"{k} ({self.settings[k][1]})" for k in names))
+        lines += ["  " + line for line in format_settings(self.to_dict()["settings"])]
         lines += [f"  note: {n}" for n in self.notes if not self._said(n)]
         return "\n".join(lines)
 
     def _said(self, note: str) -> bool:
         """The note is the detail of a refused setting (printed with it)."""
         return any(st == "refused" and d == note for st, d in self.settings.values())
+
+
+def format_settings(settings: dict[str, dict[str, str]]) -> list[str]:
+    """One line per status (``applied: gc (...); cpu (...)``) of a report's ``settings`` in its
+    :meth:`LoopReport.to_dict` form; no lines in virtual time."""
+    lines = []
+    for status in ("applied", "refused", "skipped"):
+        names = [k for k in ITEMS if settings.get(k, {}).get("status") == status]
+        if names:
+            lines.append(f"{status}: " + "; ".join(f"{k} ({settings[k]['detail']})" for k in names))
+    return lines
 
 
 def _stats_us(samples_ns: np.ndarray, max_ns: int | None) -> dict[str, float | None]:
