@@ -717,6 +717,9 @@ class Bench:
                 state["backend_dead"] = True
                 self.recorder.mark(self.tick, f"FAULT: {exc}")
                 return False
+            if self.recorder.error is not None:  # the MF4 writer process died: stop, then raise
+                state["error"] = self.recorder.error
+                return False
             ctl = self.controller
             if ctl.events:  # into the recording now: captures may trigger on them
                 self._flush_events()
@@ -766,6 +769,8 @@ class Bench:
         # fault or refusal: make the plant safe (where it still answers), keep the recording
         if not state["backend_dead"]:
             self._safe_stop()
+        if self.recorder.error is not None:
+            raise self.recorder.failure()
         return RunResult(False, state["error"], report, list(self.step_ticks), self.controller.fault,
                          dropped_rows=self.recorder.dropped)
 

@@ -43,10 +43,12 @@ import numpy as np
 from hil.plain_data import plain
 from hil.recording.canbus import CanMonitor
 from hil.recording.captures import CaptureSpec
+from hil.recording.process import RecordingError, WriterProcess
 from hil.recording.stream import StreamRecorder, StreamReport
 from hil.signals import LEGACY_NAMES, Registry, Selection
 
-__all__ = ["Event", "Recording", "BenchRecorder", "load_recording", "WALL_CLOCK_SIGNALS"]
+__all__ = ["Event", "Recording", "BenchRecorder", "RecordingError", "load_recording",
+           "WALL_CLOCK_SIGNALS"]
 
 #: signals whose values come from the wall clock: their own channel group
 WALL_CLOCK_SIGNALS = ("loop.lateness_s", "loop.work_s")
@@ -169,15 +171,28 @@ class BenchRecorder:
         selection: what goes into the file (default: every signal of the registry).
         ring_s: ring capacity (s of ticks): how long the writer may fall behind.
         chunk_s: writer period (s).
-        lossless: never drop a row: when the ring is half full, :meth:`record` drains it in the
-            caller's thread. For virtual time, which runs faster than the disk may and has no
-            deadline to keep; a real-time run (False) drops and counts instead of waiting.
+        lossless: never drop a row: when the ring is half full, :meth:`record` has it written
+            (the writer process is told to drain; a full ring waits for it). For virtual
+            time, which runs faster than the disk may and has no deadline to keep; a real-time
+            run (False) drops and counts instead of waiting.
+        writer: ``"process"`` (default): the MF4 writer is a helper process fed through shared
+            memory (:mod:`hil.recording.process`), off the loop's interpreter lock;
+            ``"thread"``: a thread of this process (:class:`~hil.recording.stream.StreamRecorder`).
+        cpus: the writer process's CPUs (default: all but the loop's, where there are several).
     """
 
     def __init__(self, registry: Registry, *, period_s: float, selection: Selection | None = None,
-                 ring_s: float = 2.0, chunk_s: float = 0.25, lossless: bool = False) -> None:
+                 ring_s: float = 2.0, chunk_s: float = 0.25, lossless: bool = False,
+                 writer: str = "process", cpus: set[int] | None = None) -> None:
+        if writer not in ("process", "thread"):
+            raise ValueError(f"writer must be 'process' or 'thread', got {writer!r}")
         self.registry = registry
         self.lossless = bool(lossless)
+        self.writer, self.cpus = writer, cpus
+        #: why the writer process failed (one line), None while it works: the bench stops
+        #: the run and raises :class:`RecordingError` (set from the writer's reply thread)
+        self.error: str | None = None
+        self._error_raised = False
         self.period_s = float(period_s)
         self.selection = selection if selection is not None else registry.select("*")
         self.ring_s, self.chunk_s = float(ring_s), float(chunk_s)
@@ -185,7 +200,7 @@ class BenchRecorder:
         self.metadata: dict[str, Any] = {"period_s": self.period_s}
         self.captures: list[CaptureSpec] = []
         self._tmp: str | None = None
-        self._stream: StreamRecorder | None = None
+        self._stream: StreamRecorder | WriterProcess | None = None
         self.can: CanMonitor | None = None   # the bus monitor (a CAN backend), see attach_can
         self._events: list[Event] = []
         self._rows = 0
@@ -240,18 +255,28 @@ class BenchRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         meta = {k: _meta_value(v) for k, v in self.metadata.items()}
         sep = [n for n in WALL_CLOCK_SIGNALS if n in self.selection.names]
-        self._stream = StreamRecorder(self.path, self.selection, period_s=self.period_s,
-                                      ring_s=self.ring_s, chunk_s=self.chunk_s, metadata=meta,
-                                      captures=self.captures, separate=sep,
-                                      can=self.can).start()
-        self.record = self._lossless_record if self.lossless else self._stream.record
+        kw = dict(period_s=self.period_s, ring_s=self.ring_s, chunk_s=self.chunk_s,
+                  metadata=meta, captures=self.captures, separate=sep, can=self.can)
+        if self.writer == "process":
+            self._stream = WriterProcess(self.path, self.selection, cpus=self.cpus,
+                                         on_error=self._on_error, **kw).start()
+        else:
+            self._stream = StreamRecorder(self.path, self.selection, **kw).start()
+        self.record = self._stream.lossless_record if self.lossless else self._stream.record
 
-    def _lossless_record(self, tick: int, row: np.ndarray) -> bool:
-        stream = self._stream
-        ring = stream.ring
-        if ring._head - ring._tail >= ring.capacity // 2:
-            stream.sync()
-        return ring.push(tick, row)
+    def _on_error(self, why: str) -> None:
+        self.error = why
+
+    def failure(self) -> RecordingError:
+        """The writer's failure as the error a run raises (marked raised: :meth:`finish` does
+        not raise it again)."""
+        self._error_raised = True
+        return RecordingError(self.error or f"the MF4 writer of {self.path} failed")
+
+    @property
+    def writer_pid(self) -> int | None:
+        """The writer process's id while it runs (None: a writer thread, or not started)."""
+        return getattr(self._stream, "pid", None)
 
     def _start_and_record(self, tick: int, row: np.ndarray) -> bool:
         if self.report is not None:
@@ -352,9 +377,15 @@ class BenchRecorder:
             if self.can is not None:
                 self.can.stop()   # its last frames are written by close()
                 extra["can_dropped_frames"] = self.can.dropped
-            self.report = stream.close(metadata={**extra, "dropped_rows": stream.ring.dropped})
-            self._stream = None
-            self.record = self._start_and_record
+            try:
+                self.report = stream.close(metadata={**extra, "dropped_rows": stream.ring.dropped})
+            except RecordingError:
+                self.report = stream.incomplete_report()
+                if not self._error_raised:
+                    raise self.failure() from None
+            finally:
+                self._stream = None
+                self.record = self._start_and_record
         if dest is not None:
             dest = Path(dest)
             if dest.resolve() != self.path.resolve():

@@ -68,14 +68,17 @@ def test_memory_of_a_long_virtual_run_is_the_ring_not_the_run(tmp_path):
 
 
 def _stall_writer(b, seconds):
-    """Hold the writer's lock (as a disk that does not answer would hold its write)."""
+    """Stop the writer process (SIGSTOP, as a disk that does not answer would hold its write)
+    for ``seconds``, from a thread."""
     import threading
 
-    lock = b.recorder._stream._lock
+    pid = b.recorder.writer_pid
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)
 
     def hold():
-        with lock:
-            time.sleep(seconds)
+        time.sleep(seconds)
+        os.kill(pid, signal.SIGCONT)
 
     th = threading.Thread(target=hold)
     th.start()

@@ -62,6 +62,11 @@ class CanMonitor:
         self._notifier: Any = None
 
     @property
+    def label(self) -> str:
+        """The bus's short name (the CAN group's acquisition source, :func:`bus_label`)."""
+        return bus_label(self.config)
+
+    @property
     def received(self) -> int:
         """Frames logged so far (dropped ones not counted)."""
         return self._head

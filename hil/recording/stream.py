@@ -1,4 +1,8 @@
-"""Streaming recorder: the loop pushes rows into a ring, a writer thread drains it to MF4.
+"""Streaming recorder: the loop pushes rows into a ring, a writer drains it to MF4.
+
+The writer is a thread of the loop's process (:meth:`StreamRecorder.start`), or the same code
+in a process of its own that drains a shared-memory ring (:mod:`hil.recording.process`, which
+builds a :class:`StreamRecorder` on the consumer end of the ring and calls :meth:`drain`).
 
 Loop side (:meth:`StreamRecorder.record`, :meth:`StreamRecorder.mark`): one row copy into the
 preallocated :class:`~hil.recording.ring.RowRing` (the bench's row; the writer keeps the
@@ -21,17 +25,39 @@ import collections
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from hil.recording.canbus import CanMonitor, bus_label
 from hil.recording.captures import Capture, CaptureSpec
 from hil.recording.mf4 import EV_MARKER, CanGroup, ChannelGroup, Mf4Stream
 from hil.recording.ring import RowRing
 from hil.signals import Selection
 
-__all__ = ["StreamRecorder", "StreamReport"]
+__all__ = ["StreamRecorder", "StreamReport", "CanSource", "ring_capacity", "ring_width"]
+
+
+class CanSource(Protocol):
+    """Where the writer takes CAN frames from (a :class:`~hil.recording.canbus.CanMonitor`,
+    or its frames forwarded through shared memory): ``label`` (the bus), ``data_bytes`` (8 or
+    64), ``drain()`` (the new frames as :func:`~hil.recording.mf4.can_frame_dtype` records),
+    ``dropped`` (frames lost)."""
+
+    label: str
+    data_bytes: int
+    dropped: int
+
+    def drain(self) -> np.ndarray: ...
+
+
+def ring_capacity(ring_s: float, period_s: float) -> int:
+    """Rows of a ring that holds ``ring_s`` seconds of ticks."""
+    return max(2, int(round(ring_s / period_s)))
+
+
+def ring_width(selection: Selection) -> int:
+    """Values per ring row: the registry's whole row (the writer picks the selected columns)."""
+    return max(selection.row_width, int(selection.columns.max()) + 1)
 
 
 @dataclass(frozen=True)
@@ -47,6 +73,7 @@ class StreamReport:
     captures: tuple[Path, ...]
     can_frames: int = 0      # CAN frames written into the CAN group
     can_dropped: int = 0     # CAN frames lost to the monitor's full ring
+    complete: bool = True    # False: the writer failed, the file is left unfinalised
 
 
 class StreamRecorder:
@@ -64,24 +91,31 @@ class StreamRecorder:
         separate: names of selected signals written into channel groups of their own
             (``"... (wall clock)"``), e.g. the loop's lateness and work, so that the other
             groups hold only values that repeat bit-identically run to run in virtual time.
+        can: where the CAN group's frames come from (none: no CAN group).
+        ring: the ring to drain (default: one of ``ring_s`` made here); in a writer process,
+            the consumer end of the loop's shared-memory ring (:mod:`hil.recording.process`).
+        marks: returns the event marks that came since its last call (default: those given to
+            :meth:`mark`); called after the rows are drained.
     """
 
     def __init__(self, path: Path | str, selection: Selection, *, period_s: float,
                  ring_s: float = 2.0, chunk_s: float = 0.25,
                  metadata: Mapping[str, object] | None = None, comment: str = "",
                  captures: Sequence[CaptureSpec] = (), separate: Sequence[str] = (),
-                 can: CanMonitor | None = None) -> None:
+                 can: CanSource | None = None, ring: RowRing | None = None,
+                 marks: Callable[[], list[tuple[int, str]]] | None = None) -> None:
         if not selection.signals:
             raise ValueError("nothing selected to record")
         self.path = Path(path)
         self.selection = selection
         self.period_s = float(period_s)
         self.chunk_s = float(chunk_s)
-        cap = max(2, int(round(ring_s / period_s)))
-        # the ring holds the registry's whole row (one contiguous copy per tick is cheaper
-        # than gathering the selected columns in the loop); the writer picks the columns
-        width = max(selection.row_width, int(selection.columns.max()) + 1)
-        self.ring = RowRing(width, cap)
+        if ring is None:
+            # the ring holds the registry's whole row (one contiguous copy per tick is cheaper
+            # than gathering the selected columns in the loop); the writer picks the columns
+            ring = RowRing(ring_width(selection), ring_capacity(ring_s, period_s))
+        self.ring = ring
+        cap, width = ring.capacity, ring.width
         self.record = self.ring.push      # the loop's call: no extra Python frame
         self._cols = selection.columns
         self._ticks = np.zeros(cap, dtype=np.int64)
@@ -104,10 +138,11 @@ class StreamRecorder:
         self._can_group = len(groups)
         self._can_frames = 0
         if can is not None:
-            groups.append(CanGroup("CAN", bus_label(can.config), can.data_bytes))
+            groups.append(CanGroup("CAN", can.label, can.data_bytes))
         self._lock = threading.Lock()   # writer thread vs sync() from another thread
         self._file = Mf4Stream(self.path, groups, comment=comment, metadata=metadata)
         self._marks: collections.deque[tuple[int, str]] = collections.deque()
+        self._take_marks = marks or self._pop_marks
         self.captures = [Capture(spec, selection, self.period_s, self.path.parent,
                                  f"{self.path.stem}.{spec.name}") for spec in captures]
         self._stop = threading.Event()
@@ -121,9 +156,24 @@ class StreamRecorder:
         registry's whole row (``selection.row_width`` values)."""
         return self.ring.push(tick, row)
 
+    def lossless_record(self, tick: int, row: np.ndarray) -> bool:
+        """``record`` that never drops (virtual time): a half-full ring is written out here, in
+        the caller's thread."""
+        ring = self.ring
+        if ring._head - ring._tail_seen >= ring.capacity // 2 and \
+                ring.backlog() >= ring.capacity // 2:
+            self.sync()
+        return ring.push(tick, row)
+
     def mark(self, tick: int, label: str) -> None:
         """An event at ``tick`` (an EV marker in the file; captures can trigger on it)."""
         self._marks.append((int(tick), str(label)))
+
+    def _pop_marks(self) -> list[tuple[int, str]]:
+        marks = []
+        while self._marks:
+            marks.append(self._marks.popleft())
+        return marks
 
     # ------------------------------------------------------------------ writer thread
     def start(self) -> "StreamRecorder":
@@ -159,9 +209,7 @@ class StreamRecorder:
                 self._file.flush()
         while True:
             n = self.ring.drain(self._ticks, self._rows)
-            marks = []
-            while self._marks:
-                marks.append(self._marks.popleft())
+            marks = self._take_marks()   # after the rows: a row's marks come with it or before
             dropped = self.ring.dropped
             if dropped != self._reported_drops:
                 tick = int(self._ticks[0]) if n else (self.ring.first_drop_tick or 0)

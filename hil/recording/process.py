@@ -1,0 +1,503 @@
+"""The MF4 writer in a process of its own, fed through shared memory: the loop keeps its
+interpreter lock (a writer thread shares it and costs the loop slots).
+
+Bench side, :class:`WriterProcess` (same calls as a :class:`~hil.recording.stream.StreamRecorder`
+with a thread: ``record``, ``lossless_record``, ``mark``, ``sync``, ``close``, ``ring``):
+
+* one ``multiprocessing.shared_memory`` block, made by the bench process, holds three
+  single-producer rings (:mod:`hil.recording.ring`, each a 64-byte header of counters then its
+  records): the rows (``tick`` int64 + the registry's whole row of float64, ``ring_s`` of
+  ticks), the event marks (``tick``, byte length, UTF-8 label of up to 1 KiB), and, on a CAN
+  bench, the bus monitor's frames (:func:`~hil.recording.mf4.can_frame_dtype` records). The loop
+  copies its row in (no lock, no system call, never blocks: a full ring drops and counts);
+  marks that find their ring full wait in a local queue for the next mark or sync; a feeder
+  thread of the bench process packs the monitor's frames into their ring every ``chunk_s``
+  (as the writer thread did before).
+* the helper is ``python -m hil.recording.process --fd N``, its end of a socket pair (a
+  ``multiprocessing`` connection) on ``N``. The bench sends it the :class:`WriterSpec` first;
+  the helper attaches the block by name and answers ``("ready", pid)``; the bench's reply
+  thread then unlinks the name (from then on no name is left behind whoever dies; before, the
+  bench's resource tracker unlinks it if the bench dies). The bench pins the helper to every
+  CPU but the one its loop runs on (``cpus``), where there are several.
+* commands (never from inside a real-time tick): ``("kick",)`` drain now (a lossless
+  virtual-time loop whose ring is half full), ``("sync",)`` drain and answer ``("synced",
+  rows)``, ``("close", metadata)`` drain, finalise and answer ``("closed", report)``; the helper
+  then exits 0. Without a command it drains every ``chunk_s``.
+
+End of run and failure:
+
+* the bench closes normally: ``close`` — the file is finalised (``"MDF     "``).
+* the bench process dies (SIGKILL included): the helper reads end of file on its connection
+  (or sees its parent change), writes everything the ring still holds, fsyncs and exits,
+  leaving the file unfinalised (``"UnFinMF "``, read by any MDF4 reader): nothing pushed
+  before the kill is lost. The helper never outlives the bench by more than one ``chunk_s``.
+* the helper dies (killed, or an error it answers with ``("error", line)``): the bench's
+  reply thread sees the connection end and sets :attr:`WriterProcess.error` (one line) and
+  calls ``on_error``; the loop's row copies go on into the ring (dropped and counted once
+  full), the bench stops the run and raises :class:`RecordingError`; the file stays
+  unfinalised — marked incomplete — and readable up to the helper's last chunk.
+
+SIGINT and SIGHUP are ignored by the helper (a Ctrl-C in the terminal reaches the whole
+process group; the bench stops the motion and then closes the recording itself).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from multiprocessing import Pipe
+from multiprocessing.connection import Connection
+from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from controller.errors import RunError
+from hil.recording.captures import CaptureSpec
+from hil.recording.mf4 import can_frame_dtype
+from hil.recording.ring import RecordRing, RowRing, ring_bytes, row_dtype
+from hil.recording.stream import StreamRecorder, StreamReport, ring_capacity, ring_width
+from hil.signals import Selection
+
+__all__ = ["WriterProcess", "WriterSpec", "RecordingError", "MARK_DTYPE", "writer_cpus"]
+
+#: one event mark in shared memory: its tick, its label's byte length, the UTF-8 label
+MARK_DTYPE = np.dtype([("tick", "<i8"), ("len", "<i8"), ("text", "S1008")])
+_MARKS = 512          # marks the ring holds (a full ring keeps the rest in the bench process)
+_FRAMES = 1 << 16     # CAN frames the ring holds
+
+
+class RecordingError(RunError):
+    """The MF4 writer process failed or died: the run stops; its file is incomplete
+    (unfinalised) but readable up to the writer's last chunk."""
+
+
+@dataclass(frozen=True)
+class WriterSpec:
+    """What the helper needs to write the file (sent pickled as its first message)."""
+
+    path: Path
+    selection: Selection
+    period_s: float
+    chunk_s: float
+    metadata: Mapping[str, Any]
+    captures: tuple[CaptureSpec, ...]
+    separate: tuple[str, ...]
+    shm_name: str
+    width: int
+    capacity: int
+    can: tuple[str, int] | None   # (bus label, data bytes) of the CAN group, or None
+
+
+def _layout(width: int, capacity: int, can_bytes: int | None) -> list[tuple[int, int]]:
+    """(offset, bytes) of the row, mark and (on CAN) frame rings in the block."""
+    sizes = [ring_bytes(row_dtype(width), capacity), ring_bytes(MARK_DTYPE, _MARKS)]
+    if can_bytes is not None:
+        sizes.append(ring_bytes(can_frame_dtype(can_bytes), _FRAMES))
+    out, off = [], 0
+    for n in sizes:
+        out.append((off, n))
+        off += (n + 63) // 64 * 64
+    return out
+
+
+def _rings(buf: memoryview, spec_width: int, capacity: int, can_bytes: int | None, *,
+           attach: bool) -> tuple[RowRing, RecordRing, RecordRing | None]:
+    lay = _layout(spec_width, capacity, can_bytes)
+    part = [buf[o:o + n] for o, n in lay]
+    rows = RowRing(spec_width, capacity, buffer=part[0], _fresh=not attach)
+    marks = RecordRing(MARK_DTYPE, _MARKS, buffer=part[1], _fresh=not attach)
+    frames = (RecordRing(can_frame_dtype(can_bytes), _FRAMES, buffer=part[2], _fresh=not attach)
+              if can_bytes is not None else None)
+    return rows, marks, frames
+
+
+def _current_cpu() -> int | None:
+    """The CPU this process's main thread last ran on (Linux), else None."""
+    try:
+        with open("/proc/self/stat", "rb") as f:
+            stat = f.read()
+        return int(stat[stat.rindex(b")") + 2:].split()[36])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def writer_cpus() -> set[int] | None:
+    """The CPUs for a helper: every CPU but the loop's (the one the loop process is pinned to,
+    or the one it runs on now); None with a single CPU."""
+    n = os.cpu_count() or 1
+    if n < 2 or not hasattr(os, "sched_setaffinity"):
+        return None
+    own = os.sched_getaffinity(0)
+    loop = next(iter(own)) if len(own) == 1 else _current_cpu()
+    rest = set(range(n)) - {loop}
+    return rest or None
+
+
+class _Frames:
+    """The helper's CAN source: the frames ring (:class:`~hil.recording.stream.CanSource`)."""
+
+    def __init__(self, ring: RecordRing, label: str, data_bytes: int) -> None:
+        self.ring, self.label, self.data_bytes = ring, label, data_bytes
+        self._out = np.zeros(ring.capacity, dtype=ring.dtype)
+
+    @property
+    def dropped(self) -> int:
+        return self.ring.dropped
+
+    def drain(self) -> np.ndarray:
+        return self._out[:self.ring.take(self._out)].copy()
+
+
+class WriterProcess:
+    """The bench side of the writer process (see the module doc).
+
+    Args:
+        path, selection, period_s, ring_s, chunk_s, metadata, captures, separate: as for
+            :class:`~hil.recording.stream.StreamRecorder`.
+        can: the bench's bus monitor (its frames go to the file's CAN group), or None.
+        cpus: CPUs the helper may run on (default :func:`writer_cpus`; empty: not pinned).
+        on_error: called with the one-line reason when the helper fails (from the reply thread).
+    """
+
+    def __init__(self, path: Path | str, selection: Selection, *, period_s: float,
+                 ring_s: float = 2.0, chunk_s: float = 0.25,
+                 metadata: Mapping[str, Any] | None = None, captures: Sequence[CaptureSpec] = (),
+                 separate: Sequence[str] = (), can: Any = None, cpus: set[int] | None = None,
+                 on_error: Callable[[str], None] | None = None) -> None:
+        if not selection.signals:
+            raise ValueError("nothing selected to record")
+        self.path = Path(path)
+        self.chunk_s = float(chunk_s)
+        self.can = can
+        width, cap = ring_width(selection), ring_capacity(ring_s, period_s)
+        can_bytes = can.data_bytes if can is not None else None
+        off, size = _layout(width, cap, can_bytes)[-1]
+        self._shm = SharedMemory(create=True, size=off + size)
+        self.ring, self._marks, self._frames = _rings(self._shm.buf, width, cap, can_bytes,
+                                                      attach=False)
+        self.record = self.ring.push          # the loop's call: no extra Python frame
+        self._mark_rec = np.zeros(1, dtype=MARK_DTYPE)
+        self._pending: collections.deque[tuple[int, str]] = collections.deque()
+        self._spec = WriterSpec(self.path, selection, float(period_s), self.chunk_s,
+                                dict(metadata or {}), tuple(captures), tuple(separate),
+                                self._shm.name, width, cap,
+                                (can.label, can_bytes) if can is not None else None)
+        self._cpus = writer_cpus() if cpus is None else set(cpus)
+        self.pinning = "not pinned"
+        self.on_error = on_error
+        self.error: str | None = None
+        self._replies: queue.Queue = queue.Queue()
+        self._kicked = False
+        self._proc: subprocess.Popen | None = None
+        self._conn: Connection | None = None
+        self._stop = threading.Event()
+        self._feeder: threading.Thread | None = None
+        self._feed_lock = threading.Lock()   # the feeder thread vs sync/close
+        self._counts: tuple[int, int, int | None] = (0, 0, None)
+
+    @property
+    def pid(self) -> int | None:
+        """The helper's process id (once started)."""
+        return self._proc.pid if self._proc is not None else None
+
+    # ------------------------------------------------------------------ start
+    def start(self) -> "WriterProcess":
+        """Start the helper (it attaches the block and opens the file while the loop runs)."""
+        open(self.path, "wb").close()   # an unwritable place is said now, not by the helper
+        mine, theirs = Pipe(duplex=True)
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "hil.recording.process", "--fd", str(theirs.fileno())],
+                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL)
+        except BaseException:
+            mine.close()
+            self._release()
+            raise
+        finally:
+            theirs.close()
+        self._conn = mine
+        if self._cpus:
+            try:
+                os.sched_setaffinity(self._proc.pid, self._cpus)
+                self.pinning = f"CPUs {sorted(self._cpus)}"
+            except OSError as exc:
+                self.pinning = f"not pinned ({exc.strerror})"
+        mine.send(self._spec)
+        threading.Thread(target=self._read, name="mf4-writer-replies", daemon=True).start()
+        if self.can is not None:
+            self._feeder = threading.Thread(target=self._feed, name="mf4-can-feeder", daemon=True)
+            self._feeder.start()
+        return self
+
+    # ------------------------------------------------------------------ reply thread
+    def _read(self) -> None:
+        """Take the helper's answers; its end (or error) while the run goes is a failure."""
+        conn = self._conn
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                msg = None
+            if msg is not None and msg[0] == "ready":
+                self._unlink()
+                continue
+            if msg is None or msg[0] == "error":
+                self._fail(msg[1] if msg is not None else self._death())
+                self._replies.put(None)
+                return
+            self._replies.put(msg)
+            if msg[0] == "closed":
+                return
+
+    def _death(self) -> str:
+        proc = self._proc
+        try:
+            rc = proc.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            return "its connection closed"
+        return f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}"
+
+    def _fail(self, why: str) -> None:
+        if self.error is None:
+            self.error = (f"the MF4 writer process of {self.path} failed ({why}): the file is "
+                          f"incomplete (not finalised), readable up to its last chunk")
+            if self.on_error is not None:
+                self.on_error(self.error)
+
+    def _unlink(self) -> None:
+        try:
+            self._shm.unlink()
+        except FileNotFoundError:
+            pass
+
+    # ------------------------------------------------------------------ loop side
+    def lossless_record(self, tick: int, row: np.ndarray) -> bool:
+        """``record`` that never drops (virtual time): a half-full ring asks the helper to drain
+        now; a full one waits until it did."""
+        ring = self.ring
+        if ring._head - ring._tail_seen >= ring.capacity // 2:
+            used = ring.backlog()
+            if used < ring.capacity // 2:
+                self._kicked = False
+            elif not self._kicked and self.error is None:
+                self._kicked = True
+                self._send(("kick",))
+            if used >= ring.capacity:
+                self.sync()
+        return ring.push(tick, row)
+
+    def mark(self, tick: int, label: str) -> None:
+        """An event at ``tick`` (its ring full: kept here until the next mark or sync)."""
+        self._pending.append((int(tick), str(label)))
+        self._flush_marks()
+
+    def _flush_marks(self) -> None:
+        rec = self._mark_rec
+        while self._pending:
+            tick, label = self._pending[0]
+            text = label.encode("utf-8")[:MARK_DTYPE["text"].itemsize]
+            rec["tick"], rec["len"], rec["text"] = tick, len(text), text
+            if self._marks._room(1) < 1:
+                return
+            self._marks.push_records(rec, tick)
+            self._pending.popleft()
+
+    def _feed(self) -> None:
+        """Pack the bus monitor's frames into their ring every chunk (bench process thread)."""
+        while not self._stop.wait(self.chunk_s):
+            self._forward_frames()
+
+    def _forward_frames(self) -> None:
+        with self._feed_lock:
+            frames = self.can.drain()
+            if frames.size:
+                self._frames.push_records(frames, 0)
+
+    # ------------------------------------------------------------------ outside the loop
+    def _send(self, msg: tuple) -> None:
+        try:
+            self._conn.send(msg)
+        except OSError:   # the helper is gone: the reply thread says why
+            pass
+
+    def _wait(self, kind: str) -> Any:
+        while True:
+            try:
+                msg = self._replies.get(timeout=1.0)
+            except queue.Empty:
+                if self.error is not None:
+                    return None
+                continue
+            if msg is None:
+                self._replies.put(None)   # the helper ended: every later wait ends too
+                return None
+            if msg[0] == kind:
+                return msg[1]
+
+    def sync(self) -> int:
+        """Have the helper write what the rings hold now; returns the rows in the file (between
+        runs, and by a lossless loop whose ring is full)."""
+        if self.error is not None:
+            return 0
+        self._flush_marks()
+        if self.can is not None:
+            self._forward_frames()
+        self._send(("sync",))
+        rows = self._wait("synced")
+        return int(rows) if rows is not None else 0
+
+    def close(self, *, metadata: Mapping[str, object] | None = None) -> StreamReport:
+        """Stop the feeder, have the helper write the rest and finalise the file; the helper
+        exits. Raises :class:`RecordingError` (one line) if it failed: the file is then left
+        unfinalised."""
+        self._stop.set()
+        if self._feeder is not None:
+            self._feeder.join()
+            self._feeder = None
+        report = None
+        if self.error is None:
+            if self.can is not None:
+                self._forward_frames()
+            self._flush_marks()
+            meta = dict(metadata or {})
+            meta["writer"] = f"process, {self.pinning}"
+            if self._pending:
+                meta["events_lost"] = len(self._pending)
+            self._send(("close", meta))
+            report = self._wait("closed")
+        self._end()
+        if report is None:
+            raise RecordingError(self.error or f"the MF4 writer process of {self.path} ended")
+        return report
+
+    def incomplete_report(self) -> StreamReport:
+        """What is known of a recording whose helper failed (the file as it was left)."""
+        pushed, dropped, first = self._counts
+        return StreamReport(self.path, pushed, dropped, first, 0, (), complete=False)
+
+    def _end(self) -> None:
+        """The helper gone (waited for; ended if it hangs), the connection and block released."""
+        if self._conn is not None:
+            self._conn.close()
+        if self._proc is not None:
+            try:
+                self._proc.wait(timeout=10.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        self._unlink()
+        self._release()
+
+    def _release(self) -> None:
+        if self.ring._hdr is not None:
+            self._counts = (self.ring.pushed, self.ring.dropped, self.ring.first_drop_tick)
+        for r in (self.ring, self._marks, self._frames):
+            if r is not None:
+                r.release()
+        self.record = _closed_record
+        try:
+            self._shm.close()
+        except BufferError:   # a view still held somewhere: the mapping goes with the process
+            pass
+
+
+def _closed_record(tick: int, row: np.ndarray) -> bool:
+    return False
+
+
+# ---------------------------------------------------------------------- the helper process
+def _attach(name: str) -> SharedMemory:
+    """The bench's block, not registered with this process's resource tracker (the bench owns
+    and unlinks it; CPython gh-82300: an attaching process would unlink it at its exit)."""
+    if sys.version_info >= (3, 13):
+        return SharedMemory(name, track=False)
+    from multiprocessing import resource_tracker
+
+    register = resource_tracker.register
+    resource_tracker.register = lambda *a, **k: None
+    try:
+        return SharedMemory(name)
+    finally:
+        resource_tracker.register = register
+
+
+def _marks_taker(ring: RecordRing) -> Callable[[], list[tuple[int, str]]]:
+    out = np.zeros(ring.capacity, dtype=MARK_DTYPE)
+
+    def take() -> list[tuple[int, str]]:
+        n = ring.take(out)
+        return [(int(r["tick"]), bytes(r["text"])[:int(r["len"])].decode("utf-8", "replace"))
+                for r in out[:n]]
+    return take
+
+
+def serve(conn: Connection) -> int:
+    """The helper's work: build the writer on the shared rings, drain on commands and every
+    chunk, until ``close`` (0) or the bench's end (0, file left unfinalised)."""
+    spec: WriterSpec = conn.recv()
+    shm = _attach(spec.shm_name)
+    can_bytes = spec.can[1] if spec.can else None
+    rows, marks, frames = _rings(shm.buf, spec.width, spec.capacity, can_bytes, attach=True)
+    stream = StreamRecorder(spec.path, spec.selection, period_s=spec.period_s,
+                            chunk_s=spec.chunk_s, metadata=spec.metadata, captures=spec.captures,
+                            separate=spec.separate, ring=rows, marks=_marks_taker(marks),
+                            can=_Frames(frames, *spec.can) if frames is not None else None)
+    conn.send(("ready", os.getpid()))
+    parent = os.getppid()
+    stop: list[int] = []   # SIGTERM: stop as if the bench had gone
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    next_s = time.monotonic() + spec.chunk_s
+    while True:
+        wait = max(0.0, next_s - time.monotonic())
+        if conn.poll(wait):
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break
+            if msg[0] == "close":
+                conn.send(("closed", stream.close(metadata=msg[1])))
+                return 0
+            stream.drain()
+            if msg[0] == "sync":
+                conn.send(("synced", rows.pushed))
+        else:
+            stream.drain()
+            next_s = time.monotonic() + spec.chunk_s
+        if stop or os.getppid() != parent:
+            break
+    # the bench is gone without closing: keep all it pushed, leave the file unfinalised
+    stream.drain()
+    stream._file.flush(sync=True)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m hil.recording.process")
+    ap.add_argument("--fd", type=int, required=True)
+    args = ap.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    conn = Connection(args.fd)
+    try:
+        return serve(conn)
+    except BaseException as exc:   # said to the bench in one line; the file stays as it is
+        try:
+            conn.send(("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+        except OSError:
+            pass
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
