@@ -62,3 +62,26 @@ def hub_config(hub: CanHub) -> Callable[..., BenchConfig]:
                        backend_options={"can": can_cfg, "cabinet": "process", **opts})
 
     return make
+
+
+def _process_gone(pid: int, limit_s: float = 20.0) -> bool:
+    """Wait (up to ``limit_s``) until process ``pid`` has ended (reaped, or a zombie nobody
+    reaped yet); True if it did."""
+    end = time.monotonic() + limit_s
+    while True:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    return True
+        except FileNotFoundError:
+            return True
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.02)
+
+
+@pytest.fixture
+def process_gone() -> Callable[..., bool]:
+    """``process_gone(pid, limit_s=20)``: wait until a process has ended; True if it did
+    (``limit_s=0``: has it ended now)."""
+    return _process_gone

@@ -199,7 +199,8 @@ CHILD = textwrap.dedent("""
     with Bench(cfg) as b:
         b.record_to(sys.argv[1], "run")
         b.power_on()
-        print("started", flush=True)
+        b.recorder.start()
+        print("started", b.recorder.writer_pid, flush=True)
         b.run([Enable(), Wait(60.0) if sys.argv[2] == "wait" else Crash()])
 """)
 
@@ -225,10 +226,11 @@ def _child(tmp_path, mode, arg="0"):
 
 
 @pytest.mark.slow
-def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path):
+def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path, process_gone):
     p = _child(tmp_path, "wait")
     try:
-        assert p.stdout.readline().strip() == "started"
+        word, pid = p.stdout.readline().split()
+        assert word == "started"
         t0 = time.monotonic()
         time.sleep(2.5)
         elapsed = time.monotonic() - t0
@@ -236,13 +238,15 @@ def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path):
     finally:
         p.wait(timeout=30)
     assert p.returncode == -signal.SIGKILL
+    # the writer process writes what the ring held and ends with its bench (no orphan)
+    assert process_gone(int(pid))
     _reads_back(tmp_path / "run.mf4", elapsed - 0.5)  # power-on and enable before the clock
 
 
 @pytest.mark.slow
 def test_a_crashing_plant_process_keeps_all_but_the_last_second(tmp_path):
     p = _child(tmp_path, "crash", "2.0")
-    assert p.stdout.readline().strip() == "started"
+    assert p.stdout.readline().split()[0] == "started"
     p.wait(timeout=60)
     assert p.returncode == -signal.SIGSEGV
     _reads_back(tmp_path / "run.mf4", 2.0)
