@@ -6,7 +6,7 @@ out or a fault stops the run. Each tick: ``backend.advance_to(t) → backend.rea
 Controller.step(t) → backend.write → record``. Recording: the tick's row (the columns of
 :attr:`Bench.registry`, names like ``joint1.q_rad``, see ``robot-hil signals``) is copied into
 the ring of a streaming MF4 recorder (:class:`hil.recorder.BenchRecorder`), written to disk by a
-writer thread while the run goes; :meth:`Bench.write_recording` (and :meth:`Bench.close`)
+writer process while the run goes; :meth:`Bench.write_recording` (and :meth:`Bench.close`)
 finalises the file, at the end *and* on any fault, exception, Ctrl-C, SIGTERM or SIGHUP.
 What is recorded: the config's ``[recording]`` table (:mod:`hil.recording.table`). On a CAN
 backend (:meth:`hil.io.BackendABC.can_bus_config`) a passive bus monitor, opened before the
@@ -741,7 +741,7 @@ class Bench:
             return True
 
         progress = (lambda n: bar.update(self.time_s)) if bar else None
-        self.recorder.start()  # the file and its writer thread, before the first tick
+        self.recorder.start()  # the file and its writer, before the first tick
         try:
             report = self.loop.run(tick, progress=progress, progress_every=200)
         except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (hil.cli): stop the motion, disable

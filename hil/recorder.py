@@ -3,13 +3,18 @@
 :class:`BenchRecorder` wraps :class:`hil.recording.stream.StreamRecorder` for the bench: the
 bench fills one row per tick in the column order of its registry (:func:`hil.signals.bench_registry`)
 and the recorder copies it into the preallocated ring (the loop's whole recording cost); the
-writer thread drains the ring to the MF4 file in chunks. Memory is the ring, whatever the run
-length. A full ring drops rows, counted (:attr:`BenchRecorder.dropped`), never a stall.
+writer drains the ring to the MF4 file in chunks: by default a helper process reading a
+shared-memory ring (:mod:`hil.recording.process`, off the loop's interpreter lock), or a thread
+of the bench's process (``writer="thread"``). Memory is the ring, whatever the run length. A
+full ring drops rows, counted (:attr:`BenchRecorder.dropped`), never a stall. A writer process
+that dies sets :attr:`BenchRecorder.error`: the bench stops the run and raises
+:class:`RecordingError`; the file stays unfinalised and readable.
 
 There is one way a run is written: this file, streamed while the run goes, finalised by
 :meth:`BenchRecorder.finish` (the bench calls it from a ``finally``: at the end, on a fault, an
 error, Ctrl-C, SIGTERM or SIGHUP). After SIGKILL or a crash, the file holds everything up to the
-last chunk (``chunk_s``, 0.25 s) and reads back. CSV and NPZ are exports
+last chunk (``chunk_s``, 0.25 s; with the writer process, everything the ring held) and reads
+back. CSV and NPZ are exports
 (``robot-hil convert REC.mf4 --to csv|npz``).
 
 Read-back (:meth:`BenchRecorder.column`, :func:`load_recording`) goes through the file (read by
@@ -244,7 +249,7 @@ class BenchRecorder:
         self.can = monitor
 
     def start(self) -> None:
-        """Open the file and the writer thread (the bench does it at its first tick)."""
+        """Open the file and start the writer (the bench does it before its first tick)."""
         if self._stream is not None or self.report is not None:
             return
         if self.path is None:

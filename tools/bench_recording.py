@@ -88,7 +88,10 @@ def bench_side_by_side(seconds: float) -> None:
 
 
 def realtime_stall(seconds: float) -> None:
-    """Real-time run; the writer is held (as by a disk that does not answer) for the middle third."""
+    """Real-time run; the writer process is stopped (SIGSTOP, as by a disk that does not
+    answer) for the middle third."""
+    import os
+    import signal
     import threading
     from dataclasses import replace
 
@@ -97,12 +100,13 @@ def realtime_stall(seconds: float) -> None:
     with Bench(replace(BenchConfig(), realtime=True), ring_s=0.2) as b:
         b.power_on()
         assert b.run([Enable()]).ok
-        lock = b.recorder._stream._lock
+        pid = b.recorder.writer_pid
 
         def hold() -> None:
             time.sleep(seconds / 3)
-            with lock:
-                time.sleep(seconds / 3)
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(seconds / 3)
+            os.kill(pid, signal.SIGCONT)
 
         th = threading.Thread(target=hold)
         th.start()

@@ -58,15 +58,17 @@ class RecordRing:
         self.capacity = int(capacity)
         if buffer is None:
             buffer = bytearray(ring_bytes(self.dtype, self.capacity))
-        self._hdr = np.ndarray((8,), np.int64, buffer, 0)
+        # the counters as a memoryview of int64 (a store or load is cheaper than numpy's)
+        self._hdr = memoryview(buffer)[:_HEADER_BYTES].cast("B").cast("q")
         self._rec = np.ndarray((self.capacity,), self.dtype, buffer, _HEADER_BYTES)
         if _fresh:
-            self._hdr[:] = 0
+            for i in range(len(self._hdr)):
+                self._hdr[i] = 0
             self._hdr[_FIRST] = -1
             self._rec.view(np.uint8).fill(0)
-        self._head = int(self._hdr[_HEAD])     # producer's copy of head
-        self._tail_seen = int(self._hdr[_TAIL])  # producer's last look at tail
-        self._dropped = int(self._hdr[_DROPPED])
+        self._head = self._hdr[_HEAD]          # producer's copy of head
+        self._tail_seen = self._hdr[_TAIL]     # producer's last look at tail
+        self._dropped = self._hdr[_DROPPED]
 
     @classmethod
     def attach(cls, buffer, *args, **kw) -> "RecordRing":
@@ -75,6 +77,8 @@ class RecordRing:
 
     def release(self) -> None:
         """Drop the views of the buffer (before a shared memory block is closed)."""
+        if self._hdr is not None:
+            self._hdr.release()
         self._hdr = self._rec = None
 
     # ------------------------------------------------------------------ producer
@@ -82,13 +86,13 @@ class RecordRing:
         """Free records now (producer side; reads the consumer's tail only when short)."""
         free = self.capacity - (self._head - self._tail_seen)
         if free < n:
-            self._tail_seen = int(self._hdr[_TAIL])
+            self._tail_seen = self._hdr[_TAIL]
             free = self.capacity - (self._head - self._tail_seen)
         return free
 
     def backlog(self) -> int:
         """Records pushed and not consumed yet (producer side: refreshes its look at the tail)."""
-        self._tail_seen = int(self._hdr[_TAIL])
+        self._tail_seen = self._hdr[_TAIL]
         return self._head - self._tail_seen
 
     def _drop(self, n: int, tick: int) -> None:
@@ -117,27 +121,27 @@ class RecordRing:
 
     # ------------------------------------------------------------------ either side
     def __len__(self) -> int:
-        return int(self._hdr[_HEAD] - self._hdr[_TAIL])
+        return self._hdr[_HEAD] - self._hdr[_TAIL]
 
     @property
     def pushed(self) -> int:
         """Records accepted so far."""
-        return int(self._hdr[_HEAD])
+        return self._hdr[_HEAD]
 
     @property
     def dropped(self) -> int:
         """Records lost to a full ring so far."""
-        return int(self._hdr[_DROPPED])
+        return self._hdr[_DROPPED]
 
     @property
     def first_drop_tick(self) -> int | None:
-        return int(self._hdr[_FIRST]) if self._hdr[_DROPPED] else None
+        return self._hdr[_FIRST] if self._hdr[_DROPPED] else None
 
     # ------------------------------------------------------------------ consumer
     def _span(self, limit: int) -> tuple[int, int, int]:
         """(tail, records to take, of which before the wrap) for up to ``limit`` records."""
-        tail = int(self._hdr[_TAIL])
-        n = min(int(self._hdr[_HEAD]) - tail, int(limit))
+        tail = self._hdr[_TAIL]
+        n = min(self._hdr[_HEAD] - tail, int(limit))
         i = tail % self.capacity
         return tail, n, min(n, self.capacity - i)
 
@@ -187,7 +191,7 @@ class RowRing(RecordRing):
         the drop, when the ring is full."""
         head = self._head
         if head - self._tail_seen >= self.capacity:
-            self._tail_seen = int(self._hdr[_TAIL])
+            self._tail_seen = self._hdr[_TAIL]
             if head - self._tail_seen >= self.capacity:
                 self._drop(1, tick)
                 return False
