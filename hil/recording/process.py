@@ -214,10 +214,14 @@ class WriterProcess:
         """Start the helper (it attaches the block and opens the file while the loop runs)."""
         open(self.path, "wb").close()   # an unwritable place is said now, not by the helper
         mine, theirs = Pipe(duplex=True)
+        # the helper imports this very package (first on its path), whatever its directory
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
         try:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "hil.recording.process", "--fd", str(theirs.fileno())],
-                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL)
+                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env)
         except BaseException:
             mine.close()
             self._release()
@@ -446,7 +450,18 @@ def serve(conn: Connection) -> int:
     spec: WriterSpec = conn.recv()
     shm = _attach(spec.shm_name)
     can_bytes = spec.can[1] if spec.can else None
-    rows, marks, frames = _rings(shm.buf, spec.width, spec.capacity, can_bytes, attach=True)
+    rings = _rings(shm.buf, spec.width, spec.capacity, can_bytes, attach=True)
+    try:
+        return _serve(conn, spec, *rings)
+    finally:
+        for r in rings:
+            if r is not None:
+                r.release()
+        shm.close()
+
+
+def _serve(conn: Connection, spec: WriterSpec, rows: RowRing, marks: RecordRing,
+           frames: RecordRing | None) -> int:
     stream = StreamRecorder(spec.path, spec.selection, period_s=spec.period_s,
                             chunk_s=spec.chunk_s, metadata=spec.metadata, captures=spec.captures,
                             separate=spec.separate, ring=rows, marks=_marks_taker(marks),
