@@ -195,13 +195,18 @@ CHILD = textwrap.dedent("""
                 ctypes.string_at(0)
             return False
 
+    class Started(Step):   # said at the loop's first tick
+        label = "started"
+        keeps_setpoint = True
+        def poll(self, bench):
+            print("started", bench.recorder.writer_pid, flush=True)
+            return True
+
     cfg = replace(BenchConfig(), realtime=True)
     with Bench(cfg) as b:
         b.record_to(sys.argv[1], "run")
         b.power_on()
-        b.recorder.start()
-        print("started", b.recorder.writer_pid, flush=True)
-        b.run([Enable(), Wait(60.0) if sys.argv[2] == "wait" else Crash()])
+        b.run([Started(), Enable(), Wait(60.0) if sys.argv[2] == "wait" else Crash()])
 """)
 
 
@@ -240,15 +245,17 @@ def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path, proc
     assert p.returncode == -signal.SIGKILL
     # the writer process writes what the ring held and ends with its bench (no orphan)
     assert process_gone(int(pid))
-    _reads_back(tmp_path / "run.mf4", elapsed - 0.5)  # power-on and enable before the clock
+    _reads_back(tmp_path / "run.mf4", elapsed)
 
 
 @pytest.mark.slow
-def test_a_crashing_plant_process_keeps_all_but_the_last_second(tmp_path):
+def test_a_crashing_plant_process_keeps_all_but_the_last_second(tmp_path, process_gone):
     p = _child(tmp_path, "crash", "2.0")
-    assert p.stdout.readline().split()[0] == "started"
+    word, pid = p.stdout.readline().split()
+    assert word == "started"
     p.wait(timeout=60)
     assert p.returncode == -signal.SIGSEGV
+    assert process_gone(int(pid))
     _reads_back(tmp_path / "run.mf4", 2.0)
 
 

@@ -125,3 +125,16 @@ def test_the_helper_runs_on_every_cpu_but_the_loops():
     finally:
         os.sched_setaffinity(0, own)
     assert loop_cpu not in helper and helper == set(range(os.cpu_count())) - {loop_cpu}
+
+
+def test_a_bench_dropped_without_close_ends_its_helper(process_gone):
+    import gc
+
+    b = Bench(BenchConfig())
+    b.open()
+    b.power_on()
+    assert b.run([Wait(0.02)]).ok
+    pid = b.recorder.writer_pid
+    del b
+    gc.collect()
+    assert process_gone(pid)

@@ -51,6 +51,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from multiprocessing import Pipe
 from multiprocessing.connection import Connection
@@ -184,6 +185,8 @@ class WriterProcess:
         self._shm = SharedMemory(create=True, size=off + size)
         self.ring, self._marks, self._frames = _rings(self._shm.buf, width, cap, can_bytes,
                                                       attach=False)
+        self._free = weakref.finalize(self, _free_block, self._shm,
+                                      (self.ring, self._marks, self._frames))
         self.record = self.ring.push          # the loop's call: no extra Python frame
         self._mark_rec = np.zeros(1, dtype=MARK_DTYPE)
         self._pending: collections.deque[tuple[int, str]] = collections.deque()
@@ -236,31 +239,45 @@ class WriterProcess:
             except OSError as exc:
                 self.pinning = f"not pinned ({exc.strerror})"
         mine.send(self._spec)
-        threading.Thread(target=self._read, name="mf4-writer-replies", daemon=True).start()
+        threading.Thread(target=self._read, args=(weakref.ref(self), mine, self._replies),
+                         name="mf4-writer-replies", daemon=True).start()
         if self.can is not None:
-            self._feeder = threading.Thread(target=self._feed, name="mf4-can-feeder", daemon=True)
+            self._feeder = threading.Thread(target=self._feed, args=(weakref.ref(self), self._stop),
+                                            name="mf4-can-feeder", daemon=True)
             self._feeder.start()
         return self
 
     # ------------------------------------------------------------------ reply thread
-    def _read(self) -> None:
-        """Take the helper's answers; its end (or error) while the run goes is a failure."""
-        conn = self._conn
+    @staticmethod
+    def _read(ref: "weakref.ref[WriterProcess]", conn: Connection, replies: queue.Queue) -> None:
+        """Take the helper's answers; its end (or error) while the run goes is a failure. Holds
+        its writer weakly: a writer dropped without :meth:`close` closes the connection here
+        (the helper ends) within a second."""
         while True:
             try:
+                if not conn.poll(1.0):
+                    if ref() is None:
+                        conn.close()
+                        return
+                    continue
                 msg = conn.recv()
             except (EOFError, OSError):
                 msg = None
+            self = ref()
+            if self is None:
+                conn.close()
+                return
             if msg is not None and msg[0] == "ready":
                 self._unlink()
                 continue
             if msg is None or msg[0] == "error":
                 self._fail(msg[1] if msg is not None else self._death())
-                self._replies.put(None)
+                replies.put(None)
                 return
-            self._replies.put(msg)
+            replies.put(msg)
             if msg[0] == "closed":
                 return
+            del self
 
     def _death(self) -> str:
         proc = self._proc
@@ -315,10 +332,16 @@ class WriterProcess:
             self._marks.push_records(rec, tick)
             self._pending.popleft()
 
-    def _feed(self) -> None:
-        """Pack the bus monitor's frames into their ring every chunk (bench process thread)."""
-        while not self._stop.wait(self.chunk_s):
+    @staticmethod
+    def _feed(ref: "weakref.ref[WriterProcess]", stop: threading.Event) -> None:
+        """Pack the bus monitor's frames into their ring every chunk (bench process thread;
+        holds its writer weakly)."""
+        while True:
+            self = ref()
+            if self is None or stop.wait(self.chunk_s):
+                return
             self._forward_frames()
+            del self
 
     def _forward_frames(self) -> None:
         with self._feed_lock:
@@ -398,24 +421,33 @@ class WriterProcess:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait()
-        self._unlink()
         self._release()
 
     def _release(self) -> None:
         if self.ring._hdr is not None:
             self._counts = (self.ring.pushed, self.ring.dropped, self.ring.first_drop_tick)
-        for r in (self.ring, self._marks, self._frames):
-            if r is not None:
-                r.release()
         self.record = _closed_record
-        try:
-            self._shm.close()
-        except BufferError:   # a view still held somewhere: the mapping goes with the process
-            pass
+        self._free()
 
 
 def _closed_record(tick: int, row: np.ndarray) -> bool:
     return False
+
+
+def _free_block(shm: SharedMemory, rings: Sequence[RecordRing | None]) -> None:
+    """Release the rings' views, unlink the block's name (if still there) and unmap it (at
+    close, or when a writer is dropped without one)."""
+    for r in rings:
+        if r is not None:
+            r.release()
+    try:
+        shm.unlink()
+    except FileNotFoundError:
+        pass
+    try:
+        shm.close()
+    except BufferError:   # a view still held somewhere: the mapping goes with the process
+        pass
 
 
 # ---------------------------------------------------------------------- the helper process
