@@ -263,8 +263,11 @@ class BenchRecorder:
         kw = dict(period_s=self.period_s, ring_s=self.ring_s, chunk_s=self.chunk_s,
                   metadata=meta, captures=self.captures, separate=sep, can=self.can)
         if self.writer == "process":
+            # real time: the helper drains before the first tick (its start-up would fill
+            # the ring); virtual time waits for it only when the ring is full
             self._stream = WriterProcess(self.path, self.selection, cpus=self.cpus,
-                                         on_error=self._on_error, **kw).start()
+                                         on_error=self._on_error,
+                                         **kw).start(wait=not self.lossless)
         else:
             self._stream = StreamRecorder(self.path, self.selection, **kw).start()
         self.record = self._stream.lossless_record if self.lossless else self._stream.record

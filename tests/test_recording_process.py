@@ -138,3 +138,16 @@ def test_a_bench_dropped_without_close_ends_its_helper(process_gone):
     del b
     gc.collect()
     assert process_gone(pid)
+
+
+def test_a_capture_the_selection_cannot_feed_is_refused_before_the_helper_starts(tmp_path):
+    from hil.recorder import BenchRecorder
+    from hil.recording.captures import CaptureSpec, Trigger
+    from hil.signals import SignalError, bench_registry
+
+    rec = BenchRecorder(bench_registry(), period_s=1e-3)
+    rec.record_to(tmp_path / "run.mf4", select=["joint*.q_rad"])
+    rec.capture(CaptureSpec("c", Trigger("above", "joint1.q_set_rad", 0.1)))
+    with pytest.raises(SignalError, match="'joint1.q_set_rad' is not recorded"):
+        rec.start()
+    assert rec.writer_pid is None and not rec.started

@@ -56,7 +56,7 @@ def run_case(case: str, seconds: float, out: str) -> dict:
                 "overruns": rep.overruns, "late_p50": rep.lateness_us["p50"],
                 "late_p99": rep.lateness_us["p99"], "late_max": rep.lateness_us["max"],
                 "work_p50": rep.work_us["p50"], "dropped": res.dropped_rows,
-                "notes": rep.notes}
+                "first_drop": b.recorder.first_drop_tick, "notes": rep.notes}
 
 
 def _med(rows: list[dict], key: str) -> str:
@@ -84,6 +84,10 @@ def main() -> None:
         print(f"{case:<16} {ticks:>7.0f} {skipped:<24} {_med(rows, 'late_p50')} "
               f"{_med(rows, 'late_p99')} {_med(rows, 'late_max')} {_med(rows, 'work_p50')} "
               f"{sum(r['dropped'] for r in rows):>8}")
+        drops = [(r["dropped"], r["first_drop"]) for r in rows if r["dropped"]]
+        if drops:
+            print(f"  {case}: rows dropped (first at tick) " +
+                  ", ".join(f"{d} ({f})" for d, f in drops))
         if not all(r["ok"] for r in rows):
             print(f"  {case}: a run did not end ok")
     notes = {n for rows in results.values() for r in rows for n in r["notes"]}

@@ -18,7 +18,7 @@ with a thread: ``record``, ``lossless_record``, ``mark``, ``sync``, ``close``, `
   the helper attaches the block by name and answers ``("ready", pid)``; the bench's reply
   thread then unlinks the name (from then on no name is left behind whoever dies; before, the
   bench's resource tracker unlinks it if the bench dies). The bench pins the helper to every
-  CPU but the one its loop runs on (``cpus``), where there are several.
+  CPU but the loop's (``cpus``, default :func:`writer_cpus`), where there are several.
 * commands (never from inside a real-time tick): ``("kick",)`` drain now (a lossless
   virtual-time loop whose ring is half full), ``("sync",)`` drain and answer ``("synced",
   rows)``, ``("close", metadata)`` drain, finalise and answer ``("closed", report)``; the helper
@@ -62,7 +62,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from controller.errors import RunError
-from hil.recording.captures import CaptureSpec
+from hil.recording.captures import Capture, CaptureSpec
 from hil.recording.mf4 import can_frame_dtype
 from hil.recording.ring import RecordRing, RowRing, ring_bytes, row_dtype
 from hil.recording.stream import StreamRecorder, StreamReport, ring_capacity, ring_width
@@ -121,26 +121,19 @@ def _rings(buf: memoryview, spec_width: int, capacity: int, can_bytes: int | Non
     return rows, marks, frames
 
 
-def _current_cpu() -> int | None:
-    """The CPU this process's main thread last ran on (Linux), else None."""
-    try:
-        with open("/proc/self/stat", "rb") as f:
-            stat = f.read()
-        return int(stat[stat.rindex(b")") + 2:].split()[36])
-    except (OSError, ValueError, IndexError):
-        return None
-
-
 def writer_cpus() -> set[int] | None:
-    """The CPUs for a helper: every CPU but the loop's (the one the loop process is pinned to,
-    or the one it runs on now); None with a single CPU."""
+    """The CPUs for a helper: every CPU but the loop's — the one the loop process is pinned to,
+    else the highest it may use (where a real-time loop pins itself, ``cpu = "auto"`` of
+    :class:`hil.loop.LoopConfig`: CPU 0 takes most interrupts); None with a single CPU."""
     n = os.cpu_count() or 1
     if n < 2 or not hasattr(os, "sched_setaffinity"):
         return None
     own = os.sched_getaffinity(0)
-    loop = next(iter(own)) if len(own) == 1 else _current_cpu()
-    rest = set(range(n)) - {loop}
-    return rest or None
+    if len(own) == 1:
+        loop, allowed = next(iter(own)), set(range(n))
+    else:
+        loop, allowed = max(own), set(own)
+    return (allowed - {loop}) or None
 
 
 class _Frames:
@@ -179,6 +172,8 @@ class WriterProcess:
         self.path = Path(path)
         self.chunk_s = float(chunk_s)
         self.can = can
+        for spec in captures:   # a capture the selection cannot feed is refused here, as before
+            Capture(spec, selection, float(period_s), self.path.parent, self.path.stem)
         width, cap = ring_width(selection), ring_capacity(ring_s, period_s)
         can_bytes = can.data_bytes if can is not None else None
         off, size = _layout(width, cap, can_bytes)[-1]
@@ -200,6 +195,7 @@ class WriterProcess:
         self.error: str | None = None
         self._replies: queue.Queue = queue.Queue()
         self._kicked = False
+        self._ready = threading.Event()   # the helper answered "ready" (or failed)
         self._proc: subprocess.Popen | None = None
         self._conn: Connection | None = None
         self._stop = threading.Event()
@@ -213,8 +209,10 @@ class WriterProcess:
         return self._proc.pid if self._proc is not None else None
 
     # ------------------------------------------------------------------ start
-    def start(self) -> "WriterProcess":
-        """Start the helper (it attaches the block and opens the file while the loop runs)."""
+    def start(self, *, wait: bool = False) -> "WriterProcess":
+        """Start the helper; ``wait``: until it has attached the block and opened the file (a
+        real-time loop: rows pushed before the helper drains fill the ring), else it does so
+        while the loop runs. Raises :class:`RecordingError` if it failed to start (``wait``)."""
         open(self.path, "wb").close()   # an unwritable place is said now, not by the helper
         mine, theirs = Pipe(duplex=True)
         # the helper imports this very package (first on its path), whatever its directory
@@ -245,6 +243,10 @@ class WriterProcess:
             self._feeder = threading.Thread(target=self._feed, args=(weakref.ref(self), self._stop),
                                             name="mf4-can-feeder", daemon=True)
             self._feeder.start()
+        if wait:
+            self._ready.wait()
+            if self.error is not None:
+                self.close()
         return self
 
     # ------------------------------------------------------------------ reply thread
@@ -269,9 +271,11 @@ class WriterProcess:
                 return
             if msg is not None and msg[0] == "ready":
                 self._unlink()
+                self._ready.set()
                 continue
             if msg is None or msg[0] == "error":
                 self._fail(msg[1] if msg is not None else self._death())
+                self._ready.set()
                 replies.put(None)
                 return
             replies.put(msg)
