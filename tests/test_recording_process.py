@@ -151,3 +151,21 @@ def test_a_capture_the_selection_cannot_feed_is_refused_before_the_helper_starts
     with pytest.raises(SignalError, match="'joint1.q_set_rad' is not recorded"):
         rec.start()
     assert rec.writer_pid is None and not rec.started
+
+
+def test_terminal_signals_to_the_process_group_leave_the_closing_to_the_bench(tmp_path):
+    """Ctrl-C, a hang-up or ``timeout``'s SIGTERM reach the helper too: it carries on, and the
+    bench finalises the file after its safe stop."""
+    with Bench(BenchConfig()) as b:
+        b.record_to(tmp_path, "run")
+        b.power_on()
+        assert b.run([Enable(), Wait(0.05)]).ok
+        b.recorder.sync()   # the helper is up and has set its handlers
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            os.kill(b.recorder.writer_pid, sig)
+        assert b.run([Wait(0.05)]).ok
+        assert b.recorder.error is None
+    assert b.recorder.report.complete
+    with open(tmp_path / "run.mf4", "rb") as f:
+        assert f.read(8) == b"MDF     "
+    assert load_recording(tmp_path / "run.mf4").ticks == b.tick

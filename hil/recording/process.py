@@ -37,8 +37,9 @@ End of run and failure:
   full), the bench stops the run and raises :class:`RecordingError`; the file stays
   unfinalised — marked incomplete — and readable up to the helper's last chunk.
 
-SIGINT and SIGHUP are ignored by the helper (a Ctrl-C in the terminal reaches the whole
-process group; the bench stops the motion and then closes the recording itself).
+SIGINT, SIGTERM and SIGHUP are ignored by the helper: a Ctrl-C in the terminal, a hang-up or
+``timeout``'s SIGTERM reach the whole process group, and the bench stops the motion and then
+closes the recording itself; the helper ends with its bench in any case.
 """
 
 from __future__ import annotations
@@ -504,8 +505,6 @@ def _serve(conn: Connection, spec: WriterSpec, rows: RowRing, marks: RecordRing,
                             can=_Frames(frames, *spec.can) if frames is not None else None)
     conn.send(("ready", os.getpid()))
     parent = os.getppid()
-    stop: list[int] = []   # SIGTERM: stop as if the bench had gone
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     next_s = time.monotonic() + spec.chunk_s
     while True:
         wait = max(0.0, next_s - time.monotonic())
@@ -523,11 +522,10 @@ def _serve(conn: Connection, spec: WriterSpec, rows: RowRing, marks: RecordRing,
         else:
             stream.drain()
             next_s = time.monotonic() + spec.chunk_s
-        if stop or os.getppid() != parent:
+        if os.getppid() != parent:
             break
     # the bench is gone without closing: keep all it pushed, leave the file unfinalised
-    stream.drain()
-    stream._file.flush(sync=True)
+    stream.abandon()
     return 0
 
 
@@ -537,8 +535,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.recording.process")
     ap.add_argument("--fd", type=int, required=True)
     args = ap.parse_args(argv)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):   # the bench's to handle
+        signal.signal(sig, signal.SIG_IGN)
     conn = Connection(args.fd)
     try:
         return serve(conn)

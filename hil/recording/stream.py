@@ -235,6 +235,12 @@ class StreamRecorder:
             if n < self._ticks.shape[0]:
                 return total
 
+    def abandon(self) -> None:
+        """Write what the ring holds and hand it to the disk, leaving the file unfinalised (a
+        valid ``UnFinMF`` file): the loop that fed the ring is gone."""
+        self.drain()
+        self._file.flush(sync=True)
+
     def close(self, *, metadata: Mapping[str, object] | None = None) -> StreamReport:
         """Stop the writer, write the rest, finalise the file(s); ``metadata``: more run
         metadata for the file header (added to the one given at the start)."""
