@@ -133,6 +133,44 @@ def test_ring_full_is_counted_and_never_blocks():
     assert np.array_equal(out_r[:n, 2], np.arange(103.0, 111.0))
 
 
+def test_shared_memory_ring_read_by_another_process():
+    """A producer on a SharedMemory block, its consumer attached in a child process: the rows
+    come out in order, a full ring's drops are counted in the shared header."""
+    import multiprocessing as mp
+    from multiprocessing.shared_memory import SharedMemory
+
+    from hil.recording.ring import ring_bytes, row_dtype
+
+    shm = SharedMemory(create=True, size=ring_bytes(row_dtype(3), 8))
+    try:
+        ring = RowRing(3, 8, buffer=shm.buf)
+        pushed = [ring.push(k, np.full(3, k * 0.5)) for k in range(10)]
+        assert pushed == [True] * 8 + [False] * 2
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(1) as pool:
+            ticks, rows, dropped, first = pool.apply(_drain_in_child, (shm.name,))
+        assert ticks == list(range(8)) and rows == [k * 0.5 for k in range(8)]
+        assert (dropped, first) == (2, 8)
+        assert len(ring) == 0 and ring.push(10, np.full(3, 5.0))   # the child's tail is seen
+        ring.release()
+    finally:
+        shm.close()
+        shm.unlink()
+
+
+def _drain_in_child(name):
+    from multiprocessing.shared_memory import SharedMemory
+
+    shm = SharedMemory(name)
+    ring = RowRing.attach(shm.buf, 3, 8)
+    t, r = np.zeros(8, dtype=np.int64), np.zeros((8, 3))
+    n = ring.drain(t, r)
+    out = (t[:n].tolist(), r[:n, 1].tolist(), ring.dropped, ring.first_drop_tick)
+    ring.release()
+    shm.close()
+    return out
+
+
 def test_full_ring_drop_is_written_into_the_file(tmp_path):
     reg = bench_registry()
     sel = reg.select("joint1.q_rad")

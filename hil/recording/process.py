@@ -113,11 +113,15 @@ def _layout(width: int, capacity: int, can_bytes: int | None) -> list[tuple[int,
 
 def _rings(buf: memoryview, spec_width: int, capacity: int, can_bytes: int | None, *,
            attach: bool) -> tuple[RowRing, RecordRing, RecordRing | None]:
-    lay = _layout(spec_width, capacity, can_bytes)
-    part = [buf[o:o + n] for o, n in lay]
-    rows = RowRing(spec_width, capacity, buffer=part[0], _fresh=not attach)
-    marks = RecordRing(MARK_DTYPE, _MARKS, buffer=part[1], _fresh=not attach)
-    frames = (RecordRing(can_frame_dtype(can_bytes), _FRAMES, buffer=part[2], _fresh=not attach)
+    """The rings in the block: made (the bench) or attached (the helper)."""
+    part = [buf[o:o + n] for o, n in _layout(spec_width, capacity, can_bytes)]
+
+    def ring(cls: type, buffer: memoryview, *args: Any) -> Any:
+        return cls.attach(buffer, *args) if attach else cls(*args, buffer=buffer)
+
+    rows = ring(RowRing, part[0], spec_width, capacity)
+    marks = ring(RecordRing, part[1], MARK_DTYPE, _MARKS)
+    frames = (ring(RecordRing, part[2], can_frame_dtype(can_bytes), _FRAMES)
               if can_bytes is not None else None)
     return rows, marks, frames
 
