@@ -169,3 +169,22 @@ def test_terminal_signals_to_the_process_group_leave_the_closing_to_the_bench(tm
     with open(tmp_path / "run.mf4", "rb") as f:
         assert f.read(8) == b"MDF     "
     assert load_recording(tmp_path / "run.mf4").ticks == b.tick
+
+
+def test_the_file_is_valid_from_the_start_even_if_the_helper_dies_before_it_attached(tmp_path):
+    from hil.recorder import BenchRecorder
+    from hil.signals import bench_registry
+
+    rec = BenchRecorder(bench_registry(), period_s=1e-3, lossless=True)  # no wait for the helper
+    rec.record_to(tmp_path / "run.mf4", metadata={"seed": 3})
+    rec.start()
+    os.kill(rec.writer_pid, signal.SIGKILL)   # most likely before it has even imported numpy
+    early = load_recording(tmp_path / "run.mf4")   # the bench wrote the head itself
+    assert early.ticks == 0 and early.metadata["seed"] == "3" and "joint1.q_rad" in early.signals
+    for k in range(5):
+        rec.record(k, np.zeros(len(rec.registry)))
+    with pytest.raises(RecordingError, match="killed by signal 9"):
+        rec.finish()
+    with open(tmp_path / "run.mf4", "rb") as f:
+        assert f.read(8) == b"UnFinMF "
+    assert load_recording(tmp_path / "run.mf4").ticks == 0

@@ -37,6 +37,7 @@ signals are stored as float64 and read back bit-exactly.
 
 from __future__ import annotations
 
+import io
 import os
 import struct
 import time
@@ -148,10 +149,14 @@ class Mf4Stream:
         comment: the file's comment (HD).
         metadata: run metadata (robot, bench file, backend, git revision, seed ...), written as
             the HD comment's ``common_properties``.
+        start_ns: the file's start time (ns since the epoch; default now).
+        resume: continue a file another process began with the same arguments and then
+            :meth:`detach`-ed (its head is checked byte for byte); records are appended to it.
     """
 
     def __init__(self, path: Path | str, groups: Sequence[ChannelGroup], *, comment: str = "",
-                 metadata: Mapping[str, object] | None = None) -> None:
+                 metadata: Mapping[str, object] | None = None, start_ns: int | None = None,
+                 resume: bool = False) -> None:
         if not groups or any(isinstance(g, ChannelGroup) and not g.signals for g in groups):
             raise ValueError("an MF4 stream needs at least one channel group with signals")
         self.path = Path(path)
@@ -162,9 +167,20 @@ class Mf4Stream:
         self.inexact = 0          # integer-channel values that were not integers (stored rounded)
         self._events: list[tuple[int, float, str, int]] = []  # (base, factor, label, type)
         self._closed = False
-        self._f = open(self.path, "wb")
         self._comment, self._metadata = comment, dict(metadata or {})
+        self._start_ns = time.time_ns() if start_ns is None else int(start_ns)
+        if not resume:
+            self._f = open(self.path, "wb")
+            self._write_head(comment, self._metadata)
+            return
+        self._f = io.BytesIO()   # the same layout, computed again: the addresses of the blocks
         self._write_head(comment, self._metadata)
+        head = self._f.getvalue()
+        self._f = open(self.path, "r+b")
+        if self._f.read(len(head)) != head or self._f.read(1):
+            self._f.close()
+            raise ValueError(f"{self.path}: not the freshly begun recording this stream resumes")
+        self._f.seek(0, os.SEEK_END)
 
     # ------------------------------------------------------------------ layout
     def _record_dtype(self, g: ChannelGroup | CanGroup) -> np.dtype:
@@ -191,7 +207,7 @@ class Mf4Stream:
         md_fh = out.text(b"##MD", "<FHcomment><TX>recorded</TX><tool_id>robot-hil</tool_id>"
                                    "<tool_vendor>robot-hil</tool_vendor><tool_version>0.1.0"
                                    "</tool_version></FHcomment>")
-        now_ns = time.time_ns()
+        now_ns = self._start_ns
         fh = out.put(_block(b"##FH", (0, md_fh), struct.pack("<QhhB3x", now_ns, 0, 0, 0)))
         dg_addr = out.pos
         dg_len = 24 + 4 * 8 + 8
@@ -356,6 +372,13 @@ class Mf4Stream:
         self._events.append((int(base), float(factor), str(label), int(kind)))
 
     # ------------------------------------------------------------------ end
+    def detach(self) -> None:
+        """Close the file without finalising it (a valid unfinalised file), for another
+        process to resume it (``resume=True``)."""
+        self._closed = True
+        self._f.flush()
+        self._f.close()
+
     def close(self, *, metadata: Mapping[str, object] | None = None) -> None:
         """Finalise the file (see the module doc); idempotent. ``metadata``: more header
         metadata, merged over the one given at the start (a new HD comment block)."""

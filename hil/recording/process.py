@@ -13,8 +13,11 @@ with a thread: ``record``, ``lossless_record``, ``mark``, ``sync``, ``close``, `
   marks that find their ring full wait in a local queue for the next mark or sync; a feeder
   thread of the bench process packs the monitor's frames into their ring every ``chunk_s``
   (as the writer thread did before).
-* the helper is ``python -m hil.recording.process --fd N``, its end of a socket pair (a
-  ``multiprocessing`` connection) on ``N``. The bench sends it the :class:`WriterSpec` first;
+* the bench writes the file's head (:func:`~hil.recording.stream.begin_file`: a valid, empty,
+  unfinalised MF4 from that instant), then starts the helper,
+  ``python -m hil.recording.process --fd N``, its end of a socket pair (a
+  ``multiprocessing`` connection) on ``N``, which resumes the file (the head checked byte for
+  byte) and appends to it. The bench sends it the :class:`WriterSpec` first;
   the helper attaches the block by name and answers ``("ready", pid)``; the bench's reply
   thread then unlinks the name (from then on no name is left behind whoever dies; before, the
   bench's resource tracker unlinks it if the bench dies). The bench pins the helper to every
@@ -66,7 +69,8 @@ from controller.errors import RunError
 from hil.recording.captures import Capture, CaptureSpec
 from hil.recording.mf4 import can_frame_dtype
 from hil.recording.ring import RecordRing, RowRing, ring_bytes, row_dtype
-from hil.recording.stream import StreamRecorder, StreamReport, ring_capacity, ring_width
+from hil.recording.stream import (StreamRecorder, StreamReport, begin_file, ring_capacity,
+                                  ring_width)
 from hil.signals import Selection
 
 __all__ = ["WriterProcess", "WriterSpec", "RecordingError", "MARK_DTYPE", "writer_cpus"]
@@ -97,6 +101,7 @@ class WriterSpec:
     width: int
     capacity: int
     can: tuple[str, int] | None   # (bus label, data bytes) of the CAN group, or None
+    start_ns: int                 # the file's start time (its head is written by the bench)
 
 
 def _layout(width: int, capacity: int, can_bytes: int | None) -> list[tuple[int, int]]:
@@ -193,7 +198,8 @@ class WriterProcess:
         self._spec = WriterSpec(self.path, selection, float(period_s), self.chunk_s,
                                 dict(metadata or {}), tuple(captures), tuple(separate),
                                 self._shm.name, width, cap,
-                                (can.label, can_bytes) if can is not None else None)
+                                (can.label, can_bytes) if can is not None else None,
+                                time.time_ns())
         self._cpus = writer_cpus() if cpus is None else set(cpus)
         self.pinning = "not pinned"
         self.on_error = on_error
@@ -218,7 +224,11 @@ class WriterProcess:
         """Start the helper; ``wait``: until it has attached the block and opened the file (a
         real-time loop: rows pushed before the helper drains fill the ring), else it does so
         while the loop runs. Raises :class:`RecordingError` if it failed to start (``wait``)."""
-        open(self.path, "wb").close()   # an unwritable place is said now, not by the helper
+        # the file's head now, here: valid from this instant (and an unwritable place is said
+        # here); the helper resumes it
+        spec = self._spec
+        begin_file(self.path, spec.selection, separate=spec.separate, can=self.can,
+                   metadata=spec.metadata, start_ns=spec.start_ns)
         mine, theirs = Pipe(duplex=True)
         # the helper imports this very package (first on its path), whatever its directory
         root = str(Path(__file__).resolve().parents[2])
@@ -506,7 +516,8 @@ def _serve(conn: Connection, spec: WriterSpec, rows: RowRing, marks: RecordRing,
     stream = StreamRecorder(spec.path, spec.selection, period_s=spec.period_s,
                             chunk_s=spec.chunk_s, metadata=spec.metadata, captures=spec.captures,
                             separate=spec.separate, ring=rows, marks=_marks_taker(marks),
-                            can=_Frames(frames, *spec.can) if frames is not None else None)
+                            can=_Frames(frames, *spec.can) if frames is not None else None,
+                            start_ns=spec.start_ns, resume=True)
     conn.send(("ready", os.getpid()))
     parent = os.getppid()
     next_s = time.monotonic() + spec.chunk_s

@@ -34,7 +34,8 @@ from hil.recording.mf4 import EV_MARKER, CanGroup, ChannelGroup, Mf4Stream
 from hil.recording.ring import RowRing
 from hil.signals import Selection
 
-__all__ = ["StreamRecorder", "StreamReport", "CanSource", "ring_capacity", "ring_width"]
+__all__ = ["StreamRecorder", "StreamReport", "CanSource", "begin_file", "file_groups",
+           "ring_capacity", "ring_width"]
 
 
 class CanSource(Protocol):
@@ -48,6 +49,38 @@ class CanSource(Protocol):
     dropped: int
 
     def drain(self) -> np.ndarray: ...
+
+
+def file_groups(selection: Selection, separate: Sequence[str] = (),
+                can: CanSource | None = None) -> tuple[
+        list[ChannelGroup | CanGroup], list[int], list[np.ndarray]]:
+    """The channel groups of a recording: the data groups (one per decimation rate, the
+    ``separate`` signals in a ``"... (wall clock)"`` group of their own), each with its rate
+    and the positions of its signals in the selection, then the CAN group (with ``can``)."""
+    sep = set(separate)
+    groups: list[ChannelGroup | CanGroup] = []
+    rates: list[int] = []
+    positions: list[np.ndarray] = []
+    for d, pos in selection.by_rate().items():
+        base = "every tick" if d == 1 else f"every {d} ticks"
+        for suffix, part in (("", [i for i in pos if selection.signals[i].name not in sep]),
+                             (" (wall clock)", [i for i in pos if selection.signals[i].name in sep])):
+            if part:
+                groups.append(ChannelGroup(base + suffix, tuple(selection.signals[i] for i in part)))
+                rates.append(d)
+                positions.append(np.asarray(part, dtype=np.intp))
+    if can is not None:
+        groups.append(CanGroup("CAN", can.label, can.data_bytes))
+    return groups, rates, positions
+
+
+def begin_file(path: Path | str, selection: Selection, *, separate: Sequence[str] = (),
+               can: CanSource | None = None, metadata: Mapping[str, object] | None = None,
+               comment: str = "", start_ns: int) -> None:
+    """Write the head of the recording a :class:`StreamRecorder` with the same arguments and
+    ``resume=True`` continues (a valid, empty, unfinalised MF4 from this instant on)."""
+    groups = file_groups(selection, separate, can)[0]
+    Mf4Stream(path, groups, comment=comment, metadata=metadata, start_ns=start_ns).detach()
 
 
 def ring_capacity(ring_s: float, period_s: float) -> int:
@@ -96,6 +129,8 @@ class StreamRecorder:
             the consumer end of the loop's shared-memory ring (:mod:`hil.recording.process`).
         marks: returns the event marks that came since its last call (default: those given to
             :meth:`mark`); called after the rows are drained.
+        start_ns, resume: of the :class:`~hil.recording.mf4.Mf4Stream` (a writer process
+            resumes the file its bench began, :func:`begin_file`).
     """
 
     def __init__(self, path: Path | str, selection: Selection, *, period_s: float,
@@ -103,7 +138,8 @@ class StreamRecorder:
                  metadata: Mapping[str, object] | None = None, comment: str = "",
                  captures: Sequence[CaptureSpec] = (), separate: Sequence[str] = (),
                  can: CanSource | None = None, ring: RowRing | None = None,
-                 marks: Callable[[], list[tuple[int, str]]] | None = None) -> None:
+                 marks: Callable[[], list[tuple[int, str]]] | None = None,
+                 start_ns: int | None = None, resume: bool = False) -> None:
         if not selection.signals:
             raise ValueError("nothing selected to record")
         self.path = Path(path)
@@ -120,27 +156,13 @@ class StreamRecorder:
         self._cols = selection.columns
         self._ticks = np.zeros(cap, dtype=np.int64)
         self._rows = np.zeros((cap, width), dtype=np.float64)
-        sep = set(separate)
-        self._rates: list[int] = []
-        self._pos: list[np.ndarray] = []
-        groups = []
-        for d, pos in selection.by_rate().items():
-            base = "every tick" if d == 1 else f"every {d} ticks"
-            for suffix, part in (("", [i for i in pos if selection.signals[i].name not in sep]),
-                                 (" (wall clock)",
-                                  [i for i in pos if selection.signals[i].name in sep])):
-                if part:
-                    groups.append(ChannelGroup(base + suffix,
-                                               tuple(selection.signals[i] for i in part)))
-                    self._rates.append(d)
-                    self._pos.append(np.asarray(part, dtype=np.intp))
+        groups, self._rates, self._pos = file_groups(selection, separate, can)
         self.can = can
-        self._can_group = len(groups)
+        self._can_group = len(self._rates)   # after the data groups
         self._can_frames = 0
-        if can is not None:
-            groups.append(CanGroup("CAN", can.label, can.data_bytes))
         self._lock = threading.Lock()   # writer thread vs sync() from another thread
-        self._file = Mf4Stream(self.path, groups, comment=comment, metadata=metadata)
+        self._file = Mf4Stream(self.path, groups, comment=comment, metadata=metadata,
+                               start_ns=start_ns, resume=resume)
         self._marks: collections.deque[tuple[int, str]] = collections.deque()
         self._take_marks = marks or self._pop_marks
         self.captures = [Capture(spec, selection, self.period_s, self.path.parent,
