@@ -31,6 +31,11 @@ finalised by the reader as the standard says: the DT block ends where the next b
 file ends, cycle counts are the data length over the record length (a trailing partial record
 is ignored). Events marked before a crash are lost with it; data up to the last flush is not.
 
+A file may be begun by one process and continued by another (the bench writes the head, its
+writer process appends): :meth:`Mf4Stream.detach` leaves it valid and unfinalised, and
+``Mf4Stream(..., resume=True)`` with the same arguments and ``start_ns`` recomputes the layout,
+checks the head byte for byte and appends.
+
 Values are stored with each signal's dtype (:class:`hil.signals.Signal`), little endian; float
 signals are stored as float64 and read back bit-exactly.
 """
