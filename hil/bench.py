@@ -8,7 +8,7 @@ out or a fault stops the run. Each tick: ``backend.advance_to(t) → backend.rea
 Controller.step(t) → backend.write → record``. Recording: the tick's row (the columns of
 :attr:`Bench.registry`, names like ``joint1.q_rad``, see ``robot-hil signals``) is copied into
 the ring of a streaming MF4 recorder (:class:`hil.recorder.BenchRecorder`), written to disk by a
-writer thread while the run goes; :meth:`Bench.write_recording` (and :meth:`Bench.close`)
+writer process while the run goes; :meth:`Bench.write_recording` (and :meth:`Bench.close`)
 finalises the file, at the end *and* on any fault, exception, Ctrl-C, SIGTERM or SIGHUP.
 The row's blocks are bound by name from the registry once, when the bench is made.
 Events (controller, backend, step ends, parameter changes, faults, marks) go once into the
@@ -387,6 +387,9 @@ class Bench:
                 state["backend_dead"] = True
                 self.events.put(self.tick, f"FAULT: {exc}")
                 return False
+            if self.recorder.error is not None:  # the MF4 writer process died: stop, then raise
+                state["error"] = self.recorder.error
+                return False
             ctl = self.controller
             if ctl.events or be_events:  # into the recording now: captures may trigger on them
                 self._flush_events()
@@ -409,7 +412,7 @@ class Bench:
 
         progress = (lambda n: bar.update(self.time_s)) if bar else None
         with self.events.exclusive():  # no event marked (from another thread) while the file opens
-            self.recorder.start()  # the file and its writer thread, before the first tick
+            self.recorder.start()  # the file and its writer, before the first tick
         try:
             report = self.loop.run(tick, progress=progress, progress_every=200)
         except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGHUP (hil.cli): stop the motion, disable
@@ -437,6 +440,8 @@ class Bench:
         # fault or refusal: make the plant safe (where it still answers), keep the recording
         if not state["backend_dead"]:
             self._safe_stop()
+        if self.recorder.error is not None:
+            raise self.recorder.failure()
         return RunResult(False, state["error"], report, list(self.step_ticks), self.controller.fault,
                          dropped_rows=self.recorder.dropped)
 

@@ -62,14 +62,17 @@ def test_memory_of_a_long_virtual_run_is_the_ring_not_the_run(tmp_path):
 
 
 def _stall_writer(b, seconds):
-    """Hold the writer's lock (as a disk that does not answer would hold its write)."""
+    """Stop the writer process (SIGSTOP, as a disk that does not answer would hold its write)
+    for ``seconds``, from a thread."""
     import threading
 
-    lock = b.recorder._stream._lock
+    pid = b.recorder.writer_pid
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)
 
     def hold():
-        with lock:
-            time.sleep(seconds)
+        time.sleep(seconds)
+        os.kill(pid, signal.SIGCONT)
 
     th = threading.Thread(target=hold)
     th.start()
@@ -188,12 +191,18 @@ CHILD = textwrap.dedent("""
                 ctypes.string_at(0)
             return False
 
+    class Started(Step):   # said at the loop's first tick
+        label = "started"
+        keeps_setpoint = True
+        def poll(self, bench):
+            print("started", bench.recorder.writer_pid, flush=True)
+            return True
+
     cfg = replace(BenchConfig(), realtime=True)
     with Bench(cfg) as b:
         b.record_to(sys.argv[1], "run")
         b.power_on()
-        print("started", flush=True)
-        b.run([Enable(), Wait(60.0) if sys.argv[2] == "wait" else Crash()])
+        b.run([Started(), Enable(), Wait(60.0) if sys.argv[2] == "wait" else Crash()])
 """)
 
 
@@ -218,10 +227,11 @@ def _child(tmp_path, mode, arg="0"):
 
 
 @pytest.mark.slow
-def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path):
+def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path, process_gone):
     p = _child(tmp_path, "wait")
     try:
-        assert p.stdout.readline().strip() == "started"
+        word, pid = p.stdout.readline().split()
+        assert word == "started"
         t0 = time.monotonic()
         time.sleep(2.5)
         elapsed = time.monotonic() - t0
@@ -229,15 +239,19 @@ def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path):
     finally:
         p.wait(timeout=30)
     assert p.returncode == -signal.SIGKILL
-    _reads_back(tmp_path / "run.mf4", elapsed - 0.5)  # power-on and enable before the clock
+    # the writer process writes what the ring held and ends with its bench (no orphan)
+    assert process_gone(int(pid))
+    _reads_back(tmp_path / "run.mf4", elapsed)
 
 
 @pytest.mark.slow
-def test_a_crashing_plant_process_keeps_all_but_the_last_second(tmp_path):
+def test_a_crashing_plant_process_keeps_all_but_the_last_second(tmp_path, process_gone):
     p = _child(tmp_path, "crash", "2.0")
-    assert p.stdout.readline().strip() == "started"
+    word, pid = p.stdout.readline().split()
+    assert word == "started"
     p.wait(timeout=60)
     assert p.returncode == -signal.SIGSEGV
+    assert process_gone(int(pid))
     _reads_back(tmp_path / "run.mf4", 2.0)
 
 
