@@ -153,11 +153,14 @@ class CabinetBackendOptions:
         if self.mode is not None and self.bus is None:
             raise ValueError("mode: needs a bus file (bus = \"...\")")
 
-    def cabinet_table(self, period_s: float) -> dict[str, Any]:
+    def cabinet_table(self, period_s: float, sync_ticks: int | None = None,
+                      plant_step_s: float | None = None) -> dict[str, Any]:
         """The configuration table of a virtual cabinet this backend starts (the cabinet's own
-        keys, plain values; see :mod:`hil.emulator.cabinet_config`); ``period_s``: the control period."""
+        keys, plain values; see :mod:`hil.emulator.cabinet_config`); ``period_s``: the control
+        period; ``sync_ticks``: control periods per SYNC (default ``bus_cycle_ticks``);
+        ``plant_step_s``: real time, the plant on the wall clock in steps of this (s)."""
         table = {"can": dict(self.can), "node_ids": list(self.node_ids),
-                 "bus_cycle_s": period_s * self.bus_cycle_ticks,
+                 "bus_cycle_s": period_s * (sync_ticks or self.bus_cycle_ticks), "plant_step_s": plant_step_s,
                  "serial_link": self.serial_port if self.cabinet != "external" else None,
                  "baud": self.baud, "pace_serial": self.pace_serial, "fmu": self.fmu,
                  "port_map": self.port_map if not isinstance(self.port_map, Mapping) else dict(self.port_map),
@@ -171,14 +174,19 @@ class CabinetBackendOptions:
 @dataclass(frozen=True)
 class DrivesBackendOptions(CabinetBackendOptions):
     """Defaults of the ``drives`` backend: real CiA 402 drives on ``can0``, the cabinet's own
-    RS232 port (``serial_port`` required), nothing started by the bench."""
+    RS232 port (``serial_port`` required), nothing started by the bench. Real drives run on the
+    wall clock: the bench runs in real time; ``lockstep_on_real_drives = true`` allows virtual
+    time (SYNCs as fast as the drives answer) for drive simulators that step once per SYNC."""
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "socketcan", "channel": "can0"})
     cabinet: str = "external"
     accel_node: int | None = None
+    lockstep_on_real_drives: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not isinstance(self.lockstep_on_real_drives, bool):
+            raise ValueError(f"lockstep_on_real_drives: true or false, got {self.lockstep_on_real_drives!r}")
         if self.bus is None:  # never the emulator's private PDO set on a real drive
             raise ValueError("the drives backend needs a bus file (bus = \"FILE.bus.toml\", see the README's "
                              "'Real drives'): real CiA 402 drives are configured from it; without one the "
@@ -241,7 +249,7 @@ class CabinetBackend(BackendABC):
             from hil.emulator.virtual_cabinet import Cabinet, CabinetError
 
             try:
-                self.cabinet = Cabinet.from_table(self.robot, o.cabinet_table(self.period_s)).start()
+                self.cabinet = Cabinet.from_table(self.robot, self._cabinet_table()).start()
             except CabinetError as exc:
                 raise BackendError(str(exc)) from None
             self.serial_port = self.cabinet.serial.port
@@ -285,22 +293,36 @@ class CabinetBackend(BackendABC):
         self.events = self.client.events
         self.cycle_ns = self.client.master.cycle_ns  # SYNC → the cycle's last answer, ns
 
+    def _sync_ticks(self) -> int:
+        """Control periods per SYNC: the bus file's ``sync_period_ticks``, else ``bus_cycle_ticks``."""
+        return self._bus_file().master.sync_period_ticks if self.options.bus is not None else self.options.bus_cycle_ticks
+
+    def _cabinet_table(self) -> dict[str, Any]:
+        """The table of the cabinet this backend starts: its SYNC period, and in real time its
+        plant on the wall clock in steps of the control period."""
+        return self.options.cabinet_table(self.period_s, self._sync_ticks(),
+                                          None if self.lockstep else self.period_s)
+
     def _check_bus_load(self) -> None:
         from hil.transport.busload import CanFrameSpec, bus_load, cabinet_schedule
 
         o = self.options
         fd = o.data_bitrate is not None
-        if o.bus is not None:  # SYNC + the bus file's every-SYNC PDOs
+        if o.bus is not None:  # SYNC + the bus file's every-SYNC PDOs (+ the accelerometer's three)
             ps = [p for nd in self._bus_file().nodes for p in nd.rpdo + nd.tpdo if p.synchronous]
             frames = [CanFrameSpec(0)] + [CanFrameSpec(p.layout.size) for p in ps]
+            if o.accel_node is not None:
+                frames += [CanFrameSpec(P.ACCEL.size)] * len(P.ACCEL_COB_IDS)
         else:
             frames = cabinet_schedule(n_drives=6, rpdo_dlc=P.RPDO.size, tpdo_dlc=P.TPDO.size)
             frames += [CanFrameSpec(P.ACCEL.size)] * len(P.ACCEL_COB_IDS)
         if fd:
             frames = [CanFrameSpec(f.dlc, fd=True) for f in frames]
-        cycle = self.period_s * o.bus_cycle_ticks
+        cycle = self.period_s * self._sync_ticks()
         self.bus_load = bl = bus_load(frames, cycle, o.bitrate, o.data_bitrate)
-        msg = (f"bus load: {len(frames)} frames every {cycle * 1e3:g} ms at {o.bitrate / 1e6:g} Mbit/s"
+        key = f"{o.bus}: master.sync_period_ticks" if o.bus is not None else "bus_cycle_ticks"
+        msg = (f"bus load: {len(frames)} frames every {cycle * 1e3:g} ms ({key} = {self._sync_ticks()}) "
+               f"at {o.bitrate / 1e6:g} Mbit/s"
                f"{' (CAN FD, data ' + format(o.data_bitrate / 1e6, 'g') + ' Mbit/s)' if fd else ''}: "
                f"{bl.load * 100:.0f} % of a real bus")
         if not bl.fits:
@@ -362,7 +384,7 @@ class CabinetBackend(BackendABC):
         o = self.options
         self._tmp = tempfile.mkdtemp(prefix="robot-hil-cabinet-")
         cfg = Path(self._tmp) / "cabinet.json"
-        cfg.write_text(json.dumps({"robot": self.robot.source, "cabinet": o.cabinet_table(self.period_s)}))
+        cfg.write_text(json.dumps({"robot": self.robot.source, "cabinet": self._cabinet_table()}))
         ready = Path(self._tmp) / "ready"
         from hil.backends.child_guard import guarded_popen
 
@@ -713,3 +735,12 @@ class DrivesBackend(CabinetBackend):
 
     name = "drives"
     options_class = DrivesBackendOptions
+
+    def open(self) -> None:
+        if self.lockstep and not self.options.lockstep_on_real_drives:
+            raise BackendError(
+                "the drives backend runs in real time (realtime = true in the bench file, or --realtime): "
+                "real drives move on their own clock, and virtual time would send SYNCs as fast as they "
+                "answer, so a drive would move a different amount per tick than the controller assumes "
+                "(backend lockstep_on_real_drives = true: for drive simulators that step once per SYNC)")
+        super().open()

@@ -34,7 +34,10 @@ class CabinetConfig:
     stop holds zero speed (analog velocity mode); ``dialect``: the PDO set and mode the drives boot
 with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configures them) or
 ``"private"`` (today's controller-side client: see :mod:`hil.emulator.virtual_cabinet`);
-``accel_node_id``: the end accelerometer's node ID. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
+``accel_node_id``: the end accelerometer's node ID; ``plant_step_s``: None (lockstep) the plant
+advances one bus cycle per SYNC, a time (s, real time) the plant is stepped every
+``plant_step_s`` of the wall clock and a SYNC only latches the RPDOs and samples the TPDOs
+(:mod:`hil.emulator.plant_clock`). The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
     ``parameters`` as the ``fmu`` backend takes them (:class:`hil.backends.fmu.FmuBackendOptions`)."""
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
@@ -47,6 +50,7 @@ with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configure
     quick_stop_cycles: int = 200
     dialect: str = "private"
     accel_node_id: int = 7
+    plant_step_s: float | None = None
     fmu: str | None = None
     port_map: str | Mapping[str, str] | None = None
     q0_deg: tuple[float, ...] | None = None
@@ -65,6 +69,8 @@ with, ``"cia402"`` (the CiA 402 default set, mode 0: a standard master configure
             raise ValueError("accel_node_id must be a node ID in 1..127 that no drive has")
         if not self.bus_cycle_s > 0:
             raise ValueError(f"bus_cycle_s must be > 0, got {self.bus_cycle_s!r}")
+        if self.plant_step_s is not None and not 0 < self.plant_step_s <= self.bus_cycle_s:
+            raise ValueError(f"plant_step_s: a time in (0, bus_cycle_s] s or none, got {self.plant_step_s!r}")
         if self.baud <= 0 or self.heartbeat_ms <= 0 or self.quick_stop_cycles < 1:
             raise ValueError("baud and heartbeat_ms must be > 0, quick_stop_cycles >= 1")
 

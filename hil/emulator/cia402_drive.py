@@ -24,9 +24,14 @@ numbers)::
 Modes of operation (0x6060 → 0x6061 at once; 0x6502 = CSP bit 7 | CSV bit 8):
 
 * 9 cyclic synchronous velocity: the plant's velocity command is 0x60FF (increments/s at the motor);
-* 8 cyclic synchronous position: the drive closes the position loop, command = (0x607A − the
-  previous 0x607A) / cycle (feed-forward) + 0x2003 × (0x607A − 0x6064) (1/s); a setpoint further
-  than 0x6065 from the position faults the drive (EMCY 0x8611, following error);
+* 8 cyclic synchronous position: the drive closes the position loop on a setpoint interpolated
+  linearly from the previous 0x607A to the one latched at the last SYNC (:meth:`DriveEmulator.latch`)
+  over one SYNC period (``sync_period_s``, 0x1006), then held; command = (0x607A − the previous
+  0x607A) / SYNC period (feed-forward, while interpolating) + 0x2003 × (setpoint − 0x6064) (1/s);
+  a setpoint further than 0x6065 from the position faults the drive (EMCY 0x8611, following
+  error). Stepped once per SYNC (``dt_s`` = the SYNC period) the setpoint is 0x607A itself;
+  stepped on the wall clock (several steps per SYNC, as a real drive's own cycle) it moves
+  between the SYNCs. In CSV 0x60FF holds from one RPDO to the next;
 * −1 analog velocity (manufacturer-specific, the paper's interface): the DA code 0x2001 as the
   command; its quick stop holds zero speed for ``quick_stop_cycles`` then disables, and a fault
   goes to FAULT at once (as the cabinet always did);
@@ -115,6 +120,10 @@ class DriveEmulator:
         self.target_velocity = 0  # 0x60FF, increments/s
         self.target_position = 0  # 0x607A, increments
         self._prev_target: int | None = None
+        self._seg_from = 0  # CSP interpolation: the previous target (increments)
+        self._seg_delta = 0  # its step to the target latched at the last SYNC (increments)
+        self._seg_t = 0.0  # time since that SYNC (s)
+        self.sync_period_s = 1e-3  # the SYNC period interpolated over (0x1006; set by the node)
         self.da_code = 0  # 0x2001
         self.cycle_counter = 0  # 0x2002
         self.position = 0  # 0x6064, increments
@@ -198,6 +207,14 @@ class DriveEmulator:
         self.on_fault(int(code))
 
     # ------------------------------------------------------------------ the cycle
+    def latch(self) -> None:
+        """At a SYNC, after its RPDOs: the new CSP segment runs from the previous target to
+        0x607A over one SYNC period (no previous target since enable or a mode change: no motion)."""
+        target = self.target_position
+        prev = target if self._prev_target is None else self._prev_target
+        self._prev_target = target
+        self._seg_from, self._seg_delta, self._seg_t = prev, wrap32(target - prev), 0.0
+
     def step(self, dt_s: float) -> None:
         """Before the plant's bus cycle (``dt_s`` s): the controlword of this cycle is applied
         (RPDO), compute the velocity command (increments/s) of the mode."""
@@ -221,14 +238,17 @@ class DriveEmulator:
         if mode == MODE_CSV:
             self.command_inc_s = float(self.target_velocity)
         elif mode == MODE_CSP:
-            target = self.target_position
-            prev = target if self._prev_target is None else self._prev_target
-            self._prev_target = target
-            err = wrap32(target - self.position)
+            if self._prev_target is None:  # enabled since the last SYNC: hold the target
+                self.latch()
+            t, period = self._seg_t, self.sync_period_s
+            self._seg_t = t_end = t + dt_s
+            ff = self._seg_delta / period if t < period else 0.0
+            frac = t_end / period if t_end < period else 1.0
+            err = wrap32(round(self._seg_from + self._seg_delta * frac) - self.position)
             if abs(err) > self.following_window:
                 self.fault(ErrorCode.FOLLOWING_ERROR)
                 return
-            self.command_inc_s = wrap32(target - prev) / dt_s + self.position_gain * err
+            self.command_inc_s = ff + self.position_gain * err
         else:
             self.command_inc_s = 0.0
 

@@ -8,7 +8,11 @@ and consumer, EMCY, error register and history, PDOs laid out from their mapping
 with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.emulator.cia402_drive.DriveEmulator`
 (CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode). On each SYNC
 the cabinet applies the synchronous RPDOs, steps every drive and the plant one bus cycle and sends
-the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does.
+the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does
+(lockstep). With ``plant_step_s`` (real time) the plant and the drives are stepped on the wall
+clock instead (:mod:`hil.emulator.plant_clock`, from the first cyclic SYNC on), as a real
+cabinet's: a SYNC latches the RPDOs (CSV holds 0x60FF until the next; CSP interpolates towards
+0x607A over the SYNC period, 0x1006) and samples the TPDOs.
 The cabinet takes the SYNC on 0x080 (0x1005 is stored, not followed). SYNCs are counted
 (``syncs``). A second SYNC producer is seen where it can be: a SYNC counter (DLC 1) out of
 sequence, or SYNCs with and without a counter, is one (``sync_conflicts``, logged, EMCY 0x8100
@@ -56,6 +60,7 @@ from hil.emulator.cabinet_config import CabinetConfig, CabinetConfigError, read_
 from hil.emulator.cia402_drive import MODE_ANALOG_VELOCITY, DriveEmulator, wrap32
 from hil.emulator.canopen_node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
 from hil.emulator.pdo_engine import COB_INVALID
+from hil.emulator.plant_clock import WallClock
 from hil.emulator.rs232_responder import PtyResponder
 from hil.io import BackendError
 from hil.wire import canopen_frames as P
@@ -111,7 +116,7 @@ class Cabinet:
     def __init__(self, robot: Robot, config: CabinetConfig = CabinetConfig()) -> None:
         self.robot = robot
         self.config = config
-        self.plant = FmuBackend(robot, config.bus_cycle_s, config.plant_options())
+        self.plant = FmuBackend(robot, config.plant_step_s or config.bus_cycle_s, config.plant_options())
         self.plant.plant_error_raises = True  # the cabinet answers a plant failure with EMCY 0x6100
         self._index = {n: i for i, n in enumerate(config.node_ids)}
         self.drives = [DriveEmulator(n, config.quick_stop_cycles) for n in config.node_ids]
@@ -142,6 +147,7 @@ class Cabinet:
         self._listener: _Listener | None = None
         self._watch_stop = threading.Event()
         self._watch: threading.Thread | None = None
+        self.clock = None if config.plant_step_s is None else WallClock(self._wall_step, config.plant_step_s)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, trace: str | None = None) -> "Cabinet":
@@ -246,6 +252,8 @@ class Cabinet:
                 node.check_heartbeat(now)
 
     def stop(self) -> None:
+        if self.clock is not None:
+            self.clock.stop()
         self._watch_stop.set()
         if self._watch is not None:
             self._watch.join()
@@ -334,30 +342,23 @@ class Cabinet:
                         "producers? (a late producer catching up looks the same)", timestamp - last)
         if self.plant_failed:
             return  # a failed plant answers no more cycles
-        dt = self.config.bus_cycle_s
         with self._lock:
-            act, s, k = self._act, self._sensors, self._code_per_inc_s
-            for i, d in enumerate(self.drives):
-                nodes[i].apply_rpdos()
-                d.step(dt)
-                act.enable[i] = d.enable
-                if d.analog:
-                    act.da_code[i] = 0 if d.zero_command else d.da_code
-                else:
-                    act.da_code[i] = d.command_inc_s * k[i]
-            try:
-                self.plant.write(act)  # one bus cycle of the plant
-            except BackendError as exc:
-                self.plant_failed = str(exc)
-                log.error("the cabinet's plant failed: %s; EMCY 0x%04X from every node, no more TPDOs",
-                          exc, P.EMCY_PLANT_FAILED)
-                for node in nodes:
-                    node.emcy(P.EMCY_PLANT_FAILED, 0x01)
+            for node, d in zip(nodes, self.drives):
+                node.apply_rpdos()
+                d.latch()
+            if self.clock is None:
+                dt = self.config.bus_cycle_s
+                for d in self.drives:
+                    d.sync_period_s = dt
+                if not self._step_plant(dt):
+                    return
+            elif not self.clock.running:  # the first cyclic SYNC starts the wall clock
+                period = self.nodes[0].get(0x1006, 0) * 1e-6 or self.config.bus_cycle_s
+                for d in self.drives:
+                    d.sync_period_s = period
+                self.clock.start()
+            elif self.plant_failed:
                 return
-            self.plant.read(s)
-            for i, d in enumerate(self.drives):
-                d.update(int(s.status[i]), self._position(int(s.counts[i])), dt)
-            self.cycles += 1
         if self._tpdo_delay_s:
             time.sleep(self._tpdo_delay_s)
         for i, node in enumerate(nodes):
@@ -368,6 +369,37 @@ class Cabinet:
             node.send_tpdos()
         if self.accel.state == "OPERATIONAL":
             self.accel.send_tpdos()
+
+    def _wall_step(self) -> bool:
+        """One wall-clock step of the drives and the plant (the clock's thread); False: stop."""
+        with self._lock:
+            return self._step_plant(self.config.plant_step_s)
+
+    def _step_plant(self, dt: float) -> bool:
+        """Drives then plant ``dt`` s, the actual values back to the drives (under the lock);
+        False when the plant failed (EMCY 0x6100 from every node, no more cycles)."""
+        nodes, act, s, k = self.nodes, self._act, self._sensors, self._code_per_inc_s
+        for i, d in enumerate(self.drives):
+            d.step(dt)
+            act.enable[i] = d.enable
+            if d.analog:
+                act.da_code[i] = 0 if d.zero_command else d.da_code
+            else:
+                act.da_code[i] = d.command_inc_s * k[i]
+        try:
+            self.plant.write(act)  # one step of the plant
+        except BackendError as exc:
+            self.plant_failed = str(exc)
+            log.error("the cabinet's plant failed: %s; EMCY 0x%04X from every node, no more TPDOs",
+                      exc, P.EMCY_PLANT_FAILED)
+            for node in nodes:
+                node.emcy(P.EMCY_PLANT_FAILED, 0x01)
+            return False
+        self.plant.read(s)
+        for i, d in enumerate(self.drives):
+            d.update(int(s.status[i]), self._position(int(s.counts[i])), dt)
+        self.cycles += 1
+        return True
 
 
 # ---------------------------------------------------------------------------- the process
