@@ -442,3 +442,69 @@ def test_event_driven_tpdo_is_sent_when_its_data_changes(bench):
         assert frames == [0x0000, 0x0250, 0x0231] and sync_frames == 10
     finally:
         listen.shutdown()
+
+
+# ---------------------------------------------------------------------------- between SYNCs
+def _enabled_drive(mode: int):
+    from hil.emulator.cia402_drive import DriveEmulator
+    from hil.wire.cia402 import State
+
+    d = DriveEmulator(1)
+    d.set_mode(mode)
+    d.state = State.OPERATION_ENABLED
+    return d
+
+
+def test_csp_interpolates_between_syncs_and_one_step_per_sync_is_the_sync_law():
+    """Stepped on its own clock (4 steps of 1 ms per 4 ms SYNC) a CSP drive tracks the setpoint
+    interpolated linearly from the previous 0x607A to the new one, with the segment's feed-forward,
+    then holds it; stepped once per SYNC the setpoint is 0x607A itself (the lockstep law)."""
+    from hil.emulator.cia402_drive import MODE_CSP
+
+    d = _enabled_drive(MODE_CSP)
+    d.sync_period_s, d.position, d.position_gain = 4e-3, 1000, 50.0
+    d.target_position = 1000
+    d.latch()
+    d.target_position = 1400  # the next SYNC: +400 increments over 4 ms = 100 000 inc/s
+    d.latch()
+    for k in range(1, 7):
+        d.step(1e-3)
+        setpoint = 1000 + 400 * min(k, 4) / 4
+        ff = 100_000.0 if k <= 4 else 0.0
+        assert d.command_inc_s == pytest.approx(ff + 50.0 * (setpoint - 1000)), k
+    once = _enabled_drive(MODE_CSP)
+    once.sync_period_s, once.position, once.target_position = 4e-3, 1000, 1000
+    once.latch()
+    once.target_position = 1400
+    once.latch()
+    once.step(4e-3)
+    assert once.command_inc_s == pytest.approx(400 / 4e-3 + once.position_gain * 400)
+
+
+def test_csv_holds_the_last_target_velocity_between_syncs():
+    from hil.emulator.cia402_drive import MODE_CSV
+
+    d = _enabled_drive(MODE_CSV)
+    d.target_velocity = 12_345
+    d.latch()
+    for _ in range(5):
+        d.step(1e-3)
+        assert d.command_inc_s == 12_345.0
+
+
+def test_wall_clock_makes_the_due_steps_catches_up_and_counts_what_it_drops():
+    from hil.emulator.plant_clock import WallClock
+
+    made = []
+    clock = WallClock(lambda: made.append(1) or True, 1e-3, max_catch_up=5, clock=lambda: 0.0)
+    nxt = clock.advance(10.0)  # the first step at once
+    assert (clock.steps, clock.lost_steps) == (1, 0) and nxt == pytest.approx(10.001)
+    clock.advance(10.0035)  # deadlines 10.001, 10.002, 10.003 passed
+    assert (clock.steps, clock.lost_steps) == (4, 0)
+    clock.advance(10.0135)  # 10 due: 5 made (catch-up limit), 5 dropped and counted
+    assert (clock.steps, clock.lost_steps) == (9, 5) and len(made) == 9
+    assert clock.advance(10.0139) == pytest.approx(10.014)  # nothing due: the next deadline
+    stopper = WallClock(lambda: False, 1e-3, clock=lambda: 0.0)
+    stopper.running = True
+    stopper.advance(1.0)
+    assert not stopper.running  # a step that fails (the plant) stops the clock

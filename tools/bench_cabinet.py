@@ -1,72 +1,208 @@
-"""Benchmark of the cabinet link: the CAN cycle (RPDOs + SYNC → six TPDOs + accelerometer)
-in-process on python-can's ``virtual`` bus and across processes through the loopback hub, in
-lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slots) — on the
-private PDO set and on the CiA 402 master booted from the shipped bus file (CSV), side by side.
+"""Benchmark of the CAN path, side by side in one run: the per-part costs (the emulated cabinet's
+work per SYNC, its plant step, the CiA 402 master's cycle, the CAN monitor's cost per tick on the
+loop's side), the lockstep real-time factor in-process and over the loopback hub, and real-time
+rows (skipped slots, lateness) on the real-time bus file (a SYNC every 3 ms).
 
-    python tools/bench_cabinet.py [--seconds 3] [--only private|cia402]
+    python tools/bench_cabinet.py [--seconds 3] [--repeat 7] [--only parts|lockstep|realtime]
+
+Per-part costs are thread CPU time (``time.thread_time_ns``), min and median of ``--repeat``
+batches, on the cabinet's six CiA 402 drives (CSV, hil/benches/cabinet.bus.toml) plus its
+accelerometer, the frames fed straight into the receiving code and the frames sent to nowhere:
+less sensitive to a loaded machine than wall-clock figures (a case that fails prints n/a).
 """
-
 
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
+from typing import Any, Callable
 
-import numpy as np
+from hil.bench import Bench, BenchConfig, Enable, Wait, load_bench, override
+from hil.recording.table import RecordingSpec
 
-from hil.bench import Bench, BenchConfig, Enable, Wait, override
-from hil.stats import summary
+ROOT = Path(__file__).resolve().parents[1]
+BUS_CSV = str(ROOT / "hil" / "benches" / "cabinet.bus.toml")
+BUS_RT = str(ROOT / "hil" / "benches" / "cabinet_rt.bus.toml")
+HUB_RT = ROOT / "hil" / "benches" / "cabinet_hub_rt.toml"
 
-BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet.bus.toml")
+
+def _fmt(v: float | None, spec: str = "8.1f") -> str:
+    return "n/a".rjust(int(spec.split(".")[0])) if v is None else format(v, spec)
 
 
-def _run(cfg: BenchConfig, seconds: float) -> tuple[np.ndarray, dict, int]:
+def _cost(f: Callable[[int], None], n: int, repeat: int) -> tuple[float, float]:
+    """(min, median) thread CPU µs per call of ``f(n)`` / n over ``repeat`` batches."""
+    f(max(n // 10, 1))  # warm-up
+    out = []
+    for _ in range(repeat):
+        t0 = time.thread_time_ns()
+        f(n)
+        out.append((time.thread_time_ns() - t0) / n / 1e3)
+    out.sort()
+    return out[0], out[len(out) // 2]
+
+
+def parts(n: int, repeat: int) -> list[tuple[str, tuple[float, float] | None]]:
+    """The per-part costs (see the module docstring)."""
+    import can
+
+    from hil.emulator.plant_clock import WallClock
+    from hil.recording.canbus import CanMonitor
+    from hil.transport.batch_send import socketcand_commands
+
+    cfg = override(BenchConfig(), backend="cabinet", recording=RecordingSpec(can=False), backend_options={
+        "can": {"interface": "virtual", "channel": f"bench-parts-{time.monotonic_ns()}"}, "cabinet": "thread",
+        "bus": BUS_CSV, "tpdo_timeout_cycles": 1_000_000})
+    rows: list[tuple[str, tuple[float, float] | None]] = []
+    with Bench(cfg) as b:
+        b.power_on()
+        b.run([Enable(), Wait(0.05)])
+        cab, m = b.backend.cabinet, b.backend.client.master
+        # from here on the frames go straight into the receiving code; nothing is sent
+        cab.network.notifier.stop()
+        m.network.notifier.stop()
+        cab._watch_stop.set()  # no heartbeat check (the master's heartbeat is not heard any more)
+        cab._send_frames = m._send_frames = lambda frames: None
+        rpdos = [(cid, bytearray(d)) for cid, d in m._pack_frames()[:-1]]
+        emu_notify, sync = cab.network.notify, bytearray()
+
+        def emulator(k: int) -> None:
+            for _ in range(k):
+                for cid, d in rpdos:
+                    emu_notify(cid, d, 0.0)
+                emu_notify(0x080, sync, 0.0)
+
+        rows.append(("emulator per SYNC, lockstep (6 RPDOs + SYNC -> plant step -> 9 TPDOs)", _cost(emulator, n, repeat)))
+        stub = WallClock(lambda: True, 1e-3)
+        stub.running = True  # a clock that "runs" without a thread: SYNCs take the real-time path
+        cab.clock = stub
+        rows.append(("emulator per SYNC, real time (6 RPDOs + SYNC -> latch -> 9 TPDOs)", _cost(emulator, n, repeat)))
+        cab.clock = None
+
+        def plant(k: int) -> None:
+            for _ in range(k):
+                cab._step_plant(1e-3)
+
+        rows.append(("emulator plant step (6 drives + FMU), per wall-clock step", _cost(plant, n, repeat)))
+        answers = [(0x180 + i, bytearray(b"\x37\x02" + bytes(6))) for i in range(1, 7)]
+        answers += [(cob + 7, bytearray(8)) for cob in (0x180, 0x280, 0x380)]
+        m_notify, cmd = m.network.notify, [0.1] * 6
+
+        def master(k: int) -> None:
+            for _ in range(k):
+                m.set_commands(cmd)
+                m.cycle()
+                for cid, d in answers:
+                    m_notify(cid, d, 0.0)
+
+        ticks = m.file.master.sync_period_ticks
+        rows.append((f"master per cycle (commands, RPDOs + SYNC packed, 9 answers; SYNC every {ticks} tick)",
+                     _cost(master, n, repeat)))
+        frames = [(cid, bytes(d)) for cid, d in rpdos] + [(0x080, b"")] + [(cid, bytes(d)) for cid, d in answers]
+        mon = CanMonitor({"interface": "virtual"}, clock=lambda t: t, capacity=1 << 20)
+        msgs = [can.Message(arbitration_id=cid, data=d, is_extended_id=False) for cid, d in frames]
+        # what the hub delivers to the monitor's socketcand client, one `< frame >` per frame
+        wire = [_as_frame(socketcand_commands([f]).decode()) for f in frames]
+        from can.interfaces.socketcand.socketcand import convert_ascii_message_to_can_message as parse
+
+        def monitor_virtual(k: int) -> None:
+            for _ in range(k):
+                mon._tail = mon._head  # drained
+                for msg in msgs:
+                    mon.on_message_received(msg)
+
+        def monitor_hub(k: int) -> None:
+            for _ in range(k):
+                mon._tail = mon._head
+                for text in wire:  # python-can's socketcand client parses each frame, then the ring
+                    mon.on_message_received(parse(text))
+
+        for name, f in (("virtual", monitor_virtual), ("hub: socketcand parse + ring", monitor_hub)):
+            try:
+                lo, med = _cost(f, n, repeat)
+                rows.append((f"CAN monitor per tick on the loop's GIL, {name} ({len(frames)} frames per cycle, "
+                             f"1 kHz tick)", (lo, med)))
+            except Exception as exc:  # a python-can without this parser
+                print(f"CAN monitor ({name}): {exc}")
+                rows.append((f"CAN monitor per tick, {name}", None))
+    return rows
+
+
+def _as_frame(send_cmd: str) -> str:
+    """A ``< send ID DLC B.. >`` command as the ``< frame ID SEC.USEC B.. >`` a socketcand
+    server delivers (what python-can's client parses)."""
+    parts = send_cmd.strip("<> ").split()
+    data = "".join(f"{int(x, 16):02X}" for x in parts[3:])
+    return f"< frame {parts[1]} 1700000000.000000 {data} >"
+
+
+def _run(cfg: BenchConfig, seconds: float) -> dict[str, Any]:
     with Bench(cfg) as b:
         b.power_on()
         res = b.run([Enable(), Wait(seconds)])
+        loop = res.loop.to_dict() if res.loop is not None else {}
         be = b.backend
-        n = min(be.cycles, len(be.cycle_ns))
-        lat = be.cycle_ns[1:n + 1].astype(float) / 1e3
-        lat = lat[lat > 0]
-        return lat, res.loop.to_dict(), be.missed_cycles
+        c = be.client
+        return {"ok": res.ok, "message": res.message, "loop": loop,
+                "cycles": c.master.syncs if c is not None and c.master is not None else be.cycles,
+                "missed": be.missed_cycles}
+
+
+def end_to_end(seconds: float, realtime: bool) -> list[tuple[str, dict[str, Any] | str]]:
+    from hil.transport.canhub import CanHub
+
+    rows: list[tuple[str, dict[str, Any] | str]] = []
+    bus = BUS_RT if realtime else BUS_CSV
+    virtual = override(BenchConfig(), backend="cabinet", realtime=realtime, backend_options={
+        "can": {"interface": "virtual", "channel": f"bench-{time.monotonic_ns()}"}, "cabinet": "thread",
+        "bus": bus})
+    hub_file = load_bench(HUB_RT)
+    with CanHub("127.0.0.1", 0) as hub:
+        opts = {**hub_file.backend_options, "can": {**hub_file.backend_options["can"], "port": hub.port}, "bus": bus}
+        hubcfg = override(hub_file, realtime=realtime, backend_options=opts)
+        for name, cfg in (("in-process (virtual bus, cabinet thread)", virtual),
+                          ("cross-process (loopback hub, cabinet process)", hubcfg)):
+            try:
+                rows.append((name, _run(cfg, seconds)))
+            except Exception as exc:  # a case that cannot start is a row, not the end of the run
+                rows.append((name, f"{type(exc).__name__}: {str(exc).splitlines()[0]}"))
+    return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--only", choices=("private", "cia402"), help="one client only")
+    ap.add_argument("--seconds", type=float, default=3.0, help="run time of each end-to-end case (s)")
+    ap.add_argument("--cycles", type=int, default=500, help="cycles per batch of the per-part costs")
+    ap.add_argument("--repeat", type=int, default=7, help="batches per per-part cost (min, median)")
+    ap.add_argument("--only", choices=("parts", "lockstep", "realtime"))
     args = ap.parse_args()
-    from hil.transport.canhub import CanHub
-
-    virtual = override(BenchConfig(), backend="cabinet", backend_options={
-        "can": {"interface": "virtual", "channel": "bench"}, "cabinet": "thread", "allow_overload": True,
-        "tpdo_timeout_cycles": 1000})
-    with CanHub("127.0.0.1", 0) as hub:
-        hubcfg = override(BenchConfig(), backend="cabinet", backend_options={
-            "can": {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port, "channel": "vcan0",
-                    "tcp_tune": True}, "cabinet": "process", "allow_overload": True,
-            "tpdo_timeout_cycles": 1000})
-        cases = []
-        for client, extra in (("private", {}), ("cia402", {"bus": BUS_CSV})):
-            if args.only not in (None, client):
+    if args.only in (None, "parts"):
+        print(f"{'per-part cost, thread CPU':96s} {'min µs':>8s} {'median µs':>10s}")
+        for name, cost in parts(args.cycles, args.repeat):
+            lo, med = cost if cost is not None else (None, None)
+            print(f"{name:96s} {_fmt(lo)} {_fmt(med, '10.1f')}")
+    for rt in (False, True):
+        if args.only not in (None, "realtime" if rt else "lockstep"):
+            continue
+        title = ("real time 1 kHz, SYNC every 3 ms (cabinet_rt.bus.toml)" if rt
+                 else "lockstep (virtual time), SYNC every tick (cabinet.bus.toml)")
+        print(f"\n{title}")
+        print(f"{'case':48s} {'ok':>3s} {'ticks':>6s} {'cycles':>7s} {'missed':>7s} {'RT factor':>9s} "
+              f"{'skipped':>8s} {'late p50':>9s} {'late p99':>9s} {'work p50':>9s}")
+        for name, r in end_to_end(args.seconds, rt):
+            if isinstance(r, str):
+                print(f"{name:48s} n/a: {r}")
                 continue
-            v = override(virtual, backend_options={**virtual.backend_options, **extra})
-            h = override(hubcfg, backend_options={**hubcfg.backend_options, **extra})
-            cases += [(f"{client}: in-process (virtual bus), lockstep", v),
-                      (f"{client}: cross-process (hub), lockstep", h),
-                      (f"{client}: in-process (virtual bus), real time 1 kHz", override(v, realtime=True)),
-                      (f"{client}: cross-process (hub), real time 1 kHz", override(h, realtime=True))]
-        print(f"{'case':54s} {'cycles':>7s} {'median µs':>10s} {'p99 µs':>8s} {'missed':>7s} "
-              f"{'overruns':>9s} {'skipped':>8s}")
-        for name, cfg in cases:
-            lat, loop, missed = _run(cfg, args.seconds)
-            s = summary(lat)
-            print(f"{name:54s} {s['n']:7d} {s['p50']:10.1f} {s['p99']:8.1f} "
-                  f"{missed:7d} {loop['overruns']:9d} {loop['skipped']:8d}")
-    print("cycle = RPDOs + SYNC sent -> the 6 TPDOs and 3 accelerometer frames answering it received;\n"
-          "real-time rows: the cabinet answers while the loop sleeps; 'missed' cycles had not all\n"
-          "arrived by the next tick (counted, not waited for; the link timeout is raised to 1000\n"
-          "cycles here so that a VM stall does not end the measurement).")
+            lp, lt, wk = r["loop"], r["loop"].get("lateness_us") or {}, r["loop"].get("work_us") or {}
+            print(f"{name:48s} {'yes' if r['ok'] else 'NO':>3s} {lp.get('ticks', 0):6d} {r['cycles']:7d} "
+                  f"{r['missed']:7d} {_fmt(lp.get('realtime_factor'), '9.2f')} {lp.get('skipped', 0):8d} "
+                  f"{_fmt(lt.get('p50'), '9.1f')} {_fmt(lt.get('p99'), '9.1f')} {_fmt(wk.get('p50'), '9.1f')}")
+            if not r["ok"]:
+                print(f"{'':48s} ({r['message']})")
+    print("\nlate = lateness of the tick's start (µs), work = the tick's work (µs); RT factor = simulated / wall "
+          "time;\nmissed = cycles whose answers had not all arrived by the next tick (lockstep: waited for). "
+          "The machine's\nload shows in every wall-clock figure: quote medians and ratios of one run.")
 
 
 if __name__ == "__main__":

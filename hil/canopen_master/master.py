@@ -101,6 +101,10 @@ class CanopenMaster:
                              p.layout, tuple(self.outputs[o.key] for o in p.objects))
                        for i, node in enumerate(self.nodes) for p in node.rpdo]
         self._sync = can.Message(arbitration_id=bus_file.master.sync_cob_id, is_extended_id=False, data=b"")
+        # the per-tick plan: (COB-ID, node, pack, value lists) per RPDO; the frames, the SYNC last
+        self._rpdo_plan = [(r.message.arbitration_id, r.node, r.layout.pack, r.sources) for r in self._rpdos]
+        self._frames: list[tuple[int, bytes]] = [(0, b"")] * len(self._rpdos) + [(bus_file.master.sync_cob_id, b"")]
+        self._send_frames = None  # set at boot (hil.transport.batch_send)
         self._tpdo_slot: dict[int, int] = {}
         sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
@@ -123,6 +127,9 @@ class CanopenMaster:
         self._cycle_done = threading.Event()
         self._heartbeat_task = None
         self._target_keys = [B.TARGET_VELOCITY if nd.mode == "csv" else B.TARGET_POSITION for nd in self.nodes]
+        self._cmd_plan = [(self.outputs[key], nd.units.velocity_units_per_rad_s if key == B.TARGET_VELOCITY
+                           else nd.units.increments_per_rad, key == B.TARGET_VELOCITY)
+                          for nd, key in zip(self.nodes, self._target_keys)]
 
     # ------------------------------------------------------------------ boot
     def boot(self) -> None:
@@ -136,6 +143,9 @@ class CanopenMaster:
             except Exception as exc:  # python-can raises several types for a bad config
                 raise MasterError(f"{self.file.path}: cannot open the CAN bus {dict(self.file.can)}: {exc}") from None
         self.network = canopen.Network(self._bus)
+        from hil.transport.batch_send import batch_sender
+
+        self._send_frames = batch_sender(self._bus, self.network.send_lock)
         for i, nd in enumerate(self.nodes):
             node = canopen.RemoteNode(nd.node_id, self.file.od[nd.node_id])
             node.sdo.RESPONSE_TIMEOUT = self.file.master.sdo_timeout_s
@@ -314,41 +324,44 @@ class CanopenMaster:
 
     # ------------------------------------------------------------------ per tick
     def set_commands(self, values: Sequence[float]) -> None:
-        """Per node: the speed command (rad/s, CSV) or position setpoint (rad, CSP) at the joint."""
-        for i, nd in enumerate(self.nodes):
-            key = self._target_keys[i]
-            if key == B.TARGET_VELOCITY:
-                v = nd.units.velocity_to_drive(values[i])
-                self.outputs[key][i] = min(max(v, INT32_MIN), INT32_MAX)
-            else:
-                self.outputs[key][i] = _wrap32(nd.units.position_to_drive(values[i]))
+        """Per node: the speed command (rad/s, CSV) or position setpoint (rad, CSP) at the joint
+        (``units.velocity_to_drive`` / ``position_to_drive``, their factors bound once)."""
+        for i, (dest, scale, csv) in enumerate(self._cmd_plan):
+            v = round(values[i] * scale)
+            dest[i] = min(max(v, INT32_MIN), INT32_MAX) if csv else _wrap32(v)
 
     def pack(self) -> list[can.Message]:
         """Step the enable sequencers and pack this tick's RPDOs (the messages are reused)."""
-        sw, cw = self._statusword, self._controlword
-        for i, seq in enumerate(self.sequencers):
-            cw[i] = seq.step(sw[i], self.enable[i], self.fault_reset[i], self._switch_off)
         out = []
-        for r in self._rpdos:
-            i = r.node
-            r.message.data = r.layout.pack(*[src[i] for src in r.sources])
+        for r, (_, data) in zip(self._rpdos, self._pack_frames()):
+            r.message.data = data
             out.append(r.message)
         return out
 
+    def _pack_frames(self) -> list[tuple[int, bytes]]:
+        """Step the enable sequencers; this tick's RPDOs as (COB-ID, data), then the SYNC."""
+        sw, cw = self._statusword, self._controlword
+        en, fr, off = self.enable, self.fault_reset, self._switch_off
+        for i, seq in enumerate(self.sequencers):
+            cw[i] = seq.step(sw[i], en[i], fr[i], off)
+        frames = self._frames
+        for k, (cob, i, pack, sources) in enumerate(self._rpdo_plan):
+            frames[k] = (cob, pack(*[src[i] for src in sources]))
+        return frames
+
     def cycle(self) -> bool:
-        """One control tick: on a bus cycle, send the RPDOs then SYNC; True when a SYNC went out."""
+        """One control tick: on a bus cycle, send the RPDOs then SYNC (one write where the bus
+        allows, :mod:`hil.transport.batch_send`); True when a SYNC went out."""
         self.tick += 1
         if (self.tick - 1) % self.file.master.sync_period_ticks:
             return False
-        send = self._bus.send
-        for msg in self.pack():
-            send(msg)
+        frames = self._pack_frames()
         with self._lock:
             self.syncs += 1
             self._n_fresh = 0
             self._cycle_done.clear()
             self._t_sync = time.perf_counter_ns()
-        send(self._sync)
+        self._send_frames(frames)
         return True
 
     def wait_cycle(self, timeout_s: float) -> bool:

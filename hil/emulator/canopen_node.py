@@ -311,8 +311,9 @@ class EmulatedNode:
                 _apply(setters, values)
             self._pending = {}
 
-    def send_tpdos(self, event_only: bool = False) -> None:
-        """After a SYNC (``event_only`` False; counts the SYNC): the TPDOs that are due."""
+    def send_tpdos(self, event_only: bool = False, out: list | None = None) -> None:
+        """After a SYNC (``event_only`` False; counts the SYNC): the TPDOs that are due; with
+        ``out`` the synchronous ones are appended to it as (COB-ID, data) for the caller to send."""
         if not event_only:
             self.syncs += 1
         syncs, send = self.syncs, self.network.send_message
@@ -321,7 +322,11 @@ class EmulatedNode:
             if tt <= 240:
                 if event_only or tt == 0 or syncs % tt:
                     continue
-                send(cob, layout.frame.pack(*[g() for g in getters]))
+                data = layout.frame.pack(*[g() for g in getters])
+                if out is None:
+                    send(cob, data)
+                else:
+                    out.append((cob, data))
             else:
                 data = layout.frame.pack(*[g() for g in getters])
                 if data != last:

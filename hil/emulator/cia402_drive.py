@@ -79,6 +79,10 @@ TRANSITIONS: dict[tuple[State, Command], State] = {
     (State.SWITCHED_ON, Command.QUICK_STOP): State.SWITCH_ON_DISABLED,  # (10)
 }
 ENABLE_ON = frozenset({State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE})
+#: the statusword of each state (voltage enabled and remote once powered), as a plain int
+_STATUSWORD: dict[State, int] = {
+    st: int(statusword(st, voltage_enabled=st is not State.NOT_READY_TO_SWITCH_ON,
+                       remote=st is not State.NOT_READY_TO_SWITCH_ON)) for st in State}
 
 
 def plant_error_code(plant_status: int) -> int:
@@ -154,8 +158,7 @@ class DriveEmulator:
 
     @property
     def statusword(self) -> int:
-        powered = self.state is not State.NOT_READY_TO_SWITCH_ON
-        return statusword(self.state, voltage_enabled=powered, remote=powered)
+        return _STATUSWORD[self.state]
 
     def set_mode(self, mode: int) -> None:
         """0x6060 written; 0x6061 follows at once (ValueError: not a supported mode)."""

@@ -39,8 +39,9 @@ class WallClock:
     def advance(self, now: float) -> float:
         """Make the steps whose deadlines are at or before ``now``; the next deadline (s)."""
         if self._t0 is None:
-            self._t0 = now - self.step_s  # the first step at once
-        due = int((now - self._t0) / self.step_s) - self.steps - self.lost_steps
+            self._t0 = now  # the first deadline: at once
+        done = self.steps + self.lost_steps
+        due = int((now - self._t0) / self.step_s + 1e-9) + 1 - done  # deadlines t0 + k·step_s, k >= 0
         if due > self.max_catch_up:
             self.lost_steps += due - self.max_catch_up
             due = self.max_catch_up
@@ -49,7 +50,7 @@ class WallClock:
             if not self.step():
                 self.running = False
                 break
-        return self._t0 + (self.steps + self.lost_steps + 1) * self.step_s
+        return self._t0 + (self.steps + self.lost_steps) * self.step_s
 
     def start(self) -> "WallClock":
         if self._thread is None:

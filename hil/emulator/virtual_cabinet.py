@@ -63,6 +63,7 @@ from hil.emulator.pdo_engine import COB_INVALID
 from hil.emulator.plant_clock import WallClock
 from hil.emulator.rs232_responder import PtyResponder
 from hil.io import BackendError
+from hil.transport.batch_send import batch_sender
 from hil.wire import canopen_frames as P
 
 log = logging.getLogger("robot_hil.cabinet")
@@ -175,6 +176,7 @@ class Cabinet:
             getters={(0x2010, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
             preload={(0x1017, 0): self.config.heartbeat_ms})
         self.network.subscribe(P.SYNC, self._on_sync)
+        self._send_frames = batch_sender(bus, self.network.send_lock)
         self.network.connect()
         self.serial = PtyResponder(self._absolute, link=self.config.serial_link,
                                    baud=self.config.baud, pace=self.config.pace_serial).start()
@@ -361,14 +363,16 @@ class Cabinet:
                 return
         if self._tpdo_delay_s:
             time.sleep(self._tpdo_delay_s)
+        frames: list[tuple[int, bytes]] = []  # the SYNC's TPDOs, sent in one write where the bus allows
         for i, node in enumerate(nodes):
             if self._tpdo_drop[i] > 0:
                 self._tpdo_drop[i] -= 1
                 node.syncs += 1
                 continue
-            node.send_tpdos()
+            node.send_tpdos(out=frames)
         if self.accel.state == "OPERATIONAL":
-            self.accel.send_tpdos()
+            self.accel.send_tpdos(out=frames)
+        self._send_frames(frames)
 
     def _wall_step(self) -> bool:
         """One wall-clock step of the drives and the plant (the clock's thread); False: stop."""
