@@ -549,3 +549,72 @@ def test_a_window_of_a_recording_with_its_can_traffic_is_that_window(cabinet_con
     assert w.data.shape == (30, full.data.shape[1])
     for name in ("q_set1", "q1", "accel_z"):
         assert np.array_equal(w.column(name), full.column(name)[20:50]), name
+
+
+# ---------------------------------------------------------------------------- the real-time CAN benches
+BENCHES = Path(__file__).resolve().parents[1] / "hil" / "benches"
+# SYNC (DLC 0: 55 bits) + 6 RPDOs of 6 bytes (115 bits) + 6 TPDOs and 3 accelerometer frames of
+# 8 bytes (135 bits), worst-case stuffing (hil/transport/busload.py): bits of one bus cycle
+RT_CYCLE_BITS = 55 + 6 * 115 + 9 * 135
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["cabinet_hub_rt.toml", "cabinet_vcan0_rt.toml"])
+def test_the_real_time_benches_run_in_virtual_time(hub, name):
+    """The shipped real-time benches, in virtual time (the vcan0 one joined to the test's hub):
+    the bus file's SYNC every 3 ticks is what the master sends, what the cabinet's plant steps
+    per SYNC and what the bus-load check counts (65 % of 1 Mbit/s, under the 70 % warning)."""
+    cfg = load_bench(BENCHES / name)
+    assert cfg.realtime  # the bench is meant for real time
+    can_cfg = {"interface": "socketcand", "host": "127.0.0.1", "port": hub.port,
+               "channel": f"rt-{time.monotonic_ns()}", "tcp_tune": True}
+    cfg = replace(cfg, realtime=False, backend_options={**cfg.backend_options, "can": can_cfg})
+    with Bench(cfg) as b:
+        b.power_on()
+        res = b.run(_short_move(b))
+        assert res.ok, res.message
+        m = b.backend.client.master
+        assert m.file.master.sync_period_ticks == 3
+        assert m.syncs == (b.tick + 2) // 3 and b.backend.missed_cycles == 0
+        bl = b.backend.bus_load
+        assert bl.cycle_s == pytest.approx(3e-3) and bl.bits_per_cycle == RT_CYCLE_BITS
+        assert bl.fits and not bl.warn
+        assert "every 3 ms" in b.backend.bus_load_message and "sync_period_ticks = 3" in b.backend.bus_load_message
+        goal = _short_move(b)[1].goal_pose
+        assert np.abs(fk(b.robot, b.controller.q)[:3, 3] - goal[:3, 3]).max() < 1e-3
+
+
+def test_bus_load_counts_the_bus_files_sync_period(cabinet_config, tmp_path):
+    """The bus-load check of a bus file: SYNC every sync_period_ticks control periods (here
+    2 ms: 98 %, fits, warns), not every tick (196 %: refused in real time)."""
+    for ticks, load, fits in ((1, RT_CYCLE_BITS / 1000, False), (2, RT_CYCLE_BITS / 2000, True)):
+        bus = tmp_path / f"bus{ticks}.toml"
+        bus.write_text(Path(BUS_CSV).read_text().replace("sync_period_ticks = 1", f"sync_period_ticks = {ticks}")
+                       .replace('eds = "../wire/drive.eds"', f'eds = "{(BENCHES.parent / "wire" / "drive.eds").as_posix()}"'))
+        b = Bench(replace(cabinet_config(bus=str(bus)), realtime=True))
+        if not fits:
+            with pytest.raises(BenchError, match="refusing a real-time run: bus load: 16 frames every 1 ms"):
+                b.open()
+            continue
+        with b:
+            assert b.backend.bus_load.load == pytest.approx(load)
+            assert b.backend.bus_load.cycle_s == pytest.approx(ticks * 1e-3)
+            assert "16 frames every 2 ms" in b.backend.bus_load_message
+
+
+def test_in_real_time_the_cabinet_steps_its_plant_on_the_wall_clock(cabinet_config):
+    """Real time: the cabinet's plant runs on its own clock in steps of the control period
+    (several per SYNC: the bus file's SYNC every 3 ms), not once per SYNC as in lockstep."""
+    cfg = replace(cabinet_config(bus=str(BENCHES / "cabinet_rt.bus.toml"), tpdo_timeout_cycles=1000,
+                                 lockstep_timeout_s=1.0), realtime=True)
+    with Bench(cfg) as b:
+        b.power_on()
+        cab = b.backend.cabinet
+        assert cab.config.plant_step_s == pytest.approx(1e-3) and cab.config.bus_cycle_s == pytest.approx(3e-3)
+        assert cab.clock is not None and cab.clock.steps == 0
+        b.run([Enable(), Wait(0.3)])
+        syncs = cab.syncs - cab.ignored_syncs
+        assert syncs > 0
+        cab.clock.stop()
+        assert cab.clock.steps + cab.clock.lost_steps > syncs  # about 3 per SYNC
+        assert cab.cycles == cab.clock.steps  # every plant step was the clock's

@@ -486,3 +486,48 @@ def test_quiet_socketcand_logger(caplog):
         lg.warning("Invalid Frame: < nonsense >")
     assert "Got incomplete" not in caplog.text
     assert "Invalid Frame" in caplog.text
+
+
+# ----------------------------------------------------------------------------- one write per cycle
+def test_a_cycles_frames_in_one_write_reach_a_python_can_client_in_order(hub, open_bus):
+    """hil.transport.batch_send on python-can's socketcand bus: the commands are python-can's
+    own (its converter is the reference), all frames of the batch go out in one socket write,
+    and another python-can client receives every frame, in order, bit-exact."""
+    from can.interfaces.socketcand.socketcand import convert_can_message_to_ascii_message
+
+    from hil.transport.batch_send import batch_sender, socketcand_commands
+
+    frames = [(0x200 + i, bytes(range(i, i + i % 9))) for i in range(1, 13)] + [(0x080, b"")]
+    ref = "".join(convert_can_message_to_ascii_message(_msg(cid, d, False)) for cid, d in frames)
+    assert socketcand_commands(frames) == ref.encode("ascii")
+    tx, rx = open_bus(hub), open_bus(hub)
+    writes = []
+    sock = tx._SocketCanDaemonBus__socket
+
+    class Counting:  # the socket, counting writes
+        def __getattr__(self, name):
+            return getattr(sock, name)
+
+        def sendall(self, data):
+            writes.append(data)
+            return sock.sendall(data)
+
+    tx._SocketCanDaemonBus__socket = Counting()
+    send = batch_sender(tx)
+    send(frames)
+    got = [rx.recv(5.0) for _ in frames]
+    tx._SocketCanDaemonBus__socket = sock
+    assert len(writes) == 1
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == frames
+
+
+def test_batch_send_on_another_bus_sends_each_frame():
+    from hil.transport.batch_send import batch_sender
+
+    ch = f"batch-{time.monotonic_ns()}"
+    with can.Bus(interface="virtual", channel=ch) as tx, can.Bus(interface="virtual", channel=ch) as rx:
+        frames = [(0x181, b"\x01\x02\x03"), (0x080, b""), (0x7FF, bytes(8))]
+        batch_sender(tx)(frames)
+        got = [rx.recv(1.0) for _ in frames]
+        assert [(m.arbitration_id, bytes(m.data), m.dlc, m.is_extended_id) for m in got] == \
+            [(cid, d, len(d), False) for cid, d in frames]

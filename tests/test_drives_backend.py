@@ -23,7 +23,7 @@ IPR = 1 << 20  # the reference drive's increments per motor revolution (bus file
 POLARITY = [1, 1, -1, 1, -1, 1]
 
 
-def bus_text(mode: str, extra: str = "") -> str:
+def bus_text(mode: str, extra: str = "", sync_ticks: int = 1) -> str:
     robot = default_robot()
     nodes = "".join(f"""
 [[nodes]]
@@ -34,6 +34,7 @@ polarity = {POLARITY[i]}
     return f"""
 [master]
 heartbeat_ms = 50
+sync_period_ticks = {sync_ticks}
 [can]
 interface = "virtual"
 [defaults]
@@ -74,11 +75,12 @@ def rig(tmp_path):
     channel = f"p13c-{uuid.uuid4().hex[:8]}"
     made = []
 
-    def config(mode="csv", **opts):
-        path = tmp_path / f"bus_{mode}.toml"
-        path.write_text(bus_text(mode))
+    def config(mode="csv", sync_ticks=1, **opts):
+        path = tmp_path / f"bus_{mode}_{sync_ticks}.toml"
+        path.write_text(bus_text(mode, sync_ticks=sync_ticks))
+        # the reference slaves step once per SYNC: lockstep is allowed for them
         o = {"bus": str(path), "can": {"interface": "virtual", "channel": channel},
-             "lockstep_timeout_s": 2.0, **opts}
+             "lockstep_timeout_s": 2.0, "lockstep_on_real_drives": True, **opts}
         return replace(BenchConfig(), backend="drives", backend_options=o)
 
     def drives(q_rad):
@@ -245,3 +247,39 @@ def test_the_drives_backend_refuses_to_run_without_a_bus_file():
     cfg = replace(BenchConfig(), backend="drives", backend_options={"can": {"interface": "virtual", "channel": "x"}})
     with pytest.raises(BenchFileError, match="needs a bus file"):
         Bench(cfg)
+
+
+def test_real_drives_are_refused_in_virtual_time_unless_the_bench_says_they_follow_sync(rig):
+    """Real drives run on their own clock: virtual time (SYNCs as fast as they answer) is
+    refused with the reason, before anything moves; lockstep_on_real_drives = true allows it."""
+    config, drives = rig
+    cfg = config("csv", lockstep_on_real_drives=False)
+    assert not cfg.realtime
+    with pytest.raises(BenchError, match="drives backend runs in real time.*lockstep_on_real_drives = true"):
+        Bench(cfg).open()
+
+
+# SYNC (55 bits) + 12 RPDOs of 6 bytes (115 bits: RPDO1 0x60FF and RPDO2 0x607A per node) + 6 TPDOs
+# of 8 bytes (135 bits), worst-case stuffing (hil/transport/busload.py)
+DRIVES_CYCLE_BITS = 55 + 12 * 115 + 6 * 135
+
+
+def test_the_drives_bus_load_uses_the_bus_files_sync_period_and_runs_in_real_time(rig):
+    config, drives = rig
+    ds = drives(default_robot().home)
+    # every 2 ms at 1 ms: 2245 bits in 2 ms = 112 %, refused in real time, named so
+    cfg = replace(config("csv", sync_ticks=2, lockstep_on_real_drives=False), realtime=True)
+    with pytest.raises(BenchError, match="19 frames every 2 ms .*sync_period_ticks = 2.* 112 %"):
+        Bench(cfg).open()
+    # a 2.5 ms period (six Python slaves in this process, a loaded machine): SYNC every 5 ms, 45 %
+    cfg = replace(config("csv", sync_ticks=2, lockstep_on_real_drives=False, tpdo_timeout_cycles=20),
+                  realtime=True, period_s=0.0025)
+    with Bench(cfg) as b:
+        bl = b.backend.bus_load
+        assert bl.cycle_s == pytest.approx(5e-3) and bl.bits_per_cycle == DRIVES_CYCLE_BITS and bl.fits
+        b.power_on()
+        res = b.run([Enable(), Wait(0.1)])
+        assert res.ok, res.message
+        m = b.backend.client.master
+        assert m.syncs == (m.tick + 1) // 2 and m.syncs > 0
+        assert ds[1].syncs > 0

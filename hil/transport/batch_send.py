@@ -17,8 +17,9 @@ import can
 
 Frames = Sequence[tuple[int, bytes]]
 
-#: socketcand's ``< send ID DLC B0 B1 ... >`` per DLC (bytes in hex without padding, as python-can writes them)
-_SEND_FORMATS = tuple("< send %03X " + f"{n:X}" + " %x" * n + " >" for n in range(9))
+#: socketcand's ``< send ID DLC B0 B1 ... >`` per DLC, byte for byte as python-can writes them
+#: (bytes in hex without padding; no data: two spaces before ``>``)
+_SEND_FORMATS = tuple(f"< send %03X {n:X} " + " ".join(["%x"] * n) + " >" for n in range(9))
 
 
 def socketcand_commands(frames: Frames) -> bytes:
