@@ -137,3 +137,19 @@ def test_killed_cabinet_on_the_canopen_master_is_detected(mode):
         assert not res.ok and "link" in res.message
         assert b.controller.fault_tick - t_kill <= 6
         assert b.recorder.column("enable1")[-1] == 0
+
+
+def test_real_time_bench_on_vcan0_runs_the_demo_to_the_end(tmp_path):
+    """The shipped real-time CAN bench (cabinet_vcan0_rt.toml: the cabinet in its own process,
+    CiA 402, 1 kHz, a SYNC every 3 ms, the cabinet's plant on the wall clock): the demo runs to
+    the end in real time without losing the link (how many slots a VM skips is reported, not
+    asserted)."""
+    from hil.cli import main
+
+    rt = BENCH.with_name("cabinet_vcan0_rt.toml")
+    out = tmp_path / "rt"
+    assert main(["demo", "--realtime", "--bench", str(rt), "--settle", "0.4", "--no-progress",
+                 "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["config"]["backend"] == "cabinet" and rep["loop"]["mode"] == "realtime"
+    assert rep["loop"]["ticks"] > 0

@@ -345,17 +345,23 @@ class CabinetBackend(BackendABC):
         from dataclasses import replace
 
         from hil.transport.canhub import CanHub, CanHubError
+        from hil.transport.hub_process import HubProcess
 
+        # real time: the hub in a process of its own (its forwarding off the loop's interpreter lock)
+        Hub = CanHub if self.lockstep else HubProcess
         host, port = o.can.get("host", "127.0.0.1"), int(o.can.get("port", 29536))
         if port == 0:  # a private hub on a free port, for this bench alone
-            self._hub = CanHub(host, 0).start()
+            try:
+                self._hub = Hub(host, 0).start()
+            except CanHubError as exc:
+                raise BackendError(str(exc)) from None
             self.options = replace(o, can={**o.can, "port": self._hub.port})
             return
         with socket.socket() as s:
             s.settimeout(0.2)
             if s.connect_ex((host, port)) == 0:
                 return  # a hub is already listening
-        hub = CanHub(host, port)
+        hub = Hub(host, port)
         try:
             hub.start()
         except CanHubError as exc:

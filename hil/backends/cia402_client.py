@@ -112,6 +112,8 @@ class Cia402Client:
         self._motor_counts_per_rad = np.asarray(robot.reducer_ratio, dtype=float) * (
             robot.incremental_counts_per_rev / (2 * math.pi))
         self._mod = 1 << robot.incremental_counter_bits
+        self._counts_per_rad = [float(k) for k in self._motor_counts_per_rad]
+        self._inc_per_rad = [nd.units.increments_per_rad for nd in bus_file.nodes]
         self._csv = [nd.mode == "csv" for nd in bus_file.nodes]
         self._cmd = [0.0] * n
         self.accel_node = accel_node
@@ -154,8 +156,14 @@ class Cia402Client:
 
     def counts(self) -> np.ndarray:
         """The robot's motor-encoder counts from 0x6064 (wrapping like the robot's counter)."""
-        q = np.asarray(self.master.positions_rad())
-        return np.round(q * self._motor_counts_per_rad).astype(np.int64) % self._mod
+        return np.array(self._count_list(), dtype=np.int64)
+
+    def _count_list(self) -> list[int]:
+        """:meth:`counts` as plain ints (per tick: no numpy on six values; the same rounding,
+        half to even)."""
+        mod, per_rad = self._mod, self._counts_per_rad
+        return [round(v / ipr * k) % mod
+                for v, ipr, k in zip(self.master.inputs[B.POSITION_ACTUAL], self._inc_per_rad, per_rad)]
 
     # ------------------------------------------------------------------ bus-thread callbacks
     def _accel_store(self, j: int):
@@ -179,7 +187,7 @@ class Cia402Client:
     # ------------------------------------------------------------------ per tick
     def read(self, sensors: Sensors) -> None:
         m = self.master
-        sensors.counts[:] = self.counts()
+        sensors.counts[:] = self._count_list()
         errors = m.inputs.get(B.ERROR_CODE)
         for i, st in enumerate(m.states()):
             if st in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
