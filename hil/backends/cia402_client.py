@@ -121,6 +121,10 @@ class Cia402Client:
 
     # ------------------------------------------------------------------ bring-up
     def boot(self) -> None:
+        if self.can_kwargs.get("interface") == "socketcand":  # a TCP segment ending inside a frame is no error
+            from hil.transport.canhub import quiet_socketcand_logger
+
+            quiet_socketcand_logger()
         try:
             self.bus = can.Bus(**self.can_kwargs)
         except Exception as exc:  # python-can raises several types for a bad config

@@ -10,8 +10,9 @@ file's extra writes; every value read back and compared; NMT start; statusword a
 master's heartbeat.
 
 Per tick: :meth:`set_commands` (rad/s for CSV drives → 0x60FF, rad for CSP drives → 0x607A, in
-the drive's units), :meth:`cycle` (the enable sequencer's controlwords, one raw ``can.Message``
-per RPDO packed with a precompiled ``struct.Struct``, then SYNC every ``sync_period_ticks``);
+the drive's units), :meth:`cycle` (the enable sequencer's controlwords, each RPDO packed with a
+precompiled ``struct.Struct``, then SYNC, every ``sync_period_ticks``: all in one call,
+:mod:`hil.transport.batch_send`, one socket write on socketcand);
 TPDOs are unpacked in the bus thread into per-object lists (:meth:`value`). EMCY frames are
 decoded into text (:attr:`emcy`). :meth:`close`: controlword 0x06 then 0x00, NMT stop, no more
 SYNC. Nothing here assumes which drive (or emulator) is on the other end.
