@@ -531,3 +531,27 @@ def test_batch_send_on_another_bus_sends_each_frame():
         got = [rx.recv(1.0) for _ in frames]
         assert [(m.arbitration_id, bytes(m.data), m.dlc, m.is_extended_id) for m in got] == \
             [(cid, d, len(d), False) for cid, d in frames]
+
+
+def test_hub_process_forwards_between_python_can_clients_and_ends_with_stop(open_bus):
+    """The hub in a process of its own (what a real-time bench starts): python-can clients
+    exchange frames through it; stop() ends the process; a second hub on its port is refused
+    with EADDRINUSE."""
+    import errno
+
+    from hil.transport.hub_process import HubProcess
+
+    hp = HubProcess("127.0.0.1", 0).start()
+    try:
+        assert hp.port > 0
+        a, b = open_bus((hp.host, hp.port)), open_bus((hp.host, hp.port))
+        a.send(_msg(0x181, b"\x01\x02\x03", False))
+        m = b.recv(5.0)
+        assert m is not None and (m.arbitration_id, bytes(m.data)) == (0x181, b"\x01\x02\x03")
+        with pytest.raises(CanHubError) as exc:
+            HubProcess("127.0.0.1", hp.port).start()
+        assert exc.value.errno == errno.EADDRINUSE
+        proc = hp._proc
+    finally:
+        hp.stop()
+    assert proc.poll() is not None

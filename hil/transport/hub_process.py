@@ -10,6 +10,7 @@ outlives the bench that started it.
 
 from __future__ import annotations
 
+import atexit
 import errno
 import os
 import re
@@ -43,8 +44,9 @@ class HubProcess:
         err_path = Path(self._tmp) / "canhub.err"
         with open(err_path, "w") as err:
             self._proc, self._guard_w = guarded_popen(
-                ["hil.transport.canhub", "--host", self.host, "--port", str(self.port)], remove=self._tmp,
-                stdout=subprocess.PIPE, stderr=err)
+                ["hil.transport.canhub", "--host", self.host, "--port", str(self.port)],
+                stdout=subprocess.PIPE, stderr=err)  # its temp dir (the error file) is removed by stop()
+        atexit.register(self.stop)
         deadline = time.monotonic() + self.start_timeout_s
         out = self._proc.stdout
         buf = b""
@@ -58,6 +60,10 @@ class HubProcess:
                 self.port = int(m.group(2))
                 return self
             if not chunk:  # ended, or no line in time
+                try:
+                    self._proc.wait(5.0)  # its last words are in the file once it has ended
+                except subprocess.TimeoutExpired:
+                    pass
                 text = err_path.read_text(errors="replace").strip() if err_path.exists() else ""
                 self.stop()
                 code = errno.EADDRINUSE if "in use" in text else errno.EIO
@@ -83,3 +89,4 @@ class HubProcess:
         if self._tmp is not None:
             shutil.rmtree(self._tmp, ignore_errors=True)
             self._tmp = None
+        atexit.unregister(self.stop)
