@@ -89,16 +89,23 @@ def parts(n: int, repeat: int) -> list[tuple[str, tuple[float, float] | None]]:
         answers += [(cob + 7, bytearray(8)) for cob in (0x180, 0x280, 0x380)]
         m_notify, cmd = m.network.notify, [0.1] * 6
 
-        def master(k: int) -> None:
+        def master_send(k: int) -> None:
             for _ in range(k):
                 m.set_commands(cmd)
                 m.cycle()
+
+        def master_answers(k: int) -> None:
+            for _ in range(k):
                 for cid, d in answers:
                     m_notify(cid, d, 0.0)
 
-        ticks = m.file.master.sync_period_ticks
-        rows.append((f"master per cycle (commands, RPDOs + SYNC packed, 9 answers; SYNC every {ticks} tick)",
-                     _cost(master, n, repeat)))
+        def master(k: int) -> None:
+            master_send(k)
+            master_answers(k)
+
+        rows.append(("master per cycle: commands, RPDOs + SYNC packed and sent", _cost(master_send, n, repeat)))
+        rows.append(("master per cycle: the 9 answers dispatched (bus thread)", _cost(master_answers, n, repeat)))
+        rows.append(("master per cycle, both", _cost(master, n, repeat)))
         frames = [(cid, bytes(d)) for cid, d in rpdos] + [(0x080, b"")] + [(cid, bytes(d)) for cid, d in answers]
         mon = CanMonitor({"interface": "virtual"}, clock=lambda t: t, capacity=1 << 20)
         msgs = [can.Message(arbitration_id=cid, data=d, is_extended_id=False) for cid, d in frames]
