@@ -44,7 +44,10 @@ class Sensors:
 
     ``counts``: raw incremental encoder counters (unsigned, wrapping at 2**bits);
     ``status``: :class:`DriveStatus` codes; ``accel_mps2``: end accelerometer in the tool frame
-    (specific force, m/s²); ``link_ok``: False when the backend lost its plant (timeout, crash).
+    (specific force, m/s²); ``link_ok``: False when the backend lost its plant (timeout, crash);
+    ``counts_periods``: the control periods the counters' change since the last tick spans (a bus
+    whose feedback comes every N periods, e.g. a SYNC every N ticks, says N when it changes; the
+    encoder plausibility bound scales with it).
     """
 
     counts: np.ndarray = field(default_factory=lambda: np.zeros(N_AXES, dtype=np.int64))
@@ -54,6 +57,7 @@ class Sensors:
     link_why: str = ""  # the backend's reason when link_ok is False
     #: per axis, the drive's own words for its fault (e.g. a decoded CiA 402 EMCY), '' if none
     drive_why: list[str] = field(default_factory=lambda: [""] * N_AXES)
+    counts_periods: int = 1
 
 
 @dataclass(eq=False)

@@ -278,7 +278,7 @@ class Controller:
             act.qd_cmd_rad_s[:] = 0.0
             self.tick += 1
             return act
-        q = self.feedback.step(sensors.counts, periods)
+        q = self.feedback.step(sensors.counts, max(periods, sensors.counts_periods))
         self.servo.step(sensors.status, act.enable)
         act.fault_reset[:] = self._reset_pulse
         self._reset_pulse = False

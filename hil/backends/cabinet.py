@@ -402,6 +402,10 @@ class CabinetBackend(BackendABC):
                 ["hil.emulator.virtual_cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
                 remove=self._tmp, stdout=log_file, stderr=subprocess.STDOUT)
         atexit.register(self._at_exit)
+        if not self.lockstep:  # real time: the cabinet's answers must not wait for a core
+            from hil.transport.rt_priority import raise_to_fifo
+
+            print(f"cabinet backend: {raise_to_fifo([self._proc.pid], 'cabinet process')}", file=sys.stderr)
         deadline = time.monotonic() + o.bringup_timeout_s
         while not ready.exists():
             if self._proc.poll() is not None:

@@ -117,6 +117,7 @@ class Cia402Client:
         self._csv = [nd.mode == "csv" for nd in bus_file.nodes]
         self._cmd = [0.0] * n
         self.accel_node = accel_node
+        self._answered = 0  # the SYNCs the drives' feedback answered at the last read
         self._accel = np.zeros(3)
 
     # ------------------------------------------------------------------ bring-up
@@ -140,6 +141,11 @@ class Cia402Client:
             self.close()
             raise BackendError(str(exc)) from None
         m.network.subscribe(self.file.master.sync_cob_id, self._foreign_sync)
+        if not self.lockstep:  # real time: the answers are taken in as they come
+            from hil.transport.rt_priority import notifier_threads, raise_to_fifo
+
+            print(f"CiA 402 master: {raise_to_fifo(notifier_threads(m.network.notifier), 'bus thread')}",
+                  file=sys.stderr)
         for line in m.boot_log:  # what the boot did, node by node (README "Real drives")
             print(f"CiA 402 master: {line}", file=sys.stderr)
 
@@ -192,6 +198,10 @@ class Cia402Client:
     def read(self, sensors: Sensors) -> None:
         m = self.master
         sensors.counts[:] = self._count_list()
+        # the SYNCs the position feedback now answers: its change spans that many bus cycles
+        answered = m.answered_syncs()
+        fresh, self._answered = answered - self._answered, answered
+        sensors.counts_periods = max(1, fresh * m.file.master.sync_period_ticks)
         errors = m.inputs.get(B.ERROR_CODE)
         for i, st in enumerate(m.states()):
             if st in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):

@@ -109,6 +109,7 @@ class CanopenMaster:
         self._tpdo_slot: dict[int, int] = {}
         sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
+        self._n_drive_slots = self._expected  # the bus file's own; add_cyclic_input appends more
         self._slot_node: list[int] = []  # node ID of each every-SYNC TPDO
         for node in self.nodes:
             for p in node.tpdo:
@@ -410,6 +411,10 @@ class CanopenMaster:
                     if self._n_fresh == self._expected:
                         self.cycle_ns[self.syncs & 0xFFFF] = time.perf_counter_ns() - self._t_sync
                         self._cycle_done.set()
+
+    def answered_syncs(self) -> int:
+        """The SYNCs every every-SYNC TPDO of the bus file's drives has answered (the oldest's)."""
+        return min(self._answers[:self._n_drive_slots], default=self.syncs)
 
     def staleness(self) -> int:
         """SYNCs the oldest every-SYNC TPDO lags behind the last SYNC sent (0: all fresh)."""

@@ -3,8 +3,9 @@
 whatever the bus does (a SYNC only latches the RPDOs and samples the TPDOs).
 
 Deadlines are absolute (``start + k·step_s`` on ``time.perf_counter``): a late thread catches up
-with at most ``max_catch_up`` steps at once, so that the plant's time stays the wall clock's; the
-steps beyond are dropped and counted (:attr:`WallClock.lost_steps`), the plant's time then lags.
+with at most ``max_catch_up`` steps at once (giving the interpreter lock away between them, so that
+a SYNC is not kept waiting), so that the plant's time stays the wall clock's; the steps beyond are
+dropped and counted (:attr:`WallClock.lost_steps`), the plant's time then lags.
 """
 
 from __future__ import annotations
@@ -22,13 +23,15 @@ class WallClock:
     ``step`` returns False to stop the clock (e.g. a failed plant). ``clock``: seconds, monotonic."""
 
     def __init__(self, step: Callable[[], bool], step_s: float, *, max_catch_up: int = 20,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 yield_: Callable[[], None] = lambda: time.sleep(0)) -> None:
         if not step_s > 0:
             raise ValueError(f"step_s must be > 0, got {step_s!r}")
         self.step = step
         self.step_s = step_s
         self.max_catch_up = max_catch_up
         self.clock = clock
+        self.yield_ = yield_  # gives the interpreter lock away between catch-up steps
         self.steps = 0  # steps made
         self.lost_steps = 0  # deadlines passed without a step (more than max_catch_up late)
         self._t0: float | None = None
@@ -45,7 +48,9 @@ class WallClock:
         if due > self.max_catch_up:
             self.lost_steps += due - self.max_catch_up
             due = self.max_catch_up
-        for _ in range(due):
+        for k in range(due):
+            if k:
+                self.yield_()  # between catch-up steps: the bus thread may take its SYNC
             self.steps += 1
             if not self.step():
                 self.running = False

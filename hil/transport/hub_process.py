@@ -5,7 +5,8 @@ outlives the bench that started it.
 
 :class:`HubProcess` has the :class:`hil.transport.canhub.CanHub` calls a backend uses:
 ``start()`` (returns once the hub listens; :class:`CanHubError` with the errno when it cannot),
-``port`` (the port it listens on, also for port 0), ``stop()``.
+``port`` (the port it listens on, also for port 0), ``stop()``. It runs at the CAN helpers'
+real-time priority where permitted (:mod:`hil.transport.rt_priority`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import re
 import select
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -36,6 +38,7 @@ class HubProcess:
         self._proc: subprocess.Popen | None = None
         self._guard_w: int | None = None
         self._tmp: str | None = None
+        self.priority_note = ""  # the real-time priority applied (hil.transport.rt_priority)
 
     def start(self) -> "HubProcess":
         from hil.backends.child_guard import guarded_popen
@@ -58,6 +61,10 @@ class HubProcess:
             m = _LISTENING.search(buf.decode(errors="replace"))
             if m:
                 self.port = int(m.group(2))
+                from hil.transport.rt_priority import raise_to_fifo
+
+                self.priority_note = raise_to_fifo([self._proc.pid], "CAN hub process")
+                print(f"canhub: {self.priority_note}", file=sys.stderr)
                 return self
             if not chunk:  # ended, or no line in time
                 try:
