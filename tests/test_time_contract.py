@@ -194,3 +194,19 @@ def test_fmu_realtime_overrun_skips_setpoints_and_the_plant_keeps_the_loops_time
         assert all(round(pt / T) == slot for pt, slot in move.times)
         assert b.backend.plant.time_s == pytest.approx(b.time_s, abs=1e-9)
         np.testing.assert_allclose(b.controller.q, goal, atol=2e-3)
+
+
+def test_encoder_plausibility_allows_for_feedback_that_spans_several_periods(robot):
+    """A bus whose feedback comes every N ticks (a SYNC every 3): the backend says the counters'
+    change spans N periods (Sensors.counts_periods), the bound scales with it; a reading that
+    spans one period keeps the one-tick bound."""
+    c, s, enc, k = _enabled(robot)
+    bound = c.feedback.max_counts_per_tick
+    s.counts[0] = (int(s.counts[0]) + 3 * bound) % (1 << 32)  # three ticks' worth of full speed
+    s.counts_periods = 3
+    c.step((k + 1) * DT, DT, s)
+    assert c.fault is None
+    s.counts[0] = (int(s.counts[0]) + 2 * bound) % (1 << 32)
+    s.counts_periods = 1
+    c.step((k + 2) * DT, DT, s)
+    assert c.fault is not None and "in one tick" in c.fault
