@@ -208,7 +208,7 @@ def main() -> None:
             if not r["ok"]:
                 print(f"{'':48s} ({r['message']})")
     print("\nlate = lateness of the tick's start (µs), work = the tick's work (µs); RT factor = simulated / wall "
-          "time;\nmissed = cycles whose answers had not all arrived by the next tick (lockstep: waited for). "
+          "time;\nmissed = cycles whose answers had not all arrived by the next SYNC (lockstep: waited for). "
           "The machine's\nload shows in every wall-clock figure: quote medians and ratios of one run.")
 
 

@@ -239,8 +239,8 @@ class Cia402Client:
             lag = m.staleness()
             if lag == 0:
                 self._emcy_mark = len(m.emcy)
-            else:
-                self.missed_cycles += 1  # the last SYNC's answers not all in by this tick
+            elif m.tick % m.file.master.sync_period_ticks == 0:
+                self.missed_cycles += 1  # the last SYNC's answers not all in by the next SYNC
             told = lag > 0 and any(ev.code for ev in m.emcy[self._emcy_mark:])
             stale = m.stale_nodes(1 if told else self.tpdo_timeout_cycles)
             if stale:
