@@ -618,3 +618,12 @@ def test_in_real_time_the_cabinet_steps_its_plant_on_the_wall_clock(cabinet_conf
         cab.clock.stop()
         assert cab.clock.steps + cab.clock.lost_steps > syncs  # about 3 per SYNC
         assert cab.cycles == cab.clock.steps  # every plant step was the clock's
+
+
+def test_a_cabinet_started_from_a_bench_file_takes_its_bus_files_sync_period():
+    """`robot-hil cabinet --bench FILE`: with a bus file, the plant advances the bus file's SYNC
+    period per SYNC (cabinet_rt.bus.toml: 3 control periods), without one bus_cycle_ticks'."""
+    from hil.emulator.cabinet_config import read_bench_file
+
+    assert read_bench_file(BENCHES / "cabinet_hub_rt.toml")[1]["bus_cycle_s"] == pytest.approx(3e-3)
+    assert read_bench_file(BENCHES / "cabinet_hub.toml")[1]["bus_cycle_s"] == pytest.approx(1e-3)

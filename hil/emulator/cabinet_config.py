@@ -3,7 +3,8 @@
 Two sources: the cabinet's own table (:meth:`CabinetConfig.from_table`, its field names; what a
 spawning backend writes), or a bench file whose ``[backend]`` table is a ``cabinet`` backend's
 (:func:`read_bench_file`): the cabinet takes the keys that describe the cabinet (``can``,
-``node_ids``, ``baud``, ``pace_serial``, ``bus_cycle_ticks`` × ``period_s``, and the plant's
+``node_ids``, ``baud``, ``pace_serial``, ``bus_cycle_ticks`` × ``period_s`` — with a ``bus``
+file its ``master.sync_period_ticks`` —, and the plant's
 ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``, ``parameters``) and passes over the keys
 of the controller-side client (:data:`CLIENT_KEYS`); any other key is an error.
 """
@@ -124,6 +125,14 @@ def table_from_bench(backend: Mapping[str, Any], period_s: float, source: str) -
     ticks = backend.get("bus_cycle_ticks", 1)
     if not isinstance(ticks, int) or isinstance(ticks, bool) or ticks < 1:
         raise CabinetConfigError(f"{source}: key 'backend.bus_cycle_ticks': must be an integer >= 1, got {ticks!r}")
+    bus = backend.get("bus")
+    if isinstance(bus, str) and "bus_cycle_ticks" not in backend:  # the bus file's SYNC period
+        from hil.canopen_master.busfile import BusFileError, load_bus_file
+
+        try:
+            ticks = load_bus_file(Path(source).parent / bus).master.sync_period_ticks
+        except BusFileError as exc:
+            raise CabinetConfigError(f"{source}: key 'backend.bus': {exc}") from None
     out["bus_cycle_s"] = period_s * ticks
     return out
 
