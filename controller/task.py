@@ -280,7 +280,7 @@ class Controller:
             self.tick += 1
             return act
         fb, servo, loop, modes = self.feedback, self.servo, self.loop, self.modes
-        q = fb.step(sensors.counts, periods)
+        q = fb.step(sensors.counts, max(periods, sensors.counts_periods))
         servo.step(sensors.status, act.enable)
         pulse = self._reset_pulse
         if pulse or self._pulse_out:  # the one-tick pulse: written when it starts and ends

@@ -226,3 +226,19 @@ def test_a_scenario_wait_is_the_bench_wait_and_counts_slots_over_skipped_ones(tm
     rows = last - first + 1
     assert rows < n  # fewer executed ticks than slots: slots were skipped inside the wait ...
     assert (slots[last] - start + 1) - rows == int((np.diff(slots[first:last + 1]) - 1).sum()) > 0  # ... counted
+
+
+def test_encoder_plausibility_allows_for_feedback_that_spans_several_periods(robot):
+    """A bus whose feedback comes every N ticks (a SYNC every 3): the backend says the counters'
+    change spans N periods (Sensors.counts_periods), the bound scales with it; a reading that
+    spans one period keeps the one-tick bound."""
+    c, s, enc, k = _enabled(robot)
+    bound = c.feedback.max_counts_per_tick
+    s.counts[0] = (int(s.counts[0]) + 3 * bound) % (1 << 32)  # three ticks' worth of full speed
+    s.counts_periods = 3
+    c.step((k + 1) * DT, DT, s)
+    assert c.fault is None
+    s.counts[0] = (int(s.counts[0]) + 2 * bound) % (1 << 32)
+    s.counts_periods = 1
+    c.step((k + 2) * DT, DT, s)
+    assert c.fault is not None and "in one tick" in c.fault

@@ -18,16 +18,20 @@ def cyclic_frames(bus_file: BusFile, accelerometer: bool) -> list[CanFrameSpec]:
 
 
 def check_bus_load(bus_file: BusFile, period_s: float, bitrate: int, data_bitrate: int | None,
-                   accelerometer: bool) -> tuple[BusLoad, str]:
+                   accelerometer: bool, period_key: str | None = None) -> tuple[BusLoad, str]:
     """(the load, one line saying it and what would fit) of one SYNC period of ``bus_file`` at
-    the control period ``period_s`` (s); ``data_bitrate`` set: CAN FD with bit-rate switch."""
+    the control period ``period_s`` (s); ``data_bitrate`` set: CAN FD with bit-rate switch;
+    ``period_key``: the key that set the SYNC period, named in the line (default the bus
+    file's ``master.sync_period_ticks``)."""
     fd = data_bitrate is not None
     frames = cyclic_frames(bus_file, accelerometer)
     if fd:
         frames = [CanFrameSpec(f.dlc, fd=True) for f in frames]
-    cycle = period_s * bus_file.master.sync_period_ticks
+    ticks = bus_file.master.sync_period_ticks
+    cycle = period_s * ticks
     bl = bus_load(frames, cycle, bitrate, data_bitrate)
-    msg = (f"bus load: {len(frames)} frames every {cycle * 1e3:g} ms at {bitrate / 1e6:g} Mbit/s"
+    key = period_key or f"{bus_file.path}: master.sync_period_ticks"
+    msg = (f"bus load: {len(frames)} frames every {cycle * 1e3:g} ms ({key} = {ticks}) at {bitrate / 1e6:g} Mbit/s"
            f"{' (CAN FD, data ' + format(data_bitrate / 1e6, 'g') + ' Mbit/s)' if fd else ''}: "
            f"{bl.load * 100:.0f} % of a real bus")
     if not bl.fits:

@@ -93,8 +93,9 @@ class CabinetBackend(BackendABC):
 
     def _check_bus_load(self) -> None:
         o = self.options
+        key = "backend bus_cycle_ticks" if o.bus_cycle_ticks is not None else None  # else the bus file's
         self.bus_load, msg = check_bus_load(self.file, self.period_s, o.bitrate, o.data_bitrate,
-                                            accelerometer=o.accel_node is not None)
+                                            accelerometer=o.accel_node is not None, period_key=key)
         self.bus_load_message = msg
         print(f"cabinet backend: {msg}", file=sys.stderr)
         if not self.lockstep and not self.bus_load.fits and not o.allow_overload:
@@ -105,17 +106,22 @@ class CabinetBackend(BackendABC):
         from hil.emulator import launch
 
         o = self.options
-        if o.start_hub:
-            self._hub, can = launch.ensure_hub(o.can)
+        realtime = not self.lockstep
+        if o.start_hub:  # real time: the hub in its own process (its forwarding off the loop's lock)
+            self._hub, can = launch.ensure_hub(o.can, own_process=realtime)
             if can != dict(o.can):
                 self.options = o = replace(o, can=can)
-        table = o.cabinet_table(self.period_s, self.nodes, self.file.master.sync_period_ticks)
+        # real time: the cabinet's plant on the wall clock, in steps of the control period
+        table = o.cabinet_table(self.period_s, self.nodes, self.file.master.sync_period_ticks,
+                                plant_step_s=self.period_s if realtime else None)
         if o.cabinet == "thread":
             self.cabinet = launch.start_in_thread(self.robot, table)
             self.serial_port = self.cabinet.serial.port
         elif o.cabinet == "process":
-            self._process = launch.CabinetProcess(self.robot.source, table, o.bringup_timeout_s)
+            self._process = launch.CabinetProcess(self.robot.source, table, o.bringup_timeout_s, realtime=realtime)
             self.serial_port = self._process.start()
+            if realtime:
+                print(f"cabinet backend: {self._process.priority_note}", file=sys.stderr)
         elif not self._rs232_nodes():
             self.serial_port = None  # every absolute position comes through 0x6064
         else:
@@ -268,3 +274,12 @@ class DrivesBackend(CabinetBackend):
     name = "drives"
     options_class = DrivesBackendOptions
     supported_faults = ("can_drop", "can_delay", "serial_checksum", "drive_fault")
+
+    def open(self) -> None:
+        if self.lockstep and not self.options.lockstep_on_real_drives:
+            raise BackendError(
+                "the drives backend runs in real time (realtime = true in the bench file, or --realtime): "
+                "real drives move on their own clock, and virtual time would send SYNCs as fast as they "
+                "answer, so a drive would move a different amount per tick than the controller assumes "
+                "(backend lockstep_on_real_drives = true: for drive simulators that step once per SYNC)")
+        super().open()

@@ -82,12 +82,14 @@ class CabinetBackendOptions:
         """The bus file to run (``bus``, or the emulated cabinet's analog velocity set)."""
         return self.bus if self.bus is not None else str(DEFAULT_BUS_FILE)
 
-    def cabinet_table(self, period_s: float, node_ids: tuple[int, ...], sync_period_ticks: int) -> dict[str, Any]:
+    def cabinet_table(self, period_s: float, node_ids: tuple[int, ...], sync_period_ticks: int,
+                      plant_step_s: float | None = None) -> dict[str, Any]:
         """The configuration table of a virtual cabinet this backend starts (the cabinet's own
         keys, plain values; see :mod:`hil.emulator.cabinet_config`): the bus file's ``node_ids``,
-        a bus cycle of ``period_s`` (the control period, s) × ``sync_period_ticks``."""
+        a bus cycle of ``period_s`` (the control period, s) × ``sync_period_ticks``;
+        ``plant_step_s`` (real time): the plant on the wall clock in steps of this (s)."""
         table = {"can": dict(self.can), "node_ids": list(node_ids),
-                 "bus_cycle_s": period_s * sync_period_ticks,
+                 "bus_cycle_s": period_s * sync_period_ticks, "plant_step_s": plant_step_s,
                  "serial_link": self.serial_port if self.cabinet != "external" else None,
                  "baud": self.baud, "pace_serial": self.pace_serial, "fmu": self.fmu,
                  "port_map": self.port_map if not isinstance(self.port_map, Mapping) else dict(self.port_map),
@@ -100,14 +102,20 @@ class CabinetBackendOptions:
 @dataclass(frozen=True)
 class DrivesBackendOptions(CabinetBackendOptions):
     """Defaults of the ``drives`` backend: real CiA 402 drives on ``can0``, the cabinet's own
-    RS232 port (``serial_port`` required), nothing started by the bench; a bus file required."""
+    RS232 port (``serial_port`` required), nothing started by the bench; a bus file required.
+    Real drives run on the wall clock: the bench runs in real time; ``lockstep_on_real_drives =
+    true`` allows virtual time (SYNCs as fast as the drives answer) for drive simulators that
+    step once per SYNC."""
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "socketcan", "channel": "can0"})
     cabinet: str = "external"
     accel_node: int | None = None
+    lockstep_on_real_drives: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not isinstance(self.lockstep_on_real_drives, bool):
+            raise ValueError(f"lockstep_on_real_drives: true or false, got {self.lockstep_on_real_drives!r}")
         if self.bus is None:  # never the emulator's analog velocity set on a real drive by default
             raise ValueError("the drives backend needs a bus file (bus = \"FILE.bus.toml\", see the README's "
                              "'Real drives'): real CiA 402 drives are configured from it")

@@ -138,10 +138,13 @@ class Cia402Client:
         self._motor_counts_per_rad = np.asarray(robot.reducer_ratio, dtype=float) * (
             robot.incremental_counts_per_rev / (2 * math.pi))
         self._mod = 1 << robot.incremental_counter_bits
+        self._counts_per_rad = [float(k) for k in self._motor_counts_per_rad]
+        self._inc_per_rad = [nd.units.increments_per_rad for nd in bus_file.nodes]
         self._command = [nd.mode for nd in bus_file.nodes]  # csv / csp / analog
         self._raw_counter = [i for i, nd in enumerate(bus_file.nodes) if nd.feedback == B.POSITION_COUNTER]
         self._cmd = [0.0] * n
         self.accel_node = accel_node
+        self._answered = 0  # the SYNCs the drives' feedback answered at the last read
         self._accel = np.zeros(3)
         self.trace = trace  # a CAN trace file (.asc / .blf) of the bus, both directions
         self._trace_bus: can.BusABC | None = None
@@ -168,6 +171,11 @@ class Cia402Client:
             self.close()
             raise BackendError(str(exc)) from None
         m.network.subscribe(self.file.master.sync_cob_id, self._foreign_sync)
+        if not self.lockstep:  # real time: the answers are taken in as they come
+            from hil.transport.rt_priority import notifier_threads, raise_to_fifo
+
+            print(f"CiA 402 master: {raise_to_fifo(notifier_threads(m.network.notifier), 'bus thread')}",
+                  file=sys.stderr)
         for line in m.boot_log:  # what the boot did, node by node (README "Real drives")
             print(f"CiA 402 master: {line}", file=sys.stderr)
 
@@ -218,12 +226,18 @@ class Cia402Client:
     def counts(self) -> np.ndarray:
         """The robot's motor-encoder counts from 0x6064 (wrapping like the robot's counter), or
         the drive's own counter 0x6063 (``analog`` mode)."""
-        q = np.asarray(self.master.positions_rad())
-        out = np.round(q * self._motor_counts_per_rad).astype(np.int64) % self._mod
+        return np.array(self._count_list(), dtype=np.int64)
+
+    def _count_list(self) -> list[int]:
+        """:meth:`counts` as plain ints (per tick: no numpy on six values; the same rounding,
+        half to even; 0 for a node that maps no 0x6064)."""
+        m, mod = self.master, self._mod
+        pos = m.inputs.get(B.POSITION_ACTUAL) or [0] * len(self._inc_per_rad)
+        out = [round(v / ipr * k) % mod for v, ipr, k in zip(pos, self._inc_per_rad, self._counts_per_rad)]
         if self._raw_counter:
-            raw = self.master.inputs[B.POSITION_COUNTER]
+            raw = m.inputs[B.POSITION_COUNTER]
             for i in self._raw_counter:
-                out[i] = int(raw[i]) % self._mod
+                out[i] = int(raw[i]) % mod
         return out
 
     # ------------------------------------------------------------------ bus-thread callbacks
@@ -248,7 +262,11 @@ class Cia402Client:
     # ------------------------------------------------------------------ per tick
     def read(self, sensors: Sensors) -> None:
         m = self.master
-        sensors.counts[:] = self.counts()
+        sensors.counts[:] = self._count_list()
+        # the SYNCs the position feedback now answers: its change spans that many bus cycles
+        answered = m.answered_syncs()
+        fresh, self._answered = answered - self._answered, answered
+        sensors.counts_periods = max(1, fresh * m.file.master.sync_period_ticks)
         errors = m.inputs.get(B.ERROR_CODE)
         for i, st in enumerate(m.states()):
             if st in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
@@ -283,8 +301,8 @@ class Cia402Client:
             lag = m.staleness()
             if lag == 0:
                 self._emcy_mark = len(m.emcy)
-            else:
-                self.missed_cycles += 1  # the last SYNC's answers not all in by this tick
+            elif m.tick % m.file.master.sync_period_ticks == 0:
+                self.missed_cycles += 1  # the last SYNC's answers not all in by the next SYNC
             told = lag > 0 and any(ev.code for ev in m.emcy[self._emcy_mark:])
             stale = m.stale_nodes(1 if told else self.tpdo_timeout_cycles)
             if stale:

@@ -43,9 +43,12 @@ class CabinetConfig:
     only); ``baud`` / ``pace_serial``: the RS232 rate and whether bytes are paced to it;
     ``heartbeat_ms``: the nodes' heartbeat period (ms); ``quick_stop_cycles``: bus cycles a quick
     stop holds zero speed (analog velocity mode); ``accel_node_id``: the end accelerometer's node
-    ID. The drives boot as CiA 402 drives with the EDS's default PDO set in mode 0: a CiA 402
-    master configures them (PDOs, mode) from its bus file. The plant: ``fmu``, ``port_map``, ``q0_deg``, ``counter_offset``,
-    ``parameters`` (:class:`hil.emulator.plant_host.PlantOptions`)."""
+    ID; ``plant_step_s``: None (lockstep) the plant advances one bus cycle per SYNC, a time (s,
+    real time) the plant is stepped every ``plant_step_s`` of the wall clock and a SYNC only
+    latches the RPDOs and samples the TPDOs (:mod:`hil.emulator.plant_clock`). The drives boot
+    as CiA 402 drives with the EDS's default PDO set in mode 0: a CiA 402 master configures them
+    (PDOs, mode) from its bus file. The plant: ``fmu``, ``port_map``, ``q0_deg``,
+    ``counter_offset``, ``parameters`` (:class:`hil.emulator.plant_host.PlantOptions`)."""
 
     can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "virtual", "channel": "robot-hil"})
     node_ids: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
@@ -56,6 +59,7 @@ class CabinetConfig:
     heartbeat_ms: int = 100
     quick_stop_cycles: int = 200
     accel_node_id: int = 7
+    plant_step_s: float | None = None
     fmu: str | None = None
     port_map: str | Mapping[str, str] | None = None
     q0_deg: tuple[float, ...] | None = None
@@ -72,6 +76,8 @@ class CabinetConfig:
             raise ValueError("accel_node_id must be a node ID in 1..127 that no drive has")
         if not self.bus_cycle_s > 0:
             raise ValueError(f"bus_cycle_s must be > 0, got {self.bus_cycle_s!r}")
+        if self.plant_step_s is not None and not 0 < self.plant_step_s <= self.bus_cycle_s:
+            raise ValueError(f"plant_step_s: a time in (0, bus_cycle_s] s or none, got {self.plant_step_s!r}")
         if self.baud <= 0 or self.heartbeat_ms <= 0 or self.quick_stop_cycles < 1:
             raise ValueError("baud and heartbeat_ms must be > 0, quick_stop_cycles >= 1")
 

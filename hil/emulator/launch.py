@@ -5,9 +5,13 @@ it moves frames.
 * :class:`CabinetProcess`: ``python -m hil.emulator.virtual_cabinet`` in its own process under
   :mod:`hil.emulator.child_guard` (it never outlives this one), configured by a JSON file in a
   temp dir of its own, up when its ready file (the RS232 pty path, written whole then renamed)
-  appears; its log goes to a file in that temp dir (a pipe nobody reads would block it);
+  appears; its log goes to a file in that temp dir (a pipe nobody reads would block it); for a
+  real-time run at the CAN helpers' SCHED_FIFO priority where permitted
+  (:mod:`hil.transport.rt_priority`: its answers must not wait for a core);
 * :func:`ensure_hub`: a ``robot-hil canhub`` on the ``socketcand`` address of a bench, started
-  here unless one already listens (``port = 0``: a private hub on a free port).
+  here unless one already listens (``port = 0``: a private hub on a free port); for a real-time
+  run in a guarded process of its own (:class:`hil.emulator.hub_process.HubProcess`: its
+  forwarding off the loop's interpreter lock), else in a thread of this process.
 
 Errors are :class:`hil.emulator.virtual_cabinet.CabinetError` (one line, the cause named).
 """
@@ -39,10 +43,13 @@ class CabinetProcess:
     """A cabinet in its own guarded process (see the module docstring); :meth:`start` /
     :meth:`close`, :meth:`kill` for an abrupt end (SIGKILL)."""
 
-    def __init__(self, robot_file: str | None, table: Mapping[str, Any], bringup_timeout_s: float) -> None:
+    def __init__(self, robot_file: str | None, table: Mapping[str, Any], bringup_timeout_s: float,
+                 realtime: bool = False) -> None:
         self.robot_file = robot_file
         self.table = dict(table)
         self.bringup_timeout_s = bringup_timeout_s
+        self.realtime = realtime
+        self.priority_note = ""  # real time: the priority applied or refused (one line)
         self.proc: subprocess.Popen | None = None
         self.tmp: str | None = None
         self._guard_w: int | None = None
@@ -62,6 +69,10 @@ class CabinetProcess:
                 ["hil.emulator.virtual_cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
                 remove=self.tmp, stdout=log_file, stderr=subprocess.STDOUT)
         atexit.register(self._at_exit)
+        if self.realtime:
+            from hil.transport.rt_priority import raise_to_fifo
+
+            self.priority_note = raise_to_fifo([self.proc.pid], "cabinet process")
         deadline = time.monotonic() + self.bringup_timeout_s
         while not ready.exists():
             if self.proc.poll() is not None:
@@ -113,23 +124,29 @@ class CabinetProcess:
             self.tmp = None
 
 
-def ensure_hub(can: Mapping[str, Any]) -> tuple[Any, dict[str, Any]]:
+def ensure_hub(can: Mapping[str, Any], own_process: bool = False) -> tuple[Any, dict[str, Any]]:
     """For a ``socketcand`` bus: (the hub started here or None, the ``can`` kwargs to use — a
-    private hub's real port for ``port = 0``). Nothing for other interfaces."""
+    private hub's real port for ``port = 0``). Nothing for other interfaces. ``own_process``
+    (real time): the hub in a guarded process of its own, else a thread of this one."""
     from hil.transport.canhub import CanHub, CanHubError
+    from hil.emulator.hub_process import HubProcess
 
     can = dict(can)
     if can.get("interface") != "socketcand":
         return None, can
+    Hub = HubProcess if own_process else CanHub
     host, port = can.get("host", "127.0.0.1"), int(can.get("port", 29536))
     if port == 0:  # a private hub on a free port, for this bench alone
-        hub = CanHub(host, 0).start()
+        try:
+            hub = Hub(host, 0).start()
+        except CanHubError as exc:
+            raise CabinetError(str(exc)) from None
         return hub, {**can, "port": hub.port}
     with socket.socket() as s:
         s.settimeout(0.2)
         if s.connect_ex((host, port)) == 0:
             return None, can  # a hub is already listening
-    hub = CanHub(host, port)
+    hub = Hub(host, port)
     try:
         hub.start()
     except CanHubError as exc:
