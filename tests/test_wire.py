@@ -266,18 +266,23 @@ def test_csv_quick_stop_ramps_down_then_disables():
 
 
 def test_csp_position_loop_and_following_error():
+    """Stepped once per SYNC (each target latched by its SYNC, then one step of the SYNC period)."""
     d = _enabled_drive(8)
     d.position_gain = 40.0
+    d.sync_period_s = 1e-3
     d.target_position = 0
+    d.latch()
     d.step(1e-3)
     assert d.command_inc_s == 0.0
     d.target_position = 5  # 5 increments ahead in one 1 ms cycle: feed-forward + P
+    d.latch()
     d.step(1e-3)
     assert d.command_inc_s == pytest.approx(5 / 1e-3 + 40.0 * 5)
     faults = []
     d.on_fault = faults.append
     d.following_window = 100
     d.target_position = 500
+    d.latch()
     d.step(1e-3)
     assert faults == [0x8611] and d.statusword & 0x4F == 0x0F  # FAULT REACTION ACTIVE for a cycle
     d.step(1e-3)
