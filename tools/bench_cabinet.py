@@ -87,7 +87,9 @@ def parts(n: int, repeat: int) -> list[tuple[str, tuple[float, float] | None]]:
         rows.append(("emulator plant step (6 drives + FMU), per wall-clock step", _cost(plant, n, repeat)))
         answers = [(0x180 + i, bytearray(b"\x37\x02" + bytes(6))) for i in range(1, 7)]
         answers += [(cob + 7, bytearray(8)) for cob in (0x180, 0x280, 0x380)]
-        m_notify, cmd = m.network.notify, [0.1] * 6
+        cmd = [0.1] * 6
+        listener = m.network.listeners[0]  # what the master's bus thread calls per frame
+        answer_msgs = [can.Message(arbitration_id=cid, data=d, is_extended_id=False) for cid, d in answers]
 
         def master_send(k: int) -> None:
             for _ in range(k):
@@ -96,8 +98,8 @@ def parts(n: int, repeat: int) -> list[tuple[str, tuple[float, float] | None]]:
 
         def master_answers(k: int) -> None:
             for _ in range(k):
-                for cid, d in answers:
-                    m_notify(cid, d, 0.0)
+                for msg in answer_msgs:
+                    listener.on_message_received(msg)
 
         def master(k: int) -> None:
             master_send(k)

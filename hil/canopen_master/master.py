@@ -55,6 +55,33 @@ class _Rpdo:
     sources: tuple[list, ...]  # per mapped object: the list of its values (one per node)
 
 
+class _CyclicListener(can.Listener):
+    """canopen's ``MessageListener`` with the cyclic frames (the every-SYNC TPDOs, extra cyclic
+    inputs: 11-bit data frames) handed straight to their callback; every other frame, and any
+    callback subscribed to the same COB-ID through the network, as canopen does it."""
+
+    def __init__(self, network: Any, cyclic: dict[int, Callable]) -> None:
+        self.network = network
+        self.cyclic = cyclic
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        cid = msg.arbitration_id
+        try:
+            cb = None if msg.is_extended_id else self.cyclic.get(cid)
+            if cb is not None:
+                cb(cid, msg.data, msg.timestamp)
+                if cid not in self.network.subscribers:
+                    return
+            self.network.notify(cid, msg.data, msg.timestamp)
+        except Exception as exc:  # a callback's error must not stop the bus thread (as canopen)
+            log.error("%s", exc)
+
+    def stop(self) -> None:
+        pass
+
+
 def _wrap32(v: int) -> int:
     return (v + (1 << 31)) % (1 << 32) - (1 << 31)
 
@@ -106,6 +133,7 @@ class CanopenMaster:
         self._rpdo_plan = [(r.message.arbitration_id, r.node, r.layout.pack, r.sources) for r in self._rpdos]
         self._frames: list[tuple[int, bytes]] = [(0, b"")] * len(self._rpdos) + [(bus_file.master.sync_cob_id, b"")]
         self._send_frames = None  # set at boot (hil.transport.batch_send)
+        self._cyclic: dict[int, Callable] = {}  # COB-ID → callback of the cyclic inputs (_CyclicListener)
         self._tpdo_slot: dict[int, int] = {}
         sync_tpdos = [p for node in self.nodes for p in node.tpdo if p.transmission_type == 1]
         self._expected = len(sync_tpdos)
@@ -145,6 +173,7 @@ class CanopenMaster:
             except Exception as exc:  # python-can raises several types for a bad config
                 raise MasterError(f"{self.file.path}: cannot open the CAN bus {dict(self.file.can)}: {exc}") from None
         self.network = canopen.Network(self._bus)
+        self.network.listeners[0] = _CyclicListener(self.network, self._cyclic)
         from hil.transport.batch_send import batch_sender
 
         self._send_frames = batch_sender(self._bus, self.network.send_lock)
@@ -166,11 +195,11 @@ class CanopenMaster:
                 self._check_identity(i)
             for i in range(len(self.nodes)):
                 self._configure(i)
-            for i, nd in enumerate(self.nodes):
+            for i, nd in enumerate(self.nodes):  # the cyclic frames: straight to their callback
                 for p in nd.tpdo:
-                    self.network.subscribe(p.cob_id, self._tpdo_cb(i, p))
+                    self._cyclic[p.cob_id] = self._tpdo_cb(i, p)
             for cob_id, layout, store, slot in self._extra:
-                self.network.subscribe(cob_id, self._extra_cb(layout, store, slot))
+                self._cyclic[cob_id] = self._extra_cb(layout, store, slot)
             self.network.send_message(0x000, bytes((NMT_START, 0)))
             self.boot_log.append(f"NMT start (all nodes); SYNC 0x{self.file.master.sync_cob_id:03X} every "
                                  f"{self.file.master.sync_period_ticks} control period(s)")
