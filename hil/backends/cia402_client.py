@@ -117,7 +117,8 @@ class Cia402Client:
         self._csv = [nd.mode == "csv" for nd in bus_file.nodes]
         self._cmd = [0.0] * n
         self.accel_node = accel_node
-        self._answered = 0  # the SYNCs the drives' feedback answered at the last read
+        self._answered: list[int] = []  # per drive TPDO, the SYNCs answered at the last read
+        self._fresh_tick = 0  # the master's tick at the last read with fresh feedback
         self._accel = np.zeros(3)
 
     # ------------------------------------------------------------------ bring-up
@@ -198,10 +199,18 @@ class Cia402Client:
     def read(self, sensors: Sensors) -> None:
         m = self.master
         sensors.counts[:] = self._count_list()
-        # the SYNCs the position feedback now answers: its change spans that many bus cycles
-        answered = m.answered_syncs()
-        fresh, self._answered = answered - self._answered, answered
-        sensors.counts_periods = max(1, fresh * m.file.master.sync_period_ticks)
+        # the SYNCs a drive's feedback newly answers (the most of any drive: each drive's TPDOs
+        # come on their own): the counters' change spans that many bus cycles
+        # (or, when the SYNCs were answered late, the ticks since the last fresh feedback: the
+        # samples are as far apart as the drive's handling of the SYNCs)
+        answers = m.drive_answers()
+        fresh = max((a - b for a, b in zip(answers, self._answered)), default=0)
+        self._answered = answers
+        periods = 1
+        if fresh:
+            periods = max(fresh * m.file.master.sync_period_ticks, m.tick - self._fresh_tick, 1)
+            self._fresh_tick = m.tick
+        sensors.counts_periods = periods
         errors = m.inputs.get(B.ERROR_CODE)
         for i, st in enumerate(m.states()):
             if st in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):

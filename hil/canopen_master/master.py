@@ -441,9 +441,9 @@ class CanopenMaster:
                         self.cycle_ns[self.syncs & 0xFFFF] = time.perf_counter_ns() - self._t_sync
                         self._cycle_done.set()
 
-    def answered_syncs(self) -> int:
-        """The SYNCs every every-SYNC TPDO of the bus file's drives has answered (the oldest's)."""
-        return min(self._answers[:self._n_drive_slots], default=self.syncs)
+    def drive_answers(self) -> list[int]:
+        """Per every-SYNC TPDO of the bus file's drives: the SYNCs it has answered."""
+        return self._answers[:self._n_drive_slots]
 
     def staleness(self) -> int:
         """SYNCs the oldest every-SYNC TPDO lags behind the last SYNC sent (0: all fresh)."""
