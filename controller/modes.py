@@ -44,6 +44,7 @@ class Source(enum.Enum):
     LINEAR = "linear"
     JOG = "jog"
     VELOCITY = "velocity"
+    EXCITE = "excite"  # hook (issue 21): controller.excitation.ExcitationSource on one joint
 
 
 @dataclass

@@ -669,6 +669,8 @@ class Bench:
         row[end + 6] = ((t0_ns - self.loop.deadline_ns(k)) * 1e-9
                         if k >= 0 and self.config.realtime else math.nan)
         row[end + 7] = (clock_ns() - t0_ns) * 1e-9
+        # hook (issue 21): jointN.excitation_rad, the offset of a running excite source
+        row[end + 8:end + 14] = ctl.modes.active.excitation_rad if ctl.modes.source is Source.EXCITE else 0.0
         self.recorder.record(self.slot, row)  # the file's time is the slot's
         if self.live is not None:
             self.live.push(row)

@@ -200,6 +200,18 @@ def cmd_study(args: argparse.Namespace) -> int:
     return study_main(args.rest)
 
 
+def cmd_identify(args: argparse.Namespace) -> int:  # hook (issue 21): hil.identify
+    from hil.identify import main as identify_main
+
+    return identify_main(args.rest)
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:  # hook (issue 21): hil.calibrate
+    from hil.calibrate import main as calibrate_main
+
+    return calibrate_main(args.rest)
+
+
 def cmd_cabinet(args: argparse.Namespace) -> int:
     from hil.cabinet.cabinet import main as cabinet_main
 
@@ -360,6 +372,12 @@ def build_parser() -> argparse.ArgumentParser:
     cab.add_argument("rest", nargs=argparse.REMAINDER)
     cab.set_defaults(func=cmd_cabinet)
 
+    for name, fn, text in (("identify", cmd_identify, "FRFs and modes of a recording's excitations"),
+                           ("calibrate", cmd_calibrate, "fit robot-file parameters to a measured recording")):
+        ip = sub.add_parser(name, help=text, add_help=False)  # hook (issue 21)
+        ip.add_argument("rest", nargs=argparse.REMAINDER)
+        ip.set_defaults(func=fn)
+
     hub = sub.add_parser("canhub", help="loopback CAN hub speaking the socketcand protocol (127.0.0.1)",
                          add_help=False)
     hub.add_argument("rest", nargs=argparse.REMAINDER)
@@ -369,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: sub-commands that parse their own arguments (argparse's REMAINDER misses a leading option)
 _PASS_THROUGH = {"plant": cmd_plant, "cabinet": cmd_cabinet, "canhub": cmd_canhub, "study": cmd_study,
-                 "param": cmd_param, "replay": cmd_replay}
+                 "param": cmd_param, "replay": cmd_replay,
+                 "identify": cmd_identify, "calibrate": cmd_calibrate}  # hook (issue 21)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

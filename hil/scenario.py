@@ -81,6 +81,7 @@ from hil.analysis.report import REPORT_KEYS
 from hil.recording.captures import KINDS as TRIGGER_KINDS
 from hil.recording.captures import CaptureSpec, Trigger
 from hil.signals import SignalError
+from hil.excite_step import EXCITE_KEYS, check_excite_table, excite_step
 from controller.errors import UserError
 
 
@@ -107,6 +108,7 @@ ACTIONS: dict[str, dict[str, type | tuple]] = {
     "set_param": {"name": str, "value": float},
     "compare": {"metric": str, "baseline": str, "candidate": str, "min_reduction_pct": float},
     "capture": {"name": str, "pre_s": float, "post_s": float, "signals": list, "decimation": int},
+    "excite": EXCITE_KEYS,  # hook (issue 21): hil.excite_step
 }
 CAPTURE_KEYS: dict[str, type | tuple] = {
     "name": str, "start": dict, "stop": dict, "pre_s": float, "post_s": float, "signals": list,
@@ -433,6 +435,8 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
         if st["name"] not in PARAM_NAMES:
             raise ScenarioError(f"{src}: key '{where}.name': unknown parameter "
                                 f"{st['name']!r}{did_you_mean(st['name'], PARAM_NAMES)}")
+    if act == "excite":  # hook (issue 21): keys and ranges (the robot's limits: in the preflight)
+        check_excite_table(st, where, src)
     if act == "capture" and "name" not in st:
         raise ScenarioError(f"{src}: key '{where}.name': required for capture")
     if act == "wait" and "seconds" not in st:
@@ -472,7 +476,7 @@ class _ScenarioStep(Step):
         self.runner = runner
         self.label = spec.get("label", f"{spec['do']}#{index}")
         self.timeout_s = float(spec.get("timeout_s", 60.0))
-        self.keeps_setpoint = spec["do"] in ("enable", "wait", "capture")
+        self.keeps_setpoint = spec["do"] in ("enable", "wait", "capture", "excite")
         self.goal: np.ndarray | None = None
         self._settle_ticks = 0
         self._end_tick: int | None = None
@@ -541,6 +545,11 @@ class _ScenarioStep(Step):
             bench.params.request(sp["name"], sp["value"])
         elif act == "capture":
             bench.recorder.mark(bench.tick, _capture_event(sp["name"]))
+        elif act == "excite":  # hook (issue 21): the step of hil.excite_step
+            src = self.runner.sc.path if getattr(self.runner, "sc", None) else ""
+            base = Path(src).parent if src and not src.startswith("<") else None
+            self._motion = excite_step(sp, self.label, bench.period_s, base)
+            self._motion.start(bench)
 
     def poll(self, bench: Bench) -> bool:
         act = self.spec["do"]
@@ -551,6 +560,8 @@ class _ScenarioStep(Step):
             return ctl.state in (State.DISABLED, State.FAULT)
         if act == "wait":
             return bench.tick >= self._end_tick
+        if act == "excite":  # hook (issue 21)
+            return self._motion.poll(bench)
         if act == "jog":
             if bench.tick >= self._jog_end and not self._jog_stopped:  # once, also for a jog shorter than a tick
                 ctl.stop()
@@ -616,6 +627,10 @@ class ScenarioRunner:
                 res = ik(robot, pose, robot.home)
                 if res.status.value in ("unreachable", "out of limits"):
                     raise ScenarioError(f"{where}.to_xyz_m': goal is {res.status.value} for {robot.name}")
+            if sp["do"] == "excite":  # hook (issue 21): this bench's robot, period and start pose
+                q0 = dict(self.cfg.backend_options).get("q0_deg")
+                check_excite_table(sp, f"steps[{i}]", self.sc.path, robot, self.cfg.period_s, self.sc.steps[:i],
+                                   robot.home if q0 is None else np.radians(q0))
             if sp["do"] == "inject":
                 from hil.faults import FaultError, make_fault
 

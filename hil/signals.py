@@ -236,6 +236,9 @@ def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
                        "(setpoint - measured)") for i in range(1, N_JOINTS + 1)]
         sig += [Signal("loop.lateness_s", "s", "how late the tick started after its slot"),
                 Signal("loop.work_s", "s", "time the tick's work took")]
+        # hook (issue 21): the excitation part of the setpoint (controller.excitation), last
+        sig += [Signal(f"joint{i}.excitation_rad", "rad", f"joint {i}: excitation added to the setpoint "
+                       "(0 when none runs)") for i in range(1, N_JOINTS + 1)]
     return Registry(tuple(sig))
 
 
