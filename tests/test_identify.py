@@ -1,0 +1,193 @@
+"""Identification and calibration end to end on the emulated plant, against independent truth:
+the closed-loop modes at home from the robot file (numpy mass matrix and gravity stiffness of
+test_plant, the drive's PI speed loop and the sampled P position loop as the plant and the
+controller model them), and robot files with changed stiffness and damping."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from controller.robot import default_robot_path
+from hil.cli import main
+from hil.identify import identify
+from hil.recorder import load_recording
+from plant_fmu.parameters import fmu_start_values
+from test_plant import gravity_stiffness, mass_matrix
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = ROOT / "hil" / "scenarios" / "identify.scenario.toml"
+
+
+def closed_loop_modes(robot, kp_pos: float = 40.0, dt: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """(f Hz, zeta) of the linearised closed loop at home: links M(q) with gravity stiffness,
+    springs K/D to the motors (J_m N^2, viscous friction), each motor in its drive's PI speed loop
+    (gains as the plant computes them), the P position loop on the motor encoder sampled every
+    ``dt`` with a zero-order hold (discrete eigenvalues, mapped back by ln z / dt)."""
+    sv = fmu_start_values(robot)
+    q = robot.home
+    M, Kg = mass_matrix(robot, sv, q), gravity_stiffness(robot, sv, q)
+    d, N = robot.dynamics, np.asarray(robot.reducer_ratio)
+    K, D = np.diag(d.joint_stiffness_Nm_rad), np.diag(d.joint_damping_Nms_rad)
+    Jm = np.diag(d.motor_inertia_kgm2 * N ** 2)
+    kp = np.diag([sv[f"drive{i + 1}.kp_Nms_rad"] for i in range(6)] * N ** 2)
+    ki = np.diag([sv[f"drive{i + 1}.ki_Nm_rad"] for i in range(6)] * N ** 2)
+    Bv = np.diag(d.motor_viscous_Nms_rad * N ** 2)
+    Z, I = np.zeros((6, 6)), np.eye(6)
+    Mi, Ji = np.linalg.inv(M), np.linalg.inv(Jm)
+    # states q, dq, s (motor, joint side), ds, e = integral of the speed error; input: speed reference
+    A = np.block([[Z, I, Z, Z, Z], [-Mi @ (K + Kg), -Mi @ D, Mi @ K, Mi @ D, Z], [Z, Z, Z, I, Z],
+                  [Ji @ K, Ji @ D, -Ji @ K, -Ji @ (D + kp + Bv), Ji @ ki], [Z, Z, Z, -I, Z]])
+    B = np.vstack([Z, Z, Z, Ji @ kp, I])
+    C = np.hstack([Z, Z, I, Z, Z])
+    E = expm(np.block([[A, B], [np.zeros((6, 36))]]) * dt)
+    z = np.linalg.eigvals(E[:30, :30] - E[:30, 30:] @ (kp_pos * C))
+    lam = np.log(z.astype(complex)) / dt
+    lam = lam[lam.imag > 1e-6]
+    o = np.argsort(np.abs(lam))
+    return np.abs(lam[o]) / (2 * np.pi), -lam[o].real / np.abs(lam[o])
+
+
+def _linear_plant_scenario(tmp_path: Path) -> Path:
+    """The shipped identification scenario on the plant without Coulomb friction (a
+    nonlinearity no linear eigenproblem holds; docs/EXPERIMENT.md gives its effect)."""
+    text = SHIPPED.read_text(encoding="utf-8").replace(
+        'backend = { name = "fmu" }',
+        'backend = { name = "fmu", parameters = { motor_coulomb_Nm = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0] } }')
+    p = tmp_path / "identify.scenario.toml"
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+@pytest.mark.slow
+def test_identified_modes_match_the_closed_loop_eigenproblem(tmp_path, robot):
+    f_true, z_true = closed_loop_modes(robot)
+    assert main(["run", str(_linear_plant_scenario(tmp_path)), "--out", str(tmp_path)]) == 0
+    out = tmp_path / "id"
+    assert main(["identify", str(tmp_path / "identify" / "recording.mf4"), "--out", str(out)]) == 0
+    res = json.loads((out / "identify.json").read_text())
+    assert {p.name for p in out.iterdir()} >= {"identify.json", "identify.md", "frf_joint2.png", "frf_joint4.png"}
+    got = res["modes"]
+    for k in range(3):
+        near = min(got, key=lambda m: abs(m["f_hz"] - f_true[k]))
+        assert near["f_hz"] == pytest.approx(f_true[k], rel=0.01), (k, near, f_true[:3])
+        # damping: within 15 % for modes 2 and 3; mode 1 (13.6 Hz, zeta 0.009, seen weakly by both
+        # joints) reads 10-20 % high with this recording (see the report): bound 25 %, said openly
+        tol = 0.25 if k == 0 else 0.15
+        assert near["zeta"] == pytest.approx(z_true[k], rel=tol), (k, near, z_true[:3])
+    assert res["frf"]["joint2"]["input"] == "joint2.q_set_rad"
+
+
+def _recording(tmp_path: Path, robot_text: str | None = None, name: str = "cal") -> Path:
+    robot = tmp_path / f"{name}.robot.toml"
+    robot.write_text(robot_text or default_robot_path().read_text(encoding="utf-8"), encoding="utf-8")
+    sc = tmp_path / f"{name}.scenario.toml"
+    sc.write_text(f"""[scenario]
+name = "{name}"
+[bench]
+robot = "{robot.name}"
+[[steps]]
+do = "enable"
+[[steps]]
+do = "wait"
+seconds = 0.2
+[[steps]]
+do = "excite"
+joint = 2
+signal = "chirp"
+amplitude_deg = 0.2
+f0_hz = 5.0
+f1_hz = 40.0
+duration_s = 2.0
+settle_s = 0.5
+""", encoding="utf-8")
+    assert main(["run", str(sc), "--out", str(tmp_path)]) == 0
+    return tmp_path / name / "recording.mf4"
+
+
+@pytest.mark.slow
+def test_calibration_recovers_changed_stiffness_and_damping(tmp_path):
+    shipped = default_robot_path().read_text(encoding="utf-8")
+    changed = shipped.replace("joint_stiffness_Nm_rad = [12000.0, 20000.0,", "joint_stiffness_Nm_rad = [12000.0, 21600.0,")
+    changed = changed.replace("joint_damping_Nms_rad = [6.0, 11.1,", "joint_damping_Nms_rad = [6.0, 13.875,")
+    assert changed.count("21600.0") == 1 and changed.count("13.875") == 1
+    rec = _recording(tmp_path, changed)
+    out = tmp_path / "cal"
+    k2, d2 = "dynamics.joint_stiffness_Nm_rad.j2", "dynamics.joint_damping_Nms_rad.j2"
+    assert main(["calibrate", "--measured", str(rec), "--fit", k2, "--fit", d2, "--out", str(out),
+                 "--serial", "--max-evals", "8"]) == 0
+    res = json.loads((out / "calibration.json").read_text())
+    assert res["initial"] == {k2: 20000.0, d2: 11.1}
+    assert res["fitted"][k2] == pytest.approx(21600.0, rel=0.02)
+    assert res["fitted"][d2] == pytest.approx(13.875, rel=0.10)
+    assert res["residual"] < res["residual_initial"]
+    # the calibrated file: the shipped text with only those two numbers changed
+    new = (out / "robot.toml").read_text(encoding="utf-8")
+    diff = [(a, b) for a, b in zip(shipped.splitlines(), new.splitlines()) if a != b]
+    assert len(diff) == 2 and len(shipped.splitlines()) == len(new.splitlines())
+    assert all(line.startswith(("joint_stiffness_Nm_rad", "joint_damping_Nms_rad")) for line, _ in diff)
+    assert (out / "calibration.md").exists() and (out / "calibration_joint2.png").exists()
+
+
+def test_bad_inputs_one_line_naming_the_key(tmp_path, capsys):
+    # --fit of an unknown key: refused before anything is read
+    assert main(["calibrate", "--measured", "nope.mf4", "--fit", "dynamics.joint_stifness_Nm_rad.j2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "dynamics.joint_stifness_Nm_rad.j2" in err and "did you mean" in err
+    # scenario: an excitation above Nyquist and one past a joint limit, before the bench starts
+    for extra, key in (('f1_hz = 600.0', "f1_hz"), ('f1_hz = 20.0\namplitude_deg = 0.3', "amplitude_deg")):
+        sc = tmp_path / f"{key}.scenario.toml"
+        pose = "to_deg = [0.0, 84.9, 0.0, 0.0, 90.0, 0.0]" if key == "amplitude_deg" else "to_deg = [0, 0, 0, 0, 90, 0]"
+        sc.write_text(f"""[scenario]
+name = "bad"
+[[steps]]
+do = "enable"
+[[steps]]
+do = "move_joint"
+{pose}
+[[steps]]
+do = "excite"
+joint = 2
+f0_hz = 3.0
+{extra}
+duration_s = 1.0
+""", encoding="utf-8")
+        assert main(["run", str(sc), "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert f"steps[2].{key}" in err, err
+        assert not (tmp_path / "bad").exists()  # nothing ran, nothing recorded
+
+
+def test_identify_refuses_a_missing_signal_and_imports_a_logger_csv(tmp_path, capsys):
+    rec = _recording(tmp_path, name="imp")
+    assert main(["identify", str(rec), "--output", "tool.accel_w_m_s2", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "tool.accel_w_m_s2" in err
+    # the same recording through an external logger's CSV with its own column names and units
+    r = load_recording(rec)
+    t = r.time_s
+    cmd = np.degrees(r.column("joint2.q_set_rad"))
+    acc = [r.column(f"tool.accel_{a}_m_s2") / 9.80665 for a in "xyz"]
+    csv = tmp_path / "logger.csv"
+    rows = ["Time,J2_cmd,AccX,AccY,AccZ"] + [",".join(repr(float(v)) for v in (t[k], cmd[k], acc[0][k], acc[1][k], acc[2][k]))
+                                             for k in range(t.size)]
+    csv.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    mapping = tmp_path / "map.toml"
+    mapping.write_text('joint = 2\nband_hz = [6.0, 38.0]\n[columns]\ntime = "Time"\ncommand = "J2_cmd"\n'
+                       'accel_x = "AccX"\naccel_y = "AccY"\naccel_z = "AccZ"\n[units]\ncommand = "deg"\naccel = "g"\n',
+                       encoding="utf-8")
+    from hil.measurement_import import import_measurement
+
+    imp = import_measurement(csv, mapping)
+    np.testing.assert_allclose(imp.column("joint2.q_set_rad"), r.column("joint2.q_set_rad"), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(imp.column("tool.accel_z_m_s2"), r.column("tool.accel_z_m_s2"), rtol=1e-12)
+    a = identify(imp)["modes"]  # one window over the whole file, band from the mapping
+    assert a and all(6.0 <= m["f_hz"] <= 38.0 and 0 < m["zeta"] < 0.3 for m in a)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('joint = 9\n[columns]\n', encoding="utf-8")
+    with pytest.raises(ValueError, match=r"bad.toml: key 'joint'"):
+        import_measurement(csv, bad)
