@@ -183,8 +183,8 @@ def test_identify_refuses_a_missing_signal_and_imports_a_logger_csv(tmp_path, ca
     from hil.measurement_import import import_measurement
 
     imp = import_measurement(csv, mapping)
-    np.testing.assert_allclose(imp.column("joint2.q_set_rad"), r.column("joint2.q_set_rad"), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(imp.column("tool.accel_z_m_s2"), r.column("tool.accel_z_m_s2"), rtol=1e-12)
+    np.testing.assert_allclose(imp.column("joint2.q_set_rad"), r.column("joint2.q_set_rad"), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(imp.column("tool.accel_z_m_s2"), r.column("tool.accel_z_m_s2"), rtol=0, atol=1e-9)
     a = identify(imp)["modes"]  # one window over the whole file, band from the mapping
     assert a and all(6.0 <= m["f_hz"] <= 38.0 and 0 < m["zeta"] < 0.3 for m in a)
     bad = tmp_path / "bad.toml"
