@@ -22,7 +22,8 @@ everywhere.) The report also overlays the time responses.
 initial values (bounds 0.2x .. 5x). The Jacobian is forward differences whose candidate runs go
 through the sweep engine (:func:`hil.sweep.run_many`: worker processes by default, ``--serial``,
 or a Dask cluster with ``--dask ADDRESS``). Before the fit the Jacobian at the start is checked:
-a parameter whose column is flat (relative norm below 1e-4) or a set whose scaled Jacobian is
+a parameter whose column is flat (norm below 1 % of the strongest column's: at the same
+relative change it moves the residual less than a hundredth as much) or a set whose scaled Jacobian is
 ill-conditioned (condition number above 1e6) is refused by name — the measurement cannot
 determine it. After the fit ``std`` is the linearised standard deviation
 ``sqrt(diag(s²·(JᵀJ)⁻¹))``.
@@ -51,7 +52,9 @@ from controller.errors import UserError
 from controller.robot import _DYNAMICS_SHAPES, Robot, default_robot
 
 COND_MAX = 1e6
-FLAT_REL = 1e-4
+FLAT_REL = 1e-2
+#: a fitted value whose std exceeds this share of it is flagged in the output
+STD_FLAG_REL = 0.05
 ACCEL = tuple(f"tool.accel_{a}_m_s2" for a in "xyz")
 
 
@@ -260,6 +263,8 @@ def calibrate(rec: Any, robot_file: str | None, names: Sequence[str], *, mode: s
         std = np.full(sol.x.size, np.inf)
     fitted = sol.x * p.x_init
     flags = [f"{n}: at its bound ({v:g})" for n, v, a in zip(p.names, fitted, sol.active_mask) if a]
+    flags += [f"{n}: poorly determined (std {sd:.3g} = {100 * sd / v:.0f} % of the value)"
+              for n, v, sd in zip(p.names, fitted, std) if not sd <= STD_FLAG_REL * abs(v)]
     out = {"fitted": dict(zip(p.names, fitted.tolist())), "initial": dict(zip(p.names, p.x_init.tolist())),
            "std": dict(zip(p.names, std.tolist())), "residual": float(np.sqrt(np.mean(sol.fun ** 2))),
            "residual_initial": float(np.sqrt(np.mean(f0 ** 2))), "method": "frequency domain, H1 setpoint -> "

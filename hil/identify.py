@@ -232,7 +232,12 @@ def load_any(path: str | Path, mapping: str | None = None):
         from hil.measurement_import import import_measurement
 
         return import_measurement(p, mapping)
-    return load_recording(p)
+    try:
+        return load_recording(p)
+    except UserError:
+        raise
+    except Exception as exc:  # asammdf's own errors for a file that is not MDF
+        raise IdentifyError(f"{p}: not an MF4 recording ({type(exc).__name__}: {exc})".splitlines()[0]) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -148,6 +148,10 @@ MATRIX = [
     (["signals", "--bench", "{bench_unknown}"], "bench_unknown", "did you mean 'period_s'"),
     (["signals", "--bench", "{non_utf8}"], "non_utf8", "not a UTF-8 text file"),
     (["convert", "{dir}/missing.mf4", "--to", "csv"], "missing", "no such recording"),
+    (["identify", "{dir}/missing.mf4"], "missing", "no such recording"),
+    (["identify", "{not_toml}"], "not_toml", "not an MF4 recording"),
+    (["calibrate", "--measured", "{dir}/missing.mf4", "--fit", "dynamics.payload_kg"], "missing", "no such recording"),
+    (["calibrate", "--measured", "{not_toml}", "--fit", "dynamics.payload_kgg"], None, "unknown key"),
 ]
 
 
@@ -173,7 +177,7 @@ def test_help_lists_every_command_of_the_matrix(capsys):
     import re
 
     assert main([]) == 0
-    listed = set(re.findall(r"^    (\w+) ", capsys.readouterr().out, flags=re.M))
+    listed = set(re.findall(r"^    (\w+)(?: |$)", capsys.readouterr().out, flags=re.M))
     assert {"kin", "demo", "run"} <= listed
     assert listed - {"canhub"} == {argv[0] for argv, _, _ in MATRIX}  # canhub takes no file
 

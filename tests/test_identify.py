@@ -110,7 +110,7 @@ settle_s = 0.5
 
 
 @pytest.mark.slow
-def test_calibration_recovers_changed_stiffness_and_damping(tmp_path):
+def test_calibration_recovers_changed_stiffness_and_damping(tmp_path, capsys):
     shipped = default_robot_path().read_text(encoding="utf-8")
     changed = shipped.replace("joint_stiffness_Nm_rad = [12000.0, 20000.0,", "joint_stiffness_Nm_rad = [12000.0, 21600.0,")
     changed = changed.replace("joint_damping_Nms_rad = [6.0, 11.1,", "joint_damping_Nms_rad = [6.0, 13.875,")
@@ -131,6 +131,12 @@ def test_calibration_recovers_changed_stiffness_and_damping(tmp_path):
     assert len(diff) == 2 and len(shipped.splitlines()) == len(new.splitlines())
     assert all(line.startswith(("joint_stiffness_Nm_rad", "joint_damping_Nms_rad")) for line, _ in diff)
     assert (out / "calibration.md").exists() and (out / "calibration_joint2.png").exists()
+    # joint 6's stiffness hardly moves the tool accelerometer in a joint-2 excitation: refused by name
+    rc = main(["calibrate", "--measured", str(rec), "--fit", "dynamics.joint_stiffness_Nm_rad.j6", "--fit", k2,
+               "--out", str(tmp_path / "cal6"), "--serial"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "cannot determine dynamics.joint_stiffness_Nm_rad.j6" in err[-1]
+    assert not (tmp_path / "cal6").exists()
 
 
 def test_bad_inputs_one_line_naming_the_key(tmp_path, capsys):
