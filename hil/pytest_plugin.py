@@ -18,6 +18,8 @@ collection of ``*.scenario.toml`` files as test items.
   ``tmp_path`` (or ``--hil-out``) and finalised in a ``finally``, however the test ends.
   ``hil_bench.capture("name", start={"kind": "event", "event": "FAULT*"}, pre_s=0.2,
   post_s=2.0)`` (before the first step) adds a triggered capture, its own MF4 beside it.
+  ``hil_bench.excite(joint=2, signal="chirp", amplitude_deg=0.3, f0_hz=3, f1_hz=45,
+  duration_s=6)`` runs the scenario's ``excite`` step (:mod:`hil.excite_step`; issue 21).
 * ``pytest scenarios/`` runs every ``*.scenario.toml`` as one item, with pytest's reporting and
   ``--junitxml``.
 """

@@ -25,6 +25,8 @@ reset_fault  —
 set_param    ``name`` (see :mod:`hil.params`), ``value``: applied at the next tick, an event there
 compare      ``metric``, ``baseline`` and ``candidate`` (labels of earlier moves),
              ``min_reduction_pct``
+excite       ``joint``, ``signal``, ``amplitude_deg``, ``f0_hz``, ``f1_hz``, ``duration_s``, ...
+             (:mod:`hil.excite_step`): a signal on one joint's setpoint, the others holding
 ============ ===================================================================================
 
 Motion steps take ``settle_s`` (ticks recorded after the motion ends, part of the step).

@@ -139,3 +139,26 @@ def test_modal_fit_recovers_analytic_modes():
     for m, (fn, z) in zip(got, modes):
         assert m.f_hz == pytest.approx(fn, rel=1e-3)
         assert m.zeta == pytest.approx(z, rel=1e-2)
+
+
+def test_hil_bench_excite_records_the_signal_sample_for_sample(hil_bench):
+    """hil_bench.excite: the setpoint of the excited joint is the pose plus the samples, exactly;
+    the others hold; the recorded jointN.excitation_rad is the signal; start and end are events."""
+    hil_bench.enable()
+    q0 = hil_bench.controller.q_set.copy()
+    keys = dict(joint=3, signal="multisine", amplitude_deg=0.05, f0_hz=2.0, f1_hz=30.0, duration_s=0.5,
+                period_s=0.25, ramp_s=0.05)
+    step = hil_bench.excite(**keys)
+    u = excitation_samples(ExcitationSpec(**keys), DT)
+    exc = hil_bench.column("joint3.excitation_rad", step)
+    first = int(np.flatnonzero(exc)[0]) - 1  # the first sample of a ramped signal is 0
+    np.testing.assert_array_equal(exc[first:first + u.size], u)
+    q3 = hil_bench.column("joint3.q_set_rad", step)
+    np.testing.assert_array_equal(q3[first:first + u.size], q0[2] + u)
+    for j in (1, 2, 4, 5, 6):
+        assert np.all(hil_bench.column(f"joint{j}.q_set_rad", step) == q0[j - 1])
+        assert not np.any(hil_bench.column(f"joint{j}.excitation_rad", step))
+    labels = [e.label for e in hil_bench.bench.recorder.events]
+    assert any(lb.startswith("excite start: joint 3 multisine 2-30 Hz") for lb in labels)
+    assert "excite end: joint 3" in labels
+    np.testing.assert_array_equal(hil_bench.controller.q_set, q0)  # back at the pose

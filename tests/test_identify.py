@@ -37,13 +37,13 @@ def closed_loop_modes(robot, kp_pos: float = 40.0, dt: float = 1e-3) -> tuple[np
     kp = np.diag([sv[f"drive{i + 1}.kp_Nms_rad"] for i in range(6)] * N ** 2)
     ki = np.diag([sv[f"drive{i + 1}.ki_Nm_rad"] for i in range(6)] * N ** 2)
     Bv = np.diag(d.motor_viscous_Nms_rad * N ** 2)
-    Z, I = np.zeros((6, 6)), np.eye(6)
+    Z, One = np.zeros((6, 6)), np.eye(6)
     Mi, Ji = np.linalg.inv(M), np.linalg.inv(Jm)
     # states q, dq, s (motor, joint side), ds, e = integral of the speed error; input: speed reference
-    A = np.block([[Z, I, Z, Z, Z], [-Mi @ (K + Kg), -Mi @ D, Mi @ K, Mi @ D, Z], [Z, Z, Z, I, Z],
-                  [Ji @ K, Ji @ D, -Ji @ K, -Ji @ (D + kp + Bv), Ji @ ki], [Z, Z, Z, -I, Z]])
-    B = np.vstack([Z, Z, Z, Ji @ kp, I])
-    C = np.hstack([Z, Z, I, Z, Z])
+    A = np.block([[Z, One, Z, Z, Z], [-Mi @ (K + Kg), -Mi @ D, Mi @ K, Mi @ D, Z], [Z, Z, Z, One, Z],
+                  [Ji @ K, Ji @ D, -Ji @ K, -Ji @ (D + kp + Bv), Ji @ ki], [Z, Z, Z, -One, Z]])
+    B = np.vstack([Z, Z, Z, Ji @ kp, One])
+    C = np.hstack([Z, Z, One, Z, Z])
     E = expm(np.block([[A, B], [np.zeros((6, 36))]]) * dt)
     z = np.linalg.eigvals(E[:30, :30] - E[:30, 30:] @ (kp_pos * C))
     lam = np.log(z.astype(complex)) / dt
