@@ -77,9 +77,18 @@ def spec_from_table(st: Mapping[str, Any], dt: float, base_dir: Path | None = No
     return ExcitationSpec(**keys)
 
 
-def _pose_before(steps: Sequence[Mapping[str, Any]], q0: np.ndarray, home: np.ndarray) -> np.ndarray | None:
+def start_pose(config: Any, robot: Any) -> np.ndarray | None:
+    """The pose (rad) a bench of ``config`` starts at, where it is known before it runs: the
+    ``fmu`` backend's ``q0_deg`` or the robot's home; None for other backends (real drives)."""
+    if config.backend != "fmu":
+        return None
+    q0 = dict(config.backend_options).get("q0_deg")
+    return robot.home.copy() if q0 is None else np.radians(q0)
+
+
+def _pose_before(steps: Sequence[Mapping[str, Any]], q0: np.ndarray | None, home: np.ndarray) -> np.ndarray | None:
     """The joint setpoint after ``steps`` where it is known without running (None otherwise)."""
-    q: np.ndarray | None = q0.copy()
+    q: np.ndarray | None = None if q0 is None else q0.copy()
     for st in steps:
         act = st.get("do")
         if act == "home":
@@ -105,8 +114,7 @@ def check_excite_table(st: Mapping[str, Any], where: str, src: str, robot=None, 
     try:
         spec = spec_from_table(st, dt, base)
         if robot is not None:
-            q = None if q0 is None else _pose_before(before, q0, robot.home)
-            check_excitation(spec, robot, dt, q)
+            check_excitation(spec, robot, dt, _pose_before(before, q0, robot.home))
     except ExcitationError as exc:
         key, _, why = str(exc).partition(": ")
         raise ScenarioError(f"{src}: key '{where}.{key}': {why}") from None
@@ -172,4 +180,4 @@ def excite_windows(events: Sequence[Any]) -> list[tuple[int, int, int]]:
 
 
 __all__ = ["EXCITE_KEYS", "Excite", "excite_step", "check_excite_table", "excite_windows", "read_table",
-           "spec_from_table"]
+           "spec_from_table", "start_pose"]

@@ -151,7 +151,7 @@ def _principal_frf(w: Window) -> dict[str, Any]:
             "h1_phase_deg": np.degrees(np.angle(h1[m])).tolist(), "coherence": coh[m].tolist()}
 
 
-def merge_modes(wins: Sequence[Window], tol: float = 0.01) -> list[dict[str, Any]]:
+def merge_modes(wins: Sequence[Window], tol: float = 0.03) -> list[dict[str, Any]]:
     """One entry per physical mode: estimates within ``tol`` (relative) in frequency are one
     mode, reported from the window with the largest residue (the joint that sees it best)."""
     cands = [(m, w) for w in wins for m in w.modes]

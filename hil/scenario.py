@@ -83,7 +83,7 @@ from hil.analysis.report import REPORT_KEYS
 from hil.recording.captures import KINDS as TRIGGER_KINDS
 from hil.recording.captures import CaptureSpec, Trigger
 from hil.signals import SignalError
-from hil.excite_step import EXCITE_KEYS, check_excite_table, excite_step
+from hil.excite_step import EXCITE_KEYS, check_excite_table, excite_step, start_pose
 from controller.errors import UserError
 
 
@@ -630,9 +630,8 @@ class ScenarioRunner:
                 if res.status.value in ("unreachable", "out of limits"):
                     raise ScenarioError(f"{where}.to_xyz_m': goal is {res.status.value} for {robot.name}")
             if sp["do"] == "excite":  # hook (issue 21): this bench's robot, period and start pose
-                q0 = dict(self.cfg.backend_options).get("q0_deg")
                 check_excite_table(sp, f"steps[{i}]", self.sc.path, robot, self.cfg.period_s, self.sc.steps[:i],
-                                   robot.home if q0 is None else np.radians(q0))
+                                   start_pose(self.cfg, robot))
             if sp["do"] == "inject":
                 from hil.faults import FaultError, make_fault
 
