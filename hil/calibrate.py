@@ -29,8 +29,10 @@ determine it. After the fit ``std`` is the linearised standard deviation
 ``sqrt(diag(s²·(JᵀJ)⁻¹))``.
 
 Writes ``DIR/calibration.json`` (``{"fitted", "initial", "std", "residual", ...}``),
-``DIR/robot.toml`` (the input file's text with only the fitted numbers changed) and
-``DIR/calibration.md`` with before/after FRF overlays and time responses.
+``DIR/robot.toml`` (the input file's text with only the fitted numbers changed),
+``DIR/bench.toml`` (the plant FMU on that robot file: ``robot-hil run SCENARIO --bench
+DIR/bench.toml`` checks the result) and ``DIR/calibration.md`` with before/after FRF overlays
+and time responses.
 """
 
 from __future__ import annotations
@@ -324,6 +326,10 @@ def write_outputs(result: dict[str, Any], robot_file: str | None, out_dir: Path)
     files[0].write_text(json.dumps({k: v for k, v in result.items() if not k.startswith("_")}, indent=1),
                         encoding="utf-8")
     files[1].write_text(text, encoding="utf-8")
+    bench = out_dir / "bench.toml"  # the check: robot-hil run SCENARIO --bench DIR/bench.toml
+    bench.write_text('# the plant FMU with the calibrated robot file (robot-hil calibrate)\nrobot = "robot.toml"\n'
+                     '[backend]\nname = "fmu"\n', encoding="utf-8")
+    files.append(bench)
     p, x = result["_problem"]
     files += _plots(p, x, out_dir)
     lines = ["# Calibration", "", f"Residual (RMS, normalised FRF difference): {result['residual_initial']:.4g} -> "
@@ -332,7 +338,7 @@ def write_outputs(result: dict[str, Any], robot_file: str | None, out_dir: Path)
         lines.append(f"| {n} | {result['initial'][n]:.6g} | {result['fitted'][n]:.6g} | {result['std'][n]:.3g} |")
     if result["flags"]:
         lines += ["", "Flags: " + "; ".join(result["flags"])]
-    lines += ["", f"Method: {result['method']}.", ""] + [f"![{f.stem}]({f.name})" for f in files[2:]]
+    lines += ["", f"Method: {result['method']}.", ""] + [f"![{f.stem}]({f.name})" for f in files[3:]]
     md = out_dir / "calibration.md"
     md.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return files + [md]
@@ -349,8 +355,8 @@ def _plots(p: Problem, x: np.ndarray, out_dir: Path) -> list[Path]:
     for k, win in enumerate(p.windows):
         m = None
         fig, ax = plt.subplots(2, 1, figsize=(8, 7))
-        for label, acc, st in (("measured", win["accel"], "k-"), ("model before", before[k], "b--"),
-                               ("model after", after[k], "r-")):
+        for label, acc, st in (("model before", before[k], "b--"), ("model after", after[k], "r-"),
+                               ("measured", win["accel"], "k:")):
             h = p._frf(win["table"], acc, win["band"])
             m = p.f_hz[(p.f_hz >= win["band"][0]) & (p.f_hz <= win["band"][1])]
             ax[0].semilogy(m, np.sqrt((np.abs(h) ** 2).sum(axis=0)), st, lw=0.8, label=label)

@@ -42,7 +42,7 @@ from hil.excite_step import START, excite_windows
 AXES = ("x", "y", "z")
 ACCEL = tuple(f"tool.accel_{a}_m_s2" for a in AXES)
 #: settling (s) taken after an excitation's end into its window (at most up to the next one)
-SETTLE_S = 1.0
+SETTLE_S = 5.0
 
 
 class IdentifyError(UserError):

@@ -131,6 +131,9 @@ def test_calibration_recovers_changed_stiffness_and_damping(tmp_path, capsys):
     assert len(diff) == 2 and len(shipped.splitlines()) == len(new.splitlines())
     assert all(line.startswith(("joint_stiffness_Nm_rad", "joint_damping_Nms_rad")) for line, _ in diff)
     assert (out / "calibration.md").exists() and (out / "calibration_joint2.png").exists()
+    from hil.bench import load_bench
+
+    assert Path(load_bench(out / "bench.toml").load_robot().source) == out / "robot.toml"
     # joint 6's stiffness hardly moves the tool accelerometer in a joint-2 excitation: refused by name
     rc = main(["calibrate", "--measured", str(rec), "--fit", "dynamics.joint_stiffness_Nm_rad.j6", "--fit", k2,
                "--out", str(tmp_path / "cal6"), "--serial"])
