@@ -200,3 +200,19 @@ def test_identify_refuses_a_missing_signal_and_imports_a_logger_csv(tmp_path, ca
     bad.write_text('joint = 9\n[columns]\n', encoding="utf-8")
     with pytest.raises(ValueError, match=r"bad.toml: key 'joint'"):
         import_measurement(csv, bad)
+
+
+@pytest.mark.slow
+def test_candidate_runs_in_worker_processes_equal_serial_runs(tmp_path):
+    """The calibration's candidate runs through the sweep engine: worker processes give the
+    serial runs' accelerations bit for bit (each run builds its own bench and plant)."""
+    from hil.calibrate import Problem
+
+    rec = load_recording(_recording(tmp_path, name="par"))
+    p = Problem(rec, None, ["dynamics.joint_stiffness_Nm_rad.j2", "dynamics.payload_kg"], mode="processes",
+                workers=2)
+    xs = [np.ones(2), np.array([1.05, 0.9])]
+    par, ser = p.simulate(xs), p.simulate(xs, "serial")
+    for a, b in zip(par, ser):
+        np.testing.assert_array_equal(a[0], b[0])
+    assert not np.array_equal(par[0][0], par[1][0])  # the candidates differ
