@@ -13,7 +13,8 @@ same ``seed``. Kinds (:data:`SIGNALS`):
 * ``step`` — ``A`` for the whole duration (a true step unless ``ramp_s`` is given);
 * ``prbs`` — a maximum-length pseudo-random binary sequence ``±A`` (Fibonacci LFSR, register
   seeded by ``seed``), bit time ``0.44/f1_hz`` rounded to whole ticks (−3 dB at ``f1_hz``);
-* ``table`` — given offsets (rad) at the period (the file is read by the caller).
+* ``table`` — given offsets (rad): at the period, or at the times ``table_t_s`` (s, from the
+  table's start; interpolated linearly onto the period; the file is read by the caller).
 
 Every signal but ``step`` is ramped in and out by a raised-cosine window of ``ramp_s``
 (default :data:`DEFAULT_RAMP_S`), so there is no step in the setpoint unless asked
@@ -53,7 +54,7 @@ class ExcitationError(UserError):
 @dataclass(frozen=True)
 class ExcitationSpec:
     """One excitation of joint ``joint`` (1..6). Units in the names; ``table_rad`` for
-    ``signal = "table"`` (offsets at the period, rad)."""
+    ``signal = "table"`` (offsets, rad: at the period, or at the times ``table_t_s``, s)."""
 
     joint: int
     signal: str = "chirp"
@@ -66,6 +67,7 @@ class ExcitationSpec:
     period_s: float | None = None  # multisine grid period (None: the duration)
     seed: int = 1
     table_rad: tuple[float, ...] = ()
+    table_t_s: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         e = ExcitationError
@@ -79,6 +81,10 @@ class ExcitationSpec:
         if self.signal == "table":
             if len(self.table_rad) < 2 or not all(math.isfinite(x) for x in self.table_rad):
                 raise e("table: needs at least 2 finite offsets")
+            t = self.table_t_s
+            if t and (len(t) != len(self.table_rad) or not all(math.isfinite(x) for x in t)
+                      or t[0] != 0.0 or any(b <= a for a, b in zip(t, t[1:]))):
+                raise e("table: the times must start at 0, increase and be one per offset")
             return
         number(self.duration_s, "duration_s", 0.0, DURATION_MAX_S, "s", lo_open=True, error=e)
         if self.signal in ("chirp", "multisine", "prbs"):
@@ -134,6 +140,8 @@ def excitation_samples(spec: ExcitationSpec, dt: float) -> np.ndarray:
     a = math.radians(spec.amplitude_deg)
     if spec.signal == "table":
         u = np.asarray(spec.table_rad, dtype=float)
+        if spec.table_t_s:
+            u = np.interp(np.arange(0.0, spec.table_t_s[-1] + 0.5 * dt, dt), spec.table_t_s, u)
         ramp_s = 0.0 if spec.ramp_s is None else spec.ramp_s
         return np.append(u * _window(u.size, int(round(ramp_s / dt))), 0.0)
     n = int(round(spec.duration_s / dt))

@@ -1,6 +1,7 @@
 """Position-command logic switching: which source feeds the position loop.
 
-Sources: HOLD, HOMING, JOINT, LINEAR, JOG, VELOCITY (external joint-velocity command). Switching
+Sources: HOLD, HOMING, JOINT, LINEAR, JOG, VELOCITY (external joint-velocity command), EXCITE
+(an excitation signal on one joint, :mod:`controller.excitation`). Switching
 is bumpless: every new source starts from the current setpoint, at rest (a running source is
 first brought to rest). A command arriving while a source runs is handled by its ``policy``:
 

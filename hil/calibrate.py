@@ -105,14 +105,16 @@ def replay_window(robot_file: str | None, values: Mapping[str, float], joint: in
     from dataclasses import replace
 
     from controller.excitation import ExcitationSpec
-    from hil.bench import Bench, BenchConfig, Enable, Wait
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig, override
     from hil.excite_step import Excite
+    from hil.steps import Enable, Wait
 
     base = Robot.load(robot_file) if robot_file else default_robot()
     robot = with_values(base, values)
-    cfg = replace(BenchConfig(), period_s=period_s, backend="fmu",
-                  backend_options={"q0_deg": [math.degrees(x) for x in q0_rad],
-                                   "parameters": {"noise_std_mps2": 0.0}})
+    cfg = override(replace(BenchConfig(), period_s=period_s), backend="fmu",
+                   backend_options={"q0_deg": [math.degrees(x) for x in q0_rad],
+                                    "parameters": {"noise_std_mps2": 0.0}})
     n = len(table_rad)
     step = Excite(ExcitationSpec(joint=joint, signal="table", ramp_s=0.0, table_rad=tuple(table_rad)))
     with Bench(cfg, robot=robot) as bench:

@@ -1,6 +1,6 @@
 """The ``excite`` step: an excitation signal on one joint's setpoint (issue 21).
 
-Scenario keys (:data:`EXCITE_KEYS`)::
+Scenario keys::
 
     [[steps]]
     do = "excite"
@@ -13,40 +13,39 @@ Scenario keys (:data:`EXCITE_KEYS`)::
     # sweep = "log", ramp_s = 0.5, period_s (multisine), seed (prbs),
     # file = "offsets.csv" (table: columns t_s and offset_deg), settle_s
 
-The signals are :mod:`controller.excitation`'s. The step checks everything before the
-excitation starts (:func:`controller.excitation.check_excitation`, the pose it starts at
-included); the scenario loader checks what is known before the bench starts (keys, ranges,
-Nyquist, speed and acceleration, and the position limits where the pose is known from the
-steps before). The excitation is recorded as ``jointN.excitation_rad``; its start and end are
-events ``excite start: joint N <signal> ...`` / ``excite end: joint N`` in the recording.
+The signal's keys are the fields of :class:`controller.excitation.ExcitationSpec` (its schema:
+types, ranges); the step's own keys (``file``, ``settle_s``, ``label``, ``timeout_s``) are this
+class's. Before anything moves: a scenario's preflight (:meth:`Excite.preflight`: this bench's
+robot limits, Nyquist of its period, the position limits where the pose at the step is known),
+then :meth:`Excite.start` again at the pose it starts at. The excitation is recorded as
+``jointN.excitation_rad``; its start and end are events ``excite start: joint N <signal> ...`` /
+``excite end: joint N`` (:mod:`hil.events`).
 """
 
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
+from controller.checks import checked_dataclass
 from controller.excitation import ExcitationError, ExcitationSource, ExcitationSpec, check_excitation
 from controller.modes import Source
-from hil.bench import Step
+from hil.steps import Step, StepError, _check_settle, _Settling
 
-#: the ``excite`` step's keys and their types (the scenario's action table entry)
-EXCITE_KEYS: dict[str, type | tuple] = {
-    "joint": int, "signal": str, "amplitude_deg": float, "f0_hz": float, "f1_hz": float,
-    "duration_s": float, "sweep": str, "ramp_s": float, "period_s": float, "seed": int, "file": str,
-    "settle_s": float, "timeout_s": float,
-}
 START = "excite start"
 END = "excite end"
+#: the keys of a scenario's excite table that describe the signal: ExcitationSpec's fields (a
+#: table's offsets come from its ``file``)
+SIGNAL_KEYS = tuple(f.name for f in fields(ExcitationSpec) if not f.name.startswith("table_"))
 
 
-def read_table(path: Path, dt: float) -> tuple[float, ...]:
-    """Offsets (rad) at period ``dt`` from a CSV with columns ``t_s`` and ``offset_deg``
-    (linear interpolation; the file's times must increase)."""
+def read_table(path: Path) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``(t_s, offset_rad)`` from a CSV with columns ``t_s`` and ``offset_deg`` (times from the
+    first row's; they must increase)."""
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             rows = list(csv.DictReader(fh))
@@ -59,110 +58,82 @@ def read_table(path: Path, dt: float) -> tuple[float, ...]:
         raise ExcitationError(f"file: {path} needs numeric columns 't_s' and 'offset_deg'") from None
     if t.size < 2 or not np.all(np.diff(t) > 0) or not np.isfinite(y).all():
         raise ExcitationError(f"file: {path}: 't_s' must increase over at least 2 rows, values finite")
-    grid = np.arange(t[0], t[-1] + 0.5 * dt, dt)
-    return tuple(np.radians(np.interp(grid, t, y)))
-
-
-def spec_from_table(st: Mapping[str, Any], dt: float, base_dir: Path | None = None) -> ExcitationSpec:
-    """The :class:`ExcitationSpec` of an ``excite`` step table (the file of a table read here)."""
-    if "joint" not in st:
-        raise ExcitationError("joint: required for excite (1..6)")
-    keys = {k: st[k] for k in ("joint", "signal", "amplitude_deg", "f0_hz", "f1_hz", "duration_s",
-                               "sweep", "ramp_s", "period_s", "seed") if k in st}
-    if st.get("signal") == "table":
-        if "file" not in st:
-            raise ExcitationError("file: required for signal = 'table'")
-        p = Path(st["file"])
-        keys["table_rad"] = read_table(p if p.is_absolute() or base_dir is None else base_dir / p, dt)
-    return ExcitationSpec(**keys)
-
-
-def start_pose(config: Any, robot: Any) -> np.ndarray | None:
-    """The pose (rad) a bench of ``config`` starts at, where it is known before it runs: the
-    ``fmu`` backend's ``q0_deg`` or the robot's home; None for other backends (real drives)."""
-    if config.backend != "fmu":
-        return None
-    q0 = dict(config.backend_options).get("q0_deg")
-    return robot.home.copy() if q0 is None else np.radians(q0)
-
-
-def _pose_before(steps: Sequence[Mapping[str, Any]], q0: np.ndarray | None, home: np.ndarray) -> np.ndarray | None:
-    """The joint setpoint after ``steps`` where it is known without running (None otherwise)."""
-    q: np.ndarray | None = None if q0 is None else q0.copy()
-    for st in steps:
-        act = st.get("do")
-        if act == "home":
-            q = home.copy()
-        elif act == "move_joint":
-            if "to_deg" in st:
-                q = np.radians(st["to_deg"])
-            elif q is not None:
-                q = q + np.radians(st["by_deg"])
-        elif act in ("move_linear", "jog", "inject", "reset_fault"):
-            q = None
-    return q
-
-
-def check_excite_table(st: Mapping[str, Any], where: str, src: str, robot=None, dt: float = 1e-3,
-                       before: Sequence[Mapping[str, Any]] = (), q0: np.ndarray | None = None) -> None:
-    """Refuse an impossible ``excite`` step table before the bench starts (one line: the file
-    and ``where.key``): its keys and ranges; with ``robot`` its limits at period ``dt`` (s) and
-    Nyquist; the position limits too when the pose is known from the steps ``before``."""
-    from hil.scenario import ScenarioError
-
-    base = Path(src).parent if src and not src.startswith("<") else None
-    try:
-        spec = spec_from_table(st, dt, base)
-        if robot is not None:
-            check_excitation(spec, robot, dt, _pose_before(before, q0, robot.home))
-    except ExcitationError as exc:
-        key, _, why = str(exc).partition(": ")
-        raise ScenarioError(f"{src}: key '{where}.{key}': {why}") from None
+    return tuple(t - t[0]), tuple(np.radians(y))
 
 
 @dataclass
-class Excite(Step):
-    """Excite joint ``spec.joint`` about the pose the setpoint holds; done ``settle_s`` after the
-    excitation ended. Python: ``Bench.run([Excite(ExcitationSpec(joint=2, ...))])``."""
+class Excite(Step, _Settling):
+    """Excite joint ``spec.joint`` about the pose the setpoint holds; done ``settle_s`` (s) after
+    the excitation ended. Python: ``Excite(ExcitationSpec(joint=2, ...))``; a file's table:
+    ``file`` (read by :meth:`from_table`, relative to the scenario's folder)."""
 
-    spec: ExcitationSpec = field(default_factory=lambda: ExcitationSpec(joint=1))
+    spec: ExcitationSpec | None = None
+    file: str | None = None
     settle_s: float = 0.0
-    label: str = "excite"
-    timeout_s: float = 60.0
-    keeps_setpoint = True  # it ends where it started
 
-    def start(self, bench) -> None:
+    action = "excite"
+    table_keys = (*SIGNAL_KEYS, "file", "settle_s", "timeout_s")
+    required = ("joint",)
+    keeps_setpoint = True  # it ends where it started
+    start_tick: ClassVar[int | None] = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.spec, ExcitationSpec):
+            raise StepError(f"joint: an excite step needs its ExcitationSpec, got {self.spec!r}")
+        _check_settle(self)
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], where: str, source: str,
+                   error: type[Exception] = StepError) -> "Excite":
+        """The step of a scenario table: the signal's keys through :class:`ExcitationSpec`, a
+        table signal's ``file`` read (relative to ``source``'s folder), the rest through this
+        class (unknown keys named)."""
+        if not isinstance(table, Mapping) or "spec" in table:
+            return super().from_table(table, where, source, error)  # refused: not a table / unknown key
+        for k in cls.required:
+            if k not in table:
+                raise error(f"{source}: key '{where}.{k}': required for {cls.action} (1..6)")
+        signal = {k: v for k, v in table.items() if k in SIGNAL_KEYS}
+        own = {k: v for k, v in table.items() if k not in SIGNAL_KEYS}
+        if signal.get("signal") == "table":
+            f = own.get("file")
+            if not isinstance(f, str):
+                raise error(f"{source}: key '{where}.file': a CSV file is required for signal = 'table'")
+            p = Path(f)
+            if not p.is_absolute() and source and not source.startswith("<"):
+                p = Path(source).parent / p
+            try:
+                signal["table_t_s"], signal["table_rad"] = read_table(p)
+            except ExcitationError as exc:
+                key, _, why = str(exc).partition(": ")
+                raise error(f"{source}: key '{where}.{key}': {why}") from None
+        spec = checked_dataclass(ExcitationSpec, signal, where, source, error)
+        return checked_dataclass(cls, {**own, "spec": spec}, where, source, error, keys=(*cls.keys(), "spec"))
+
+    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> None:
+        """The robot's limits, Nyquist of ``period_s`` and, with the pose ``q_from`` (rad) it
+        starts at, the position limits: :class:`ExcitationError` naming the key."""
+        check_excitation(self.spec, robot, period_s, q_from)
+
+    def start(self, bench: Any) -> None:
         ctl = bench.controller
         ctl._require_enabled("excite")
-        sp = self.spec
-        u = check_excitation(sp, bench.robot, bench.period_s, ctl.q_set)  # before anything moves
-        self.timeout_s = max(self.timeout_s, u.size * bench.period_s + self.settle_s + 2.0)
-        self._settle = int(round(self.settle_s / bench.period_s))
-        self._end: int | None = None
+        sp, dt = self.spec, bench.period_s
+        u = check_excitation(sp, bench.robot, dt, ctl.q_set)  # at the pose it starts at: before anything moves
+        self.timeout_s = max(self.timeout_s, u.size * dt + self.settle_s + 2.0)
+        self._begin_settle()
+        self._ended = False
         what = sp.signal if sp.signal in ("step", "table") else f"{sp.signal} {sp.f0_hz:g}-{sp.f1_hz:g} Hz"
         self.start_tick = bench.tick  # the row of its first sample
-        bench.recorder.mark(bench.tick, f"{START}: joint {sp.joint} {what} amplitude {sp.amplitude_deg:g} deg")
-        dt = bench.period_s
+        bench.events.put(bench.tick, f"{START}: joint {sp.joint} {what} amplitude {sp.amplitude_deg:g} deg")
         ctl.modes.command(Source.EXCITE, lambda q: ExcitationSource(q, sp.index, u, dt), self.label)
 
-    def poll(self, bench) -> bool:
-        ctl = bench.controller
-        if self._end is None:
-            if not ctl.idle:
-                return False
-            bench.recorder.mark(bench.tick, f"{END}: joint {self.spec.joint}")
-            self._end = bench.tick + self._settle
-        return bench.tick >= self._end
-
-
-def excite_step(st: Mapping[str, Any], label: str, dt: float, base_dir: Path | None = None) -> Excite:
-    """The :class:`Excite` step of a scenario's ``excite`` table (checked by the loader)."""
-    try:
-        spec = spec_from_table(st, dt, base_dir)
-    except ExcitationError as exc:
-        raise ValueError(str(exc)) from None
-    return Excite(spec=spec, settle_s=float(st.get("settle_s", 0.0)), label=label,
-                  timeout_s=float(st.get("timeout_s", 60.0)))
+    def poll(self, bench: Any) -> bool:
+        if not self._ended and bench.controller.idle:
+            bench.events.put(bench.tick, f"{END}: joint {self.spec.joint}")
+            self._ended = True
+        return self._settled(bench)
 
 
 def excite_windows(events: Sequence[Any]) -> list[tuple[int, int, int]]:
@@ -179,5 +150,4 @@ def excite_windows(events: Sequence[Any]) -> list[tuple[int, int, int]]:
     return out
 
 
-__all__ = ["EXCITE_KEYS", "Excite", "excite_step", "check_excite_table", "excite_windows", "read_table",
-           "spec_from_table", "start_pose"]
+__all__ = ["END", "SIGNAL_KEYS", "START", "Excite", "excite_windows", "read_table"]

@@ -23,7 +23,7 @@ import numpy as np
 from controller.frames import AbsolutePosition, Actuators, DriveStatus, Sensors
 from controller.errors import RunError
 
-__all__ = ["AbsolutePosition", "Actuators", "Backend", "BackendABC", "BackendError", "DriveStatus",
+__all__ = ["AbsolutePosition", "Actuators", "BackendABC", "BackendError", "DriveStatus",
            "Sensors"]
 
 
@@ -57,7 +57,9 @@ class BackendABC(abc.ABC):
     * :meth:`isolated_options`: options giving a run a bus of its own (default: the options
       as they are, no isolation needed);
     * :meth:`can_bus_config`: the CAN bus it talks on, for the recording's bus monitor
-      (default None: no CAN bus).
+      (default None: no CAN bus);
+    * :meth:`start_pose_rad`: the joint angles the robot starts at, where the options fix them
+      (checks before a run; default None: not known before power-on, e.g. real drives).
 
     A backend is a context manager: ``with cls(...) as be`` opens and closes it.
     """
@@ -118,6 +120,12 @@ class BackendABC(abc.ABC):
         options as they are (no bus, nothing to isolate)."""
         return dict(options)
 
+    @classmethod
+    def start_pose_rad(cls, options: Mapping[str, Any], robot: Any) -> np.ndarray | None:
+        """The joint angles (rad) a bench with ``options`` starts at, known before it runs
+        (None: only the power-on read tells)."""
+        return None
+
     def can_bus_config(self) -> Mapping[str, Any] | None:
         """``can.Bus`` kwargs of the backend's CAN bus, for a second, passive connection (the
         recording's bus monitor); asked before :meth:`open` (to log the boot) and, for a
@@ -132,6 +140,3 @@ class BackendABC(abc.ABC):
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
-
-#: the former name of the contract, kept importable
-Backend = BackendABC

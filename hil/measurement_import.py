@@ -34,17 +34,67 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from controller.checks import checked_dataclass, integer, numbers
 from controller.config_file import did_you_mean, read_toml
 from controller.errors import UserError
+from hil.excite_step import END, START
 from hil.recorder import Event
 
-_KEYS = {"joint", "pose_deg", "band_hz", "columns", "units"}
 _COLUMNS = ("time", "command", "accel_x", "accel_y", "accel_z")
 G0 = 9.80665
 
 
 class MeasurementImportError(UserError):
     """A mapping or logger file that cannot be imported; names the file and the key."""
+
+
+@dataclass(frozen=True)
+class Columns:
+    """The ``[columns]`` table: the logger's column (CSV header / MF4 channel) names."""
+
+    time: str = ""
+    command: str = ""
+    accel_x: str = ""
+    accel_y: str = ""
+    accel_z: str = ""
+
+    def __post_init__(self) -> None:
+        for c in _COLUMNS:
+            if not getattr(self, c):
+                raise MeasurementImportError(f"{c}: must name the logger's column (a string)")
+
+
+@dataclass(frozen=True)
+class Units:
+    """The ``[units]`` table."""
+
+    command: str = "rad"
+    accel: str = "m/s^2"
+
+    def __post_init__(self) -> None:
+        if self.command not in ("deg", "rad"):
+            raise MeasurementImportError(f"command: 'deg' or 'rad', got {self.command!r}")
+        if self.accel not in ("m/s^2", "g"):
+            raise MeasurementImportError(f"accel: 'm/s^2' or 'g', got {self.accel!r}")
+
+
+@dataclass(frozen=True)
+class LoggerMapping:
+    """The mapping file (see the module doc); ``band_hz`` is checked against the file's
+    sampling rate once it is read."""
+
+    joint: int = 0
+    columns: Mapping[str, Any] | None = None
+    units: Mapping[str, Any] = field(default_factory=dict)
+    pose_deg: tuple[float, ...] | None = None
+    band_hz: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        integer(self.joint, "joint", 1, 6, error=MeasurementImportError)
+        if self.pose_deg is not None:
+            numbers(self.pose_deg, "pose_deg", 6, -720.0, 720.0, "deg", error=MeasurementImportError)
+        if self.band_hz is not None:
+            numbers(self.band_hz, "band_hz", 2, 0.0, 1e6, "Hz", error=MeasurementImportError)
 
 
 @dataclass(frozen=True)
@@ -108,45 +158,27 @@ def import_measurement(path: str | Path, mapping: str | Path | Mapping[str, Any]
     def bad(key: str, why: str) -> MeasurementImportError:
         return MeasurementImportError(f"{src}: key '{key}': {why}")
 
-    for k in m:
-        if k not in _KEYS:
-            raise bad(k, f"unknown key{did_you_mean(k, _KEYS)}")
-    joint = m.get("joint")
-    if not (isinstance(joint, int) and not isinstance(joint, bool) and 1 <= joint <= 6):
-        raise bad("joint", f"must be an integer in [1, 6], got {joint!r}")
-    cols = m.get("columns")
-    if not isinstance(cols, dict):
+    err = MeasurementImportError
+    mp = checked_dataclass(LoggerMapping, m, "", src, err)
+    if mp.columns is None:
         raise bad("columns", "must be a table naming " + ", ".join(_COLUMNS))
-    for c in _COLUMNS:
-        if not isinstance(cols.get(c), str):
-            raise bad(f"columns.{c}", "must name the logger's column (a string)")
-    units = m.get("units", {})
-    cu, au = units.get("command", "rad"), units.get("accel", "m/s^2")
-    if cu not in ("deg", "rad"):
-        raise bad("units.command", f"'deg' or 'rad', got {cu!r}")
-    if au not in ("m/s^2", "g"):
-        raise bad("units.accel", f"'m/s^2' or 'g', got {au!r}")
+    cols = checked_dataclass(Columns, mp.columns, "columns", src, err)
+    units = checked_dataclass(Units, mp.units, "units", src, err)
+    joint, cu, au = mp.joint, units.command, units.accel
     robot = default_robot()
-    pose = m.get("pose_deg")
-    if pose is None:
-        q = robot.home.copy()
-    elif (isinstance(pose, list) and len(pose) == 6 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                             and math.isfinite(v) for v in pose)):
-        q = np.radians(pose)
-    else:
-        raise bad("pose_deg", f"must be 6 finite joint angles in deg, got {pose!r}")
-    raw = _read_columns(Path(path), [cols[c] for c in _COLUMNS])
-    t = raw[cols["time"]]
+    pose = mp.pose_deg
+    q = robot.home.copy() if pose is None else np.radians(pose)
+    raw = _read_columns(Path(path), [getattr(cols, c) for c in _COLUMNS])
+    t = raw[cols.time]
     if t.size < 16 or not np.all(np.diff(t) > 0) or not all(np.isfinite(v).all() for v in raw.values()):
         raise bad("columns.time", f"{path}: times must increase over at least 16 finite rows")
     dt = float(np.median(np.diff(t)))
     grid = t[0] + dt * np.arange(int(math.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
     fs = 1.0 / dt
-    band = m.get("band_hz", [2.0, 0.4 * fs])
-    if not (isinstance(band, list) and len(band) == 2 and all(isinstance(v, (int, float)) for v in band)
-            and 0 < band[0] < band[1] < 0.5 * fs):
+    band = mp.band_hz or (2.0, 0.4 * fs)
+    if not 0 < band[0] < band[1] < 0.5 * fs:
         raise bad("band_hz", f"must be [f_lo, f_hi] with 0 < f_lo < f_hi < {0.5 * fs:g} Hz (Nyquist), got {band!r}")
-    cmd = np.interp(grid, t, raw[cols["command"]]) * (math.pi / 180.0 if cu == "deg" else 1.0)
+    cmd = np.interp(grid, t, raw[cols.command]) * (math.pi / 180.0 if cu == "deg" else 1.0)
     names, data = [], []
     for i in range(6):
         names.append(f"joint{i + 1}.q_set_rad")
@@ -154,9 +186,9 @@ def import_measurement(path: str | Path, mapping: str | Path | Mapping[str, Any]
         data.append(own if i == joint - 1 else np.full(grid.size, q[i]))
     for a in "xyz":
         names.append(f"tool.accel_{a}_m_s2")
-        data.append(np.interp(grid, t, raw[cols[f"accel_{a}"]]) * (G0 if au == "g" else 1.0))
-    events = (Event(0, f"excite start: joint {joint} logger {band[0]:g}-{band[1]:g} Hz amplitude 0 deg", 0),
-              Event(grid.size - 1, f"excite end: joint {joint}", grid.size - 1))
+        data.append(np.interp(grid, t, raw[getattr(cols, f"accel_{a}")]) * (G0 if au == "g" else 1.0))
+    events = (Event(0, f"{START}: joint {joint} logger {band[0]:g}-{band[1]:g} Hz amplitude 0 deg", 0),
+              Event(grid.size - 1, f"{END}: joint {joint}", grid.size - 1))
     return ImportedRecording(Path(path), tuple(names), dt, np.column_stack(data), grid - grid[0], events,
                              {"source": "external logger", "mapping": src})
 

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 from asammdf import MDF
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Wait
 from hil.recorder import load_recording
 from hil.scenario import ScenarioRunner, scenario_from_dict, write_junit
-from hil.signals import LEGACY_NAMES
 
 
 def _move(b):
@@ -49,13 +50,6 @@ def test_file_reads_back_bit_exact_in_asammdf_with_names_units_and_metadata(tmp_
                                   rec.column("joint2.q_set_rad") - rec.column("joint2.q_rad"))
 
 
-def test_old_column_names_still_read_through_legacy_names(bench):
-    assert bench.run([Enable(), Wait(0.02)]).ok
-    rec = bench.recorder
-    for old in ("q1", "q_set6", "accel_x", "status3", "plant.tcp_x_m"):
-        np.testing.assert_array_equal(rec.column(old), rec.column(LEGACY_NAMES[old]))
-
-
 def test_memory_of_a_long_virtual_run_is_the_ring_not_the_run(tmp_path):
     """Virtual time never drops (the loop drains a half-full ring itself) and holds no more
     than the ring: 12 s of ticks through a 0.5 s ring."""
@@ -68,14 +62,17 @@ def test_memory_of_a_long_virtual_run_is_the_ring_not_the_run(tmp_path):
 
 
 def _stall_writer(b, seconds):
-    """Hold the writer's lock (as a disk that does not answer would hold its write)."""
+    """Stop the writer process (SIGSTOP, as a disk that does not answer would hold its write)
+    for ``seconds``, from a thread."""
     import threading
 
-    lock = b.recorder._stream._lock
+    pid = b.recorder.writer_pid
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)
 
     def hold():
-        with lock:
-            time.sleep(seconds)
+        time.sleep(seconds)
+        os.kill(pid, signal.SIGCONT)
 
     th = threading.Thread(target=hold)
     th.start()
@@ -183,7 +180,9 @@ def test_hil_bench_capture_in_python(hil_bench, tmp_path):
 CHILD = textwrap.dedent("""
     import ctypes, sys, time
     from dataclasses import replace
-    from hil.bench import Bench, BenchConfig, Enable, Wait, Step
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig
+    from hil.steps import Enable, Wait, Step
 
     class Crash(Step):   # a native plant library that crashes the process (SIGSEGV)
         label = "crash"
@@ -192,12 +191,18 @@ CHILD = textwrap.dedent("""
                 ctypes.string_at(0)
             return False
 
+    class Started(Step):   # said at the loop's first tick
+        label = "started"
+        keeps_setpoint = True
+        def poll(self, bench):
+            print("started", bench.recorder.writer_pid, flush=True)
+            return True
+
     cfg = replace(BenchConfig(), realtime=True)
     with Bench(cfg) as b:
         b.record_to(sys.argv[1], "run")
         b.power_on()
-        print("started", flush=True)
-        b.run([Enable(), Wait(60.0) if sys.argv[2] == "wait" else Crash()])
+        b.run([Started(), Enable(), Wait(60.0) if sys.argv[2] == "wait" else Crash()])
 """)
 
 
@@ -222,10 +227,11 @@ def _child(tmp_path, mode, arg="0"):
 
 
 @pytest.mark.slow
-def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path):
+def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path, process_gone):
     p = _child(tmp_path, "wait")
     try:
-        assert p.stdout.readline().strip() == "started"
+        word, pid = p.stdout.readline().split()
+        assert word == "started"
         t0 = time.monotonic()
         time.sleep(2.5)
         elapsed = time.monotonic() - t0
@@ -233,15 +239,19 @@ def test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second(tmp_path):
     finally:
         p.wait(timeout=30)
     assert p.returncode == -signal.SIGKILL
-    _reads_back(tmp_path / "run.mf4", elapsed - 0.5)  # power-on and enable before the clock
+    # the writer process writes what the ring held and ends with its bench (no orphan)
+    assert process_gone(int(pid))
+    _reads_back(tmp_path / "run.mf4", elapsed)
 
 
 @pytest.mark.slow
-def test_a_crashing_plant_process_keeps_all_but_the_last_second(tmp_path):
+def test_a_crashing_plant_process_keeps_all_but_the_last_second(tmp_path, process_gone):
     p = _child(tmp_path, "crash", "2.0")
-    assert p.stdout.readline().strip() == "started"
+    word, pid = p.stdout.readline().split()
+    assert word == "started"
     p.wait(timeout=60)
     assert p.returncode == -signal.SIGSEGV
+    assert process_gone(int(pid))
     _reads_back(tmp_path / "run.mf4", 2.0)
 
 

@@ -11,6 +11,7 @@ from scipy import signal as sps
 
 from controller.excitation import (ExcitationError, ExcitationSource, ExcitationSpec, check_excitation,
                                    excitation_samples)
+from controller.modes import Source
 from hil.analysis.frf import frf
 from hil.analysis.modal import fit_modes
 
@@ -162,3 +163,41 @@ def test_hil_bench_excite_records_the_signal_sample_for_sample(hil_bench):
     assert any(lb.startswith("excite start: joint 3 multisine 2-30 Hz") for lb in labels)
     assert "excite end: joint 3" in labels
     np.testing.assert_array_equal(hil_bench.controller.q_set, q0)  # back at the pose
+    src = hil_bench.column("ctl.source", step)  # the recorded source code: the enum's own index
+    assert np.count_nonzero(src == list(Source).index(Source.EXCITE)) >= u.size - 1
+
+
+def test_excite_step_schema_is_the_signal_spec_and_reads_a_table_file(tmp_path):
+    """The excite action is a hil.steps class whose signal keys are ExcitationSpec's fields;
+    a table file is read relative to the scenario and resampled onto the period (np.interp)."""
+    from dataclasses import fields
+
+    from hil.excite_step import Excite
+    from hil.scenario import ScenarioError, load_scenario, scenario_from_dict
+    from hil.scenario.schema import build_step
+    from hil.steps import ACTIONS
+
+    assert ACTIONS["excite"] is Excite
+    spec_keys = {f.name for f in fields(ExcitationSpec)} - {"table_rad", "table_t_s"}
+    assert spec_keys <= set(Excite.keys()) and {"file", "settle_s", "timeout_s", "label"} <= set(Excite.keys())
+    for table, key, why in (({"amplitude": 0.2}, "amplitude", "did you mean 'amplitude_deg'"),
+                            ({"signal": "table"}, "file", "required for signal = 'table'"),
+                            ({"signal": "chirp", "sweep": "cubic"}, "sweep", "must be one of"),
+                            ({"amplitude_deg": "big"}, "amplitude_deg", "must be a number")):
+        with pytest.raises(ScenarioError) as ei:
+            scenario_from_dict({"steps": [{"do": "excite", "joint": 2, **table}]}, "x.scenario.toml")
+        msg = str(ei.value)
+        assert msg.startswith(f"x.scenario.toml: key 'steps[0].{key}'") and why in msg and "\n" not in msg, msg
+    with pytest.raises(ScenarioError, match=r"key 'steps\[0\]\.joint': required"):
+        scenario_from_dict({"steps": [{"do": "excite", "signal": "chirp"}]}, "x.scenario.toml")
+    t = np.array([0.0, 0.0105, 0.02, 0.05])
+    y_deg = np.array([0.0, 0.02, -0.01, 0.0])
+    (tmp_path / "offsets.csv").write_text("t_s,offset_deg\n" + "".join(f"{float(a) + 1.0!r},{float(b)!r}\n" for a, b in zip(t, y_deg)),
+                                          encoding="utf-8")
+    sc = tmp_path / "tab.scenario.toml"
+    sc.write_text('[[steps]]\ndo = "excite"\njoint = 4\nsignal = "table"\nfile = "offsets.csv"\n', encoding="utf-8")
+    step = build_step(load_scenario(sc).steps[0], 0, str(sc)).step
+    u = excitation_samples(step.spec, DT)
+    grid = np.arange(0.0, 0.05 + DT / 2, DT)
+    np.testing.assert_allclose(u[:-1], np.radians(np.interp(grid, t, y_deg)), rtol=0, atol=1e-15)
+    assert u[-1] == 0.0

@@ -15,7 +15,9 @@ pytest.importorskip("foxglove")
 from websockets.exceptions import ConnectionClosed  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait, override  # noqa: E402
+from hil.bench import Bench  # noqa: E402
+from hil.bench_config import BenchConfig, override
+from hil.steps import Enable, MoveJoint, Wait
 from hil.live.config import LiveConfig, LiveConfigError, parse_live  # noqa: E402
 from hil.live.pose import link_points, link_transforms, quaternion  # noqa: E402
 from hil.live.ring import LiveRing  # noqa: E402
@@ -82,8 +84,8 @@ def _expected_da(bench: Bench, rec, k: int, kp: float, j: int = 0) -> int:
     """The DA code of joint ``j`` at row ``k`` from the position-loop law with gain ``kp``."""
     r = bench.robot
     ff = bench.controller.loop.config.velocity_feedforward
-    e = rec.column(f"q_set{j + 1}")[k] - rec.column(f"q{j + 1}")[k]
-    w = r.reducer_ratio[j] * (kp * e + ff * rec.column(f"qd_set{j + 1}")[k])
+    e = rec.column(f"joint{j + 1}.q_set_rad")[k] - rec.column(f"joint{j + 1}.q_rad")[k]
+    w = r.reducer_ratio[j] * (kp * e + ff * rec.column(f"joint{j + 1}.qd_set_rad_s")[k])
     wmax = r.motor_max_speed_rad_s[j]
     cmax = (1 << (r.da_bits - 1)) - 1
     return int(np.rint(np.clip(w, -wmax, wmax) * cmax / wmax))
@@ -126,11 +128,11 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
         k = int(round(msg["t_s"] / period))
         assert k % every == 0
         assert log_time == int(round(msg["t_s"] * 1e9))
-        assert msg["t_s"] == rec.column("t")[k]
+        assert msg["t_s"] == rec.column("loop.t_s")[k]
         for i in range(1, 7):
-            assert msg[f"joint{i}"]["q_rad"] == rec.column(f"q{i}")[k]
-            assert msg[f"joint{i}"]["da_code"] == rec.column(f"da_code{i}")[k]
-            assert msg[f"joint{i}"]["follow_err_rad"] == rec.column(f"q_set{i}")[k] - rec.column(f"q{i}")[k]
+            assert msg[f"joint{i}"]["q_rad"] == rec.column(f"joint{i}.q_rad")[k]
+            assert msg[f"joint{i}"]["da_code"] == rec.column(f"joint{i}.da_code")[k]
+            assert msg[f"joint{i}"]["follow_err_rad"] == rec.column(f"joint{i}.q_set_rad")[k] - rec.column(f"joint{i}.q_rad")[k]
         assert set(msg) == {"t_s"} | {f"joint{i}" for i in range(1, 7)}
     # the parameter: answered with the new value, applied at one tick, an event there; a
     # client subscribed to it is told once it is in force
@@ -142,9 +144,9 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
     assert [e.label for e in events] == [f"param {KP} 40 → 120"]
     t_applied = events[0].tick
     assert bench.params.changes == [(t_applied, KP, 40.0, 120.0)]
-    moving = np.abs(rec.column("qd_set1")) > 0
+    moving = np.abs(rec.column("joint1.qd_set_rad_s")) > 0
     assert moving[t_applied - 1] and moving[t_applied], "the gain was meant to change during the move"
-    da = rec.column("da_code1")
+    da = rec.column("joint1.da_code")
     # the position-loop law with the old gain holds up to the tick before, the new one from it on
     for k in range(t_applied - 5, t_applied):
         assert da[k] == _expected_da(bench, rec, k, 40.0)
@@ -177,7 +179,7 @@ def test_a_stalled_client_does_not_change_the_run():
     res, rec, _ = _run(live, stalled_client=True)
     assert ref.ok and res.ok, (ref.message, res.message)
     assert rec.ticks == ref_rec.ticks
-    for name in ("q1", "da_code1", "q6", "accel_x"):
+    for name in ("joint1.q_rad", "joint1.da_code", "joint6.q_rad", "tool.accel_x_m_s2"):
         np.testing.assert_array_equal(rec.column(name), ref_rec.column(name))
 
 
@@ -292,3 +294,63 @@ def test_shipped_layout_names_only_what_the_bench_publishes():
 
 def client_encoding_is_json(topic: str) -> bool:
     return topic not in ("/tf", "/events", "/robot/links")
+
+
+def test_every_event_reaches_the_live_log_and_the_recording_exactly_once(tmp_path):
+    """Events put while the loop runs — by the controller (its list, drained by the bench each
+    tick), by a step and by another thread — are published once each to the live log (the
+    publisher thread, running at the same time) and recorded once each in the MF4 file."""
+    from dataclasses import dataclass
+
+    from hil.recorder import load_recording
+    from hil.steps import Step
+
+    @dataclass
+    class Chatty(Step):
+        """For ``n`` ticks: a controller event and a bench event per tick."""
+
+        n: int = 300
+
+        def start(self, bench):
+            self.k = 0
+
+        def poll(self, bench):
+            bench.controller.events.append((bench.tick, f"ctl {self.k}"))
+            bench.mark(f"step {self.k}")
+            self.k += 1
+            return self.k >= self.n
+
+    live = LiveConfig(rate_hz=50.0, pace="realtime", param_port=-1)  # ~0.3 s: the publisher runs meanwhile
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        logged: list[str] = []
+        publish = bench.live.log_event
+        bench.live.log_event = lambda text, *a, **k: (logged.append(text), publish(text, *a, **k))
+        bench.record_to(tmp_path, "run")
+        bench.power_on()
+        stop = threading.Event()
+
+        def other_thread() -> None:
+            i = 0
+            while not stop.is_set() and i < 200:
+                bench.events.put(bench.tick, f"thread {i}")
+                i += 1
+                time.sleep(0.001)
+
+        th = threading.Thread(target=other_thread)
+        th.start()
+        res = bench.run([Chatty(), Wait(0.05)])
+        stop.set()
+        th.join()
+        published_during_run = len(logged)
+        files = bench.write_recording(tmp_path, "run")
+    assert res.ok, res.message
+    assert 0 < published_during_run  # the publisher thread took events while the loop ran
+    sent = [f"ctl {k}" for k in range(300)] + [f"step {k}" for k in range(300)]
+    sent += [t for t in logged if t.startswith("thread ")]
+    assert len([t for t in logged if t.startswith("thread ")]) > 0
+    recorded = [e.label for e in load_recording(files[0]).events]
+    for text in sent:
+        assert logged.count(text) == 1, text
+        assert recorded.count(text) == 1, text
+    # and nothing else twice: the bench's own events (power on, done: ...) too
+    assert len(logged) == len(set(logged)) and sorted(logged) == sorted(recorded)

@@ -10,7 +10,9 @@ import pytest
 
 from hil.recorder import load_recording
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Wait
 from hil.cli import main
 from hil.param_server import ParamClient, ParamClientError, ParamServer
 from hil.params import PARAM_NAMES, ParamError
@@ -74,7 +76,7 @@ def test_refused_writes_move_nothing_and_the_run_goes_on():
     assert not [ev for ev in bench.recorder.events if ev.label.startswith("param")]
     # nothing moved differently: the run is bit-identical to the one without the writes
     assert bench.recorder.ticks == ref.recorder.ticks
-    for name in ("q1", "da_code1", "q_set3", "accel_z"):
+    for name in ("joint1.q_rad", "joint1.da_code", "joint3.q_set_rad", "tool.accel_z_m_s2"):
         np.testing.assert_array_equal(bench.recorder.column(name), ref.recorder.column(name))
 
 
@@ -91,7 +93,7 @@ def test_write_applied_at_the_tick_boundary_with_an_event():
     assert bench.controller.loop.config.kp_1_s == (80.0,) + (40.0,) * 5
     # standstill-only parameter at standstill: accepted
     bench.params.request(FE1, 0.02)
-    bench.params.apply_pending(bench)
+    bench.params.apply_pending(bench.tick, bench.events.put)
     assert bench.controller.loop.config.following_error_limit_rad[0] == 0.02
 
 

@@ -10,7 +10,9 @@ import pytest
 from controller.kinematics import fk
 from controller.motion import CartesianLimits, homing, joint_move, linear_move
 from controller.shaping import make_shaper
-from hil.bench import Bench, BenchConfig, Enable, Home, MoveJoint, MoveLinear, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, Home, MoveJoint, MoveLinear, Wait
 from hil.faults import PARAMETERS
 from hil.params import FAULT_PARAMS, ParamError, motion_bounds
 from hil.recorder import load_recording
@@ -22,7 +24,7 @@ FAR = np.radians([120, -30, 30, 0, 0, 90])  # long enough for the speed limit to
 def _q_set(bench, label):
     """The recorded joint setpoints (rad) over the ticks of step ``label``."""
     [(first, last)] = [(f, e) for name, f, e in bench.step_ticks if name == label]
-    rec = np.column_stack([bench.recorder.column(f"q_set{j}") for j in range(1, 7)])
+    rec = np.column_stack([bench.recorder.column(f"joint{j}.q_set_rad") for j in range(1, 7)])
     return rec[first:last + 1]
 
 
@@ -44,16 +46,9 @@ def _run(writes, steps, tmp_path=None):
     return bench, q0
 
 
-class _By(MoveJoint):
+def _By(by, **kw):
     """A joint move by ``by`` (rad) from wherever it starts (known when it is planned)."""
-
-    def __init__(self, by, **kw):
-        super().__init__(**kw)
-        self.by = by
-
-    def prepare(self, bench, q_from):
-        self.q_goal = q_from + self.by
-        return super().prepare(bench, q_from)
+    return MoveJoint(by_deg=tuple(np.degrees(by)), **kw)
 
 
 def test_joint_speed_scale_default_is_what_the_next_move_plans():
@@ -76,13 +71,7 @@ def test_cartesian_limit_defaults_shape_the_next_line_move_and_are_events(tmp_pa
     writes = [("motion.cartesian.v_max_mps", 0.2), ("motion.cartesian.a_max_mps2", 1.0),
               ("motion.cartesian.j_max_mps3", 10.0)]
 
-    class Line(MoveLinear):
-        def prepare(self, bench, q_from):
-            self.goal_pose = fk(bench.robot, q_from)
-            self.goal_pose[:3, 3] += [0.15, 0.05, -0.05]
-            return super().prepare(bench, q_from)
-
-    bench, q0 = _run(writes, [Line()], tmp_path)
+    bench, q0 = _run(writes, [MoveLinear(by_xyz_m=(0.15, 0.05, -0.05))], tmp_path)
     goal = fk(bench.robot, q0)
     goal[:3, 3] += [0.15, 0.05, -0.05]
     plan = linear_move(bench.robot, q0, goal, bench.period_s, "S",
@@ -108,7 +97,7 @@ def test_shaper_default_tuning_and_a_shaper_without_any_frequency_is_refused():
         q_start = b2.controller.q_set.copy()
         res = b2.run([Enable(), MoveJoint(q_goal=q_start + BY, shaper="ZV")])
         assert not res.ok and "shaper_hz is required" in res.message
-        np.testing.assert_array_equal(b2.recorder.column("q_set1"), q_start[0])
+        np.testing.assert_array_equal(b2.recorder.column("joint1.q_set_rad"), q_start[0])
 
 
 def test_jog_speed_default_in_a_scenario(tmp_path):
@@ -135,7 +124,7 @@ def test_fault_defaults_apply_at_the_next_injection():
         bench.power_on()
         bench.params.request("fault.encoder_glitch.counts", 7000)
         bench.params.request("fault.overrun_burst.stall_ms", 0.5)
-        bench.params.apply_pending(bench)
+        bench.params.apply_pending(bench.tick, bench.events.put)
         bench.inject("encoder_glitch", axis=2)
         bench.inject("overrun_burst")
         glitch, burst = bench.faults
@@ -172,15 +161,15 @@ def test_bad_default_writes_are_refused_and_nothing_changes(name, value, why):
         before = bench.defaults
         with pytest.raises(ParamError, match=why.replace("[", r"\[")):
             bench.params.request(name, value)
-        bench.params.apply_pending(bench)
+        bench.params.apply_pending(bench.tick, bench.events.put)
         assert bench.defaults is before and bench.params.changes == []
 
 
-class _Poke(_By):
+class _Poke(MoveJoint):
     """A joint move by BY that tries ``writes`` half-way (while the robot moves)."""
 
     def __init__(self, writes, **kw):
-        super().__init__(BY, **kw)
+        super().__init__(by_deg=tuple(np.degrees(BY)), **kw)
         self.writes, self.errors, self._polls = writes, [], 0
 
     def poll(self, bench):
@@ -203,7 +192,7 @@ def test_refused_default_writes_during_a_run_move_nothing():
     assert len(poke.errors) == len(bad) and all(bad[i][0] in e for i, e in enumerate(poke.errors))
     assert bench.params.changes == [] and bench.params.pending == 0
     assert bench.recorder.ticks == ref.recorder.ticks
-    for name in ("q_set1", "q1", "da_code2"):
+    for name in ("joint1.q_set_rad", "joint1.q_rad", "joint2.da_code"):
         np.testing.assert_array_equal(bench.recorder.column(name), ref.recorder.column(name))
 
 

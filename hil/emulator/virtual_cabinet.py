@@ -3,10 +3,11 @@ end accelerometer (its own node) on CAN, plus the RS232 absolute-position respon
 in its own process (``robot-hil cabinet``) or, on a ``virtual`` bus, in a thread of the
 controller's process.
 
-Each drive is an :class:`hil.cabinet.node.EmulatedNode` (CiA 301: NMT, SDO, heartbeat producer
+Each drive is an :class:`hil.emulator.canopen_node.EmulatedNode` (CiA 301: NMT, SDO, heartbeat producer
 and consumer, EMCY, error register and history, PDOs laid out from their mapping at NMT start)
-with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.cabinet.drive.DriveEmulator`
-(CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode). On each SYNC
+with the object dictionary of ``hil/wire/drive.eds``, and a :class:`hil.emulator.cia402_drive.DriveEmulator`
+(CiA 402: state machine, CSV / CSP / the manufacturer-specific analog velocity mode −1), stepping
+the plant through :class:`hil.emulator.plant_host.PlantHost`. On each SYNC
 the cabinet applies the synchronous RPDOs, steps every drive and the plant one bus cycle and sends
 the TPDOs that are due — so the plant advances exactly once per SYNC, whatever the wall clock does.
 The cabinet takes the SYNC on 0x080 (0x1005 is stored, not followed). SYNCs are counted
@@ -22,11 +23,9 @@ minus its offset (``floor(motor angle × counts_per_rev / 2π)``, wrapped to 32 
 increments/s; a velocity command of v increments/s is the plant's command voltage for the motor
 speed ``v × 2π / counts_per_rev`` rad/s (``drive.full_scale_V`` = the motor's maximum speed).
 
-``dialect`` (:class:`hil.cabinet.config.CabinetConfig`): ``"cia402"`` the drives boot with the
-CiA 402 default PDO set (see ``drive.eds``) in mode 0; ``"private"`` (the controller-side client
-of today) they boot with RPDO1 = controlword, DA code 0x2001, cycle counter 0x2002, 16 dummy bits
-and TPDO1 = statusword, counter 0x6063, error code 0x603F, the other PDOs disabled, in the
-manufacturer-specific mode −1 (:mod:`hil.wire.canopen_frames`).
+The drives boot with the CiA 402 default PDO set of ``drive.eds`` in mode 0, as drives ship: a
+CiA 402 master configures PDOs and mode from its bus file (``hil/benches/*.bus.toml``), e.g. the
+analog velocity mode −1 of ``cabinet_analog.bus.toml``.
 
 Faults (manufacturer object 0x2100, test only): sub 1 drop the drive's next N TPDOs, 2 delay
 the TPDOs by N µs, 3 corrupt the next N RS232 answers, 4 force a drive fault (error code),
@@ -37,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
 import threading
@@ -51,13 +49,11 @@ import numpy as np
 from controller.errors import RunError
 from controller.frames import Actuators, Sensors
 from controller.robot import Robot
-from hil.backends.fmu import FmuBackend
-from hil.cabinet.config import CabinetConfig, CabinetConfigError, read_bench_file
-from hil.cabinet.drive import MODE_ANALOG_VELOCITY, DriveEmulator, wrap32
-from hil.cabinet.node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
-from hil.cabinet.pdo import COB_INVALID
-from hil.cabinet.serial_link import PtyResponder
-from hil.io import BackendError
+from hil.emulator.cabinet_config import CabinetConfig, CabinetConfigError, read_bench_file
+from hil.emulator.cia402_drive import DriveEmulator
+from hil.emulator.canopen_node import EMCY_HEARTBEAT_LOST, EMCY_SYNC_CONFLICT, EmulatedNode
+from hil.emulator.plant_host import PlantHost, PlantOptionsError, PlantStartError
+from hil.emulator.rs232_responder import PtyResponder
 from hil.wire import canopen_frames as P
 
 log = logging.getLogger("robot_hil.cabinet")
@@ -67,19 +63,6 @@ HEARTBEAT_CHECK_S = 0.01  # how often the heartbeat consumers are checked (s)
 
 class CabinetError(RunError):
     """The cabinet cannot start (its CAN bus, serial port or plant)."""
-
-
-def _private_preload(od: Any) -> dict[tuple[int, int], int]:
-    """The private dialect's PDO set over the EDS defaults (see the module doc)."""
-    out: dict[tuple[int, int], int] = {(0x1600, 0): len(P.PRIVATE_RPDO1_MAP), (0x1A00, 0): len(P.PRIVATE_TPDO1_MAP)}
-    for k, entry in enumerate(P.PRIVATE_RPDO1_MAP, 1):
-        out[(0x1600, k)] = entry
-    for k, entry in enumerate(P.PRIVATE_TPDO1_MAP, 1):
-        out[(0x1A00, k)] = entry
-    for n in (1, 2, 3):
-        out[(0x1400 + n, 1)] = od[0x1400 + n][1].default | COB_INVALID
-        out[(0x1800 + n, 1)] = od[0x1800 + n][1].default | COB_INVALID
-    return out
 
 
 class _Listener(can.Listener):
@@ -111,18 +94,14 @@ class Cabinet:
     def __init__(self, robot: Robot, config: CabinetConfig = CabinetConfig()) -> None:
         self.robot = robot
         self.config = config
-        self.plant = FmuBackend(robot, config.bus_cycle_s, config.plant_options())
-        self.plant.plant_error_raises = True  # the cabinet answers a plant failure with EMCY 0x6100
+        try:
+            self.plant = PlantHost(robot, config.bus_cycle_s, config.plant_options())
+        except PlantOptionsError as exc:
+            raise CabinetError(f"cabinet {exc}") from None
         self._index = {n: i for i, n in enumerate(config.node_ids)}
         self.drives = [DriveEmulator(n, config.quick_stop_cycles) for n in config.node_ids]
         self._act = Actuators(da_code=np.zeros(6))  # fractional DA codes: exact velocity commands
         self._sensors = Sensors()
-        # increments/s at the motor → DA code (the plant's command voltage / volts per code)
-        volts_per_code = robot.da_full_scale_V / ((1 << (robot.da_bits - 1)) - 1)
-        rad_per_inc = 2 * math.pi / robot.incremental_counts_per_rev
-        self._code_per_inc_s = [rad_per_inc / float(w) * robot.da_full_scale_V / volts_per_code
-                                for w in robot.motor_max_speed_rad_s]
-        self._counter_mod = 1 << robot.incremental_counter_bits
         self._tpdo_drop = [0] * 6
         self._tpdo_delay_s = 0.0
         self.cycles = 0
@@ -147,7 +126,10 @@ class Cabinet:
     def start(self, trace: str | None = None) -> "Cabinet":
         import canopen
 
-        self.plant.open()
+        try:
+            self.plant.open()
+        except PlantStartError as exc:
+            raise CabinetError(str(exc)) from None
         self.plant.read(self._sensors)  # state at t = 0 for SDO reads before the first SYNC
         try:
             bus = can.Bus(**dict(self.config.can))
@@ -166,8 +148,8 @@ class Cabinet:
         s = self._sensors
         self.accel = EmulatedNode(
             self.network, self.config.accel_node_id, P.ACCEL_EDS_PATH,
-            getters={(0x2010, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
-            preload={(0x1017, 0): self.config.heartbeat_ms})
+            getters={(P.OD_ACCEL, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
+            preload={(P.OD_HEARTBEAT_TIME, 0): self.config.heartbeat_ms})
         self.network.subscribe(P.SYNC, self._on_sync)
         self.network.connect()
         self.serial = PtyResponder(self._absolute, link=self.config.serial_link,
@@ -177,7 +159,7 @@ class Cabinet:
         self._watch_stop.clear()
         self._watch = threading.Thread(target=self._watch_heartbeats, name="cabinet-heartbeat", daemon=True)
         self._watch.start()
-        log.info("cabinet up (%s dialect): nodes %s + accelerometer %d on %s, RS232 on %s", self.config.dialect,
+        log.info("cabinet up: nodes %s + accelerometer %d on %s, RS232 on %s",
                  self.config.node_ids, self.config.accel_node_id, dict(self.config.can), self.serial.port)
         return self
 
@@ -188,8 +170,6 @@ class Cabinet:
         def reset_application() -> None:
             d.reset_application()
             d.position = self._position(int(s.counts[i]))
-            if self.config.dialect == "private":
-                d.set_mode(MODE_ANALOG_VELOCITY)
 
         def attr(name: str, cast=int):
             def set_(v: Any) -> None:
@@ -197,21 +177,21 @@ class Cabinet:
             return set_
 
         getters = {
-            (0x6040, 0): lambda: d.controlword, (0x6041, 0): lambda: d.statusword,
+            (P.OD_CONTROLWORD, 0): lambda: d.controlword, (P.OD_STATUSWORD, 0): lambda: d.statusword,
             (0x6060, 0): lambda: d.mode, (0x6061, 0): lambda: d.mode_display,
             (0x6064, 0): lambda: d.position, (0x606C, 0): lambda: d.velocity, (0x6077, 0): lambda: d.torque,
-            (0x603F, 0): lambda: d.error_code, (0x60FF, 0): lambda: d.target_velocity,
-            (0x607A, 0): lambda: d.target_position, (0x2001, 0): lambda: d.da_code,
-            (0x2002, 0): lambda: d.cycle_counter, (0x605A, 0): lambda: d.quick_stop_option,
+            (P.OD_ERROR_CODE, 0): lambda: d.error_code, (0x60FF, 0): lambda: d.target_velocity,
+            (0x607A, 0): lambda: d.target_position, (P.OD_DA_COMMAND, 0): lambda: d.da_code,
+            (P.OD_CYCLE_COUNTER, 0): lambda: d.cycle_counter, (0x605A, 0): lambda: d.quick_stop_option,
             (0x6085, 0): lambda: d.quick_stop_decel, (0x6065, 0): lambda: d.following_window,
             (0x2003, 0): lambda: d.position_gain,
-            (0x6063, 0): lambda: int(s.counts[i]) & 0xFFFF_FFFF,
-            **{(0x2010, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
+            (P.OD_POSITION_COUNTER, 0): lambda: int(s.counts[i]) & 0xFFFF_FFFF,
+            **{(P.OD_ACCEL, k): (lambda k=k: float(s.accel_mps2[k - 1])) for k in (1, 2, 3)},
         }
         setters = {
-            (0x6040, 0): d.set_controlword, (0x6060, 0): d.set_mode,
+            (P.OD_CONTROLWORD, 0): d.set_controlword, (0x6060, 0): d.set_mode,
             (0x60FF, 0): attr("target_velocity"), (0x607A, 0): attr("target_position"),
-            (0x2001, 0): attr("da_code"), (0x2002, 0): attr("cycle_counter"),
+            (P.OD_DA_COMMAND, 0): attr("da_code"), (P.OD_CYCLE_COUNTER, 0): attr("cycle_counter"),
             (0x605A, 0): attr("quick_stop_option"), (0x6085, 0): attr("quick_stop_decel"),
             (0x6065, 0): attr("following_window"), (0x2003, 0): attr("position_gain", float),
             **{(P.OD_FAULT_INJECTION, k): self._fault_setter(i, k) for k in range(1, 6)},
@@ -219,9 +199,7 @@ class Cabinet:
         node = EmulatedNode(self.network, nid, P.EDS_PATH, getters=getters, setters=setters,
                             on_reset_application=reset_application,
                             on_heartbeat_lost=lambda: self._heartbeat_lost(i))
-        node.preload = {(0x1017, 0): self.config.heartbeat_ms, (0x1006, 0): round(self.config.bus_cycle_s * 1e6)}
-        if self.config.dialect == "private":
-            node.preload.update(_private_preload(node.od))
+        node.preload = {(P.OD_HEARTBEAT_TIME, 0): self.config.heartbeat_ms, (0x1006, 0): round(self.config.bus_cycle_s * 1e6)}
         d.on_fault = node.raise_error
         d.on_fault_reset = node.clear_error
         return node
@@ -233,7 +211,7 @@ class Cabinet:
 
     def _position(self, counts: int) -> int:
         """0x6064 (increments) of a counter value: the count from motor angle 0, 32-bit."""
-        return wrap32((counts - self.plant.options.counter_offset) % self._counter_mod)
+        return self.plant.position_increments(counts)
 
     def _heartbeat_lost(self, i: int) -> None:
         with self._lock:
@@ -283,7 +261,7 @@ class Cabinet:
                 self.drives[i].forced_fault = value
             elif sub == 5 and value:
                 with self._lock:
-                    self.plant.inject_fault("plant_error")
+                    self.plant.fail_next_step()
             log.warning("fault injection on node %d: 0x2100:%d = %d", self.config.node_ids[i], sub, value)
         return set_
 
@@ -336,7 +314,7 @@ class Cabinet:
             return  # a failed plant answers no more cycles
         dt = self.config.bus_cycle_s
         with self._lock:
-            act, s, k = self._act, self._sensors, self._code_per_inc_s
+            act, s, k = self._act, self._sensors, self.plant.code_per_inc_s
             for i, d in enumerate(self.drives):
                 nodes[i].apply_rpdos()
                 d.step(dt)
@@ -345,12 +323,11 @@ class Cabinet:
                     act.da_code[i] = 0 if d.zero_command else d.da_code
                 else:
                     act.da_code[i] = d.command_inc_s * k[i]
-            try:
-                self.plant.write(act)  # one bus cycle of the plant
-            except BackendError as exc:
-                self.plant_failed = str(exc)
+            self.plant.apply(act.da_code, act.enable)
+            if not self.plant.step(1):  # one bus cycle of the plant
+                self.plant_failed = self.plant.failure
                 log.error("the cabinet's plant failed: %s; EMCY 0x%04X from every node, no more TPDOs",
-                          exc, P.EMCY_PLANT_FAILED)
+                          self.plant_failed, P.EMCY_PLANT_FAILED)
                 for node in nodes:
                     node.emcy(P.EMCY_PLANT_FAILED, 0x01)
                 return
@@ -374,7 +351,7 @@ class Cabinet:
 def cabinet_from_bench(bench_path: str | None, overrides: Mapping[str, Any] | None = None,
                        config_json: str | None = None) -> Cabinet:
     """Build a cabinet from a bench file whose backend is ``cabinet`` (its plant and CAN keys,
-    :func:`hil.cabinet.config.read_bench_file`), or from the JSON a spawning backend writes
+    :func:`hil.emulator.cabinet_config.read_bench_file`), or from the JSON a spawning backend writes
     (``robot``: robot file or None, ``cabinet``: the cabinet's own table). ``overrides``: keys of
     the cabinet's own table (``can`` overrides single keys of the file's ``can`` table)."""
     import json
@@ -408,8 +385,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--host", help="socketcand host (hub)")
     ap.add_argument("--port", type=int, help="socketcand port (hub)")
     ap.add_argument("--serial-link", metavar="PATH", help="symlink the pty to this stable path")
-    ap.add_argument("--dialect", choices=("private", "cia402"),
-                    help="PDO set and mode the drives boot with (default: the bench file's / 'private')")
     ap.add_argument("--trace", metavar="FILE", help="CAN trace (.blf / .asc) of what the cabinet receives")
     ap.add_argument("--ready-file", metavar="FILE", help="write the RS232 port path here when up")
     ap.add_argument("--config-json", metavar="FILE", help=argparse.SUPPRESS)  # from a spawning backend
@@ -423,8 +398,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides["can"] = can_cfg
     if args.serial_link:
         overrides["serial_link"] = args.serial_link
-    if args.dialect:
-        overrides["dialect"] = args.dialect
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     from controller.robot import RobotFileError
@@ -432,7 +405,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cab = cabinet_from_bench(args.bench, overrides, args.config_json)
         cab.start(trace=args.trace)
-    except (CabinetError, CabinetConfigError, BackendError, RobotFileError, OSError) as exc:
+    except (CabinetError, CabinetConfigError, RobotFileError, OSError) as exc:
         print(f"robot-hil cabinet: error: {exc}", file=sys.stderr, flush=True)
         return 2
     stop = threading.Event()
