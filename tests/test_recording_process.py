@@ -12,7 +12,9 @@ import pytest
 from asammdf import MDF
 
 from controller.errors import RunError
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Step, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Step, Wait
 from hil.recorder import RecordingError, load_recording
 
 
