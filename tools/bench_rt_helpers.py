@@ -1,5 +1,5 @@
 """What the recording costs a real-time loop: the bench in real time (FMU in-process, 1 kHz)
-with no recording, the MF4 writer as a thread of the loop's process, and the writer as a
+with no recording (the row copy skipped), the MF4 writer as a thread of the loop's process, and the writer as a
 helper process fed through shared memory (hil.recording.process), interleaved run by run in one
 process; per case the skipped slots of each run and the medians over the runs of lateness
 p50/p99/max and tick work p50 (µs), side by side.
@@ -26,12 +26,11 @@ CASES = ("no recording", "writer thread", "writer process")
 
 
 def _no_recording(bench: Bench) -> None:
-    """The bench's recorder replaced by calls that do nothing (the loop's other work stays)."""
+    """The loop's row copy replaced by a call that does nothing (the writer process is up and
+    idle, outside the loop's process; events are still marked)."""
     rec = bench.recorder
-    rec.start = lambda: None
+    rec.start()   # started now: the run's own start() keeps the record call below
     rec.record = lambda tick, row: True
-    rec.mark = lambda tick, label: None
-    rec.finish = lambda *a, **k: None
 
 
 def _steps(bench: Bench, seconds: float) -> list:
@@ -46,11 +45,10 @@ def _steps(bench: Bench, seconds: float) -> list:
 def run_case(case: str, seconds: float, out: str) -> dict:
     """One real-time run of about ``seconds``; its loop report's figures."""
     with Bench(replace(BenchConfig(), realtime=True)) as b:
+        b.recorder.writer = "thread" if case == "writer thread" else "process"
+        b.record_to(out, case.replace(" ", "_"))
         if case == "no recording":
             _no_recording(b)
-        else:
-            b.recorder.writer = "thread" if case == "writer thread" else "process"
-            b.record_to(out, case.replace(" ", "_"))
         b.power_on()
         res = b.run(_steps(b, seconds))
         rep = res.loop
