@@ -4,9 +4,10 @@ event exactly once.
 
 Two kinds of consumer: a *listener* (:meth:`EventStream.listen`) is called in the putting
 thread at once, one event at a time (the recorder: captures may trigger on an event at its
-tick); a *subscription*
-(:meth:`EventStream.subscribe`) reads from another thread what was put since its last
-:meth:`Subscription.take` (the live view's publisher thread). Thread-safe: any thread may put.
+tick); a *subscription* (:meth:`EventStream.subscribe`) reads from another thread what was put
+since its last :meth:`Subscription.take` (the live view's publisher thread). Thread-safe: any
+thread may put. The stream keeps an event only until every subscription has taken it (nothing
+without one): memory stays flat over a long run.
 """
 
 from __future__ import annotations
@@ -29,15 +30,11 @@ class Subscription:
 
     def __init__(self, stream: "EventStream", start: int) -> None:
         self._stream = stream
-        self._next = start
+        self._next = start  # the number of the next event to take (counted from the first put)
 
     def take(self) -> list[Event]:
         """The events put since the last take (oldest first)."""
-        with self._stream._lock:
-            log = self._stream._log
-            out = log[self._next:]
-            self._next = len(log)
-        return out
+        return self._stream._take(self)
 
 
 class EventStream:
@@ -46,7 +43,9 @@ class EventStream:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._deliver = threading.RLock()  # a listener may put again (re-entrant)
-        self._log: list[Event] = []
+        self._log: list[Event] = []  # the events not yet taken by every subscription
+        self._first = 0  # the number of _log[0]
+        self._subs: list[Subscription] = []
         self._listeners: list[Callable[[int, str], None]] = []
 
     def listen(self, fn: Callable[[int, str], None]) -> None:
@@ -56,14 +55,28 @@ class EventStream:
     def subscribe(self) -> Subscription:
         """A reader of the events put from now on."""
         with self._lock:
-            return Subscription(self, len(self._log))
+            sub = Subscription(self, self._first + len(self._log))
+            self._subs.append(sub)
+            return sub
+
+    def _take(self, sub: Subscription) -> list[Event]:
+        with self._lock:
+            out = self._log[sub._next - self._first:]
+            sub._next = self._first + len(self._log)
+            done = min(s._next for s in self._subs)  # taken by every reader: kept no longer
+            del self._log[:done - self._first]
+            self._first = done
+        return out
 
     def put(self, tick: int, text: str) -> None:
-        """One event before row ``tick``: into the log, then to every listener."""
+        """One event before row ``tick``: to every listener, and kept for the subscriptions."""
         ev = Event(int(tick), str(text))
-        with self._deliver:  # one event at a time to the listeners, in the log's order
+        with self._deliver:  # one event at a time to the listeners, in the order of the log
             with self._lock:
-                self._log.append(ev)
+                if self._subs:
+                    self._log.append(ev)
+                else:
+                    self._first += 1
             for fn in self._listeners:
                 fn(ev.tick, ev.text)
 
@@ -83,4 +96,5 @@ class EventStream:
             self.put(tick, text)
 
     def __len__(self) -> int:
-        return len(self._log)
+        """Events put so far."""
+        return self._first + len(self._log)

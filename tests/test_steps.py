@@ -161,6 +161,12 @@ def test_event_stream_gives_every_event_once_to_each_consumer_across_threads():
         assert len(texts) == len(want) and set(texts) == want
     assert [t for _, t in heard] == [t for _, t in taken]  # the same order to both
     assert s.subscribe().take() == []  # a new reader starts at the end
+    assert s._log == []  # every reader took everything: nothing is kept
+    quiet = EventStream()  # no subscription: the listeners hear it, nothing is kept
+    quiet.listen(lambda tick, text: None)
+    for i in range(100):
+        quiet.put(i, "x")
+    assert len(quiet) == 100 and quiet._log == []
 
 
 # ------------------------------------------------------------------ parameters own their state

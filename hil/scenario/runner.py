@@ -34,7 +34,6 @@ class ScenarioRunner:
         self.log = log or (lambda s: None)
         self.results: list[StepResult] = []
         self._by_label: dict[str, StepResult] = {}
-        self._labels: dict[str, int] = {}  # label -> index of the steps validated so far
         self.bench: Bench | None = None
         self.loop: dict[str, Any] = {}
 
@@ -80,7 +79,6 @@ class ScenarioRunner:
                 for c in self.sc.captures:
                     bench.capture(c)
             pending = [build_step(sp, i, self.sc.path) for i, sp in enumerate(self.sc.steps)]
-            self._labels = {st.label: st.index for st in pending}
             # faults at power-on (corrupted RS232 bytes) are armed before the absolute read
             while pending and isinstance(pending[0].step, Inject) and pending[0].step.fault == "serial_checksum":
                 st = pending.pop(0)
@@ -117,10 +115,11 @@ class ScenarioRunner:
         returns their results (a compare step included)."""
         self.bench = bench
         first = len(self.results)
+        labels = {r.label: r.index for r in self.results}  # a label names one step of the runner's
         steps = []
         for spec in specs:
             idx = len(self.results) + len(steps)
-            validate_step(dict(spec), idx, "<hil_bench>", self._labels)
+            validate_step(dict(spec), idx, "<hil_bench>", labels)
             steps.append(build_step(dict(spec), idx, "<hil_bench>"))
         self._run_steps(bench, steps)
         return self.results[first:]
