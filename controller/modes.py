@@ -1,6 +1,7 @@
 """Position-command logic switching: which source feeds the position loop.
 
-Sources: HOLD, HOMING, JOINT, LINEAR, JOG, VELOCITY (external joint-velocity command). Switching
+Sources: HOLD, HOMING, JOINT, LINEAR, JOG, VELOCITY (external joint-velocity command), STREAM
+(the online source, :class:`controller.online.OnlineSource`: its target changes while it runs). Switching
 is bumpless: every new source starts from the current setpoint, at rest (a running source is
 first brought to rest). A command arriving while a source runs is handled by its ``policy``:
 
@@ -44,6 +45,7 @@ class Source(enum.Enum):
     LINEAR = "linear"
     JOG = "jog"
     VELOCITY = "velocity"
+    STREAM = "stream"  # issue 22 hook: the online (Ruckig) source; last, so the other codes stay
 
 
 @dataclass

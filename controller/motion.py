@@ -226,12 +226,13 @@ class LinearMove(PathMove):
 
 
 def joint_move(robot: Robot, q_start: Sequence[float], q_goal: Sequence[float], dt: float,
-               profile: ProfileKind = "S", speed_scale: float = 0.5, accel_rad_s2: float | Sequence[float] = 10.0,
-               jerk_rad_s3: float | Sequence[float] = 200.0, shaper: Shaper | None = None) -> JointMove:
+               profile: ProfileKind = "S", speed_scale: float = 0.5, accel_rad_s2: float | Sequence[float] | None = None,
+               jerk_rad_s3: float | Sequence[float] | None = None, shaper: Shaper | None = None) -> JointMove:
     """Synchronised joint-space move: all joints start and finish together on a straight joint line.
 
-    Each joint's limits are ``speed_scale·max_joint_speed``, ``accel_rad_s2``, ``jerk_rad_s3``;
-    one unit profile with the tightest scaled limits times the common path parameter.
+    Each joint's limits are ``speed_scale·max_joint_speed``, ``accel_rad_s2``, ``jerk_rad_s3``
+    (None: the robot file's ``max_joint_accel`` / ``max_joint_jerk``); one unit profile with the
+    tightest scaled limits times the common path parameter.
     """
     return _joint_move(JointMove, "joint move", robot, q_start, q_goal, dt, profile, speed_scale,
                        accel_rad_s2, jerk_rad_s3, shaper)
@@ -239,7 +240,7 @@ def joint_move(robot: Robot, q_start: Sequence[float], q_goal: Sequence[float], 
 
 def _joint_move(kind: type[JointMove], name: str, robot: Robot, q_start: Sequence[float],
                 q_goal: Sequence[float], dt: float, profile: ProfileKind, speed_scale: float,
-                accel_rad_s2: float | Sequence[float], jerk_rad_s3: float | Sequence[float],
+                accel_rad_s2: float | Sequence[float] | None, jerk_rad_s3: float | Sequence[float] | None,
                 shaper: Shaper | None) -> JointMove:
     _check_dt(dt)
     qa = np.asarray(q_start, dtype=float)
@@ -256,8 +257,10 @@ def _joint_move(kind: type[JointMove], name: str, robot: Robot, q_start: Sequenc
                           f"[{math.degrees(lim[i, 0]):.1f}, {math.degrees(lim[i, 1]):.1f}] deg")
     dq = qb - qa
     span = np.abs(dq)
-    amax = np.broadcast_to(np.asarray(accel_rad_s2, dtype=float), (6,))
-    jmax = np.broadcast_to(np.asarray(jerk_rad_s3, dtype=float), (6,))
+    amax = np.broadcast_to(np.asarray(robot.max_joint_accel if accel_rad_s2 is None else accel_rad_s2,
+                                      dtype=float), (6,))
+    jmax = np.broadcast_to(np.asarray(robot.max_joint_jerk if jerk_rad_s3 is None else jerk_rad_s3,
+                                      dtype=float), (6,))
     vmax = speed_scale * robot.max_joint_speed
     moving = span > 1e-15
     if not moving.any():
@@ -280,8 +283,8 @@ def _joint_move(kind: type[JointMove], name: str, robot: Robot, q_start: Sequenc
 
 def homing(robot: Robot, q_start: Sequence[float], dt: float, profile: ProfileKind = "S",
            speed_scale: float = 0.25) -> Homing:
-    """Synchronised joint move to the robot file's home pose."""
-    return _joint_move(Homing, "homing", robot, q_start, robot.home, dt, profile, speed_scale, 10.0, 200.0, None)
+    """Synchronised joint move to the robot file's home pose (the robot file's joint limits)."""
+    return _joint_move(Homing, "homing", robot, q_start, robot.home, dt, profile, speed_scale, None, None, None)
 
 
 def _axis_angle(r: np.ndarray) -> tuple[np.ndarray, float]:

@@ -8,7 +8,7 @@ in the file (``*_deg`` keys) and held in radians here. Every bad file raises
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -72,7 +72,8 @@ _SCHEMA: dict[str, dict[str, tuple[int, ...]]] = {
     "kinematics": {"a_m": (6,), "alpha_deg": (6,), "d_m": (6,), "theta_offset_deg": (6,)},
     "base": {"translation_m": (3,), "rotation": (3, 3)},
     "tool": {"translation_m": (3,), "rotation": (3, 3)},
-    "joints": {"lower_deg": (6,), "upper_deg": (6,), "max_speed_deg_s": (6,), "home_deg": (6,)},
+    "joints": {"lower_deg": (6,), "upper_deg": (6,), "max_speed_deg_s": (6,), "home_deg": (6,),
+               "max_accel_deg_s2": (6,), "max_jerk_deg_s3": (6,)},
     "drives": {
         "reducer_ratio": (6,),
         "motor_max_speed_rpm": (6,),
@@ -84,6 +85,11 @@ _SCHEMA: dict[str, dict[str, tuple[int, ...]]] = {
         "da_full_scale_V": (),
     },
 }
+#: optional keys and their value when absent, in the held unit (rad/s², rad/s³): the joint
+#: planners' acceleration and jerk limits (``controller.motion``, ``controller.online``)
+JOINT_ACCEL_DEFAULT_RAD_S2 = 10.0
+JOINT_JERK_DEFAULT_RAD_S3 = 200.0
+_OPTIONAL = {"joints.max_accel_deg_s2": JOINT_ACCEL_DEFAULT_RAD_S2, "joints.max_jerk_deg_s3": JOINT_JERK_DEFAULT_RAD_S3}
 #: the integer drive-train keys and what they may be: counters and converters that exist in hardware
 _INTEGER_RANGES = {"abs_single_turn_bits": (1, 32), "abs_multi_turn_bits": (1, 32),
                    "incremental_counts_per_rev": (4, 2**31), "incremental_counter_bits": (16, 64), "da_bits": (8, 24)}
@@ -95,7 +101,7 @@ MAGNITUDE_MAX: dict[str, float] = {
     "kinematics.theta_offset_deg": 360.0, "base.translation_m": 100.0, "tool.translation_m": 10.0,
     "base.rotation": 1.0, "tool.rotation": 1.0,
     "joints.lower_deg": 720.0, "joints.upper_deg": 720.0, "joints.home_deg": 720.0,
-    "joints.max_speed_deg_s": 3600.0, "drives.reducer_ratio": 10_000.0, "drives.motor_max_speed_rpm": 100_000.0,
+    "joints.max_speed_deg_s": 3600.0, "joints.max_accel_deg_s2": 1e6, "joints.max_jerk_deg_s3": 1e8, "drives.reducer_ratio": 10_000.0, "drives.motor_max_speed_rpm": 100_000.0,
     "drives.da_full_scale_V": 100.0,
     "dynamics.link_mass_kg": 10_000.0, "dynamics.link_com_m": 20.0, "dynamics.link_inertia_kgm2": 10_000.0,
     "dynamics.payload_kg": 10_000.0, "dynamics.payload_com_m": 20.0, "dynamics.motor_inertia_kgm2": 10.0,
@@ -135,6 +141,10 @@ class Robot:
     da_full_scale_V: float
     dynamics: Dynamics | None = None
     source: str = "<dict>"
+    #: per-joint acceleration (rad/s²) and jerk (rad/s³) limits of the joint planners
+    #: (``joints.max_accel_deg_s2`` / ``max_jerk_deg_s3``; absent: 10 rad/s², 200 rad/s³)
+    max_joint_accel: np.ndarray = field(default_factory=lambda: _frozen(np.full(N_JOINTS, JOINT_ACCEL_DEFAULT_RAD_S2)))
+    max_joint_jerk: np.ndarray = field(default_factory=lambda: _frozen(np.full(N_JOINTS, JOINT_JERK_DEFAULT_RAD_S3)))
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -169,6 +179,11 @@ class Robot:
         if np.any(speed <= 0):
             p.fail("joints.max_speed_deg_s", "every joint speed limit must be > 0")
         home = np.radians(j["home_deg"])
+        accel, jerk = (np.full(N_JOINTS, j[key]) if np.isscalar(j[key]) else np.radians(j[key])
+                       for key in ("max_accel_deg_s2", "max_jerk_deg_s3"))
+        for key in ("max_accel_deg_s2", "max_jerk_deg_s3"):
+            if np.any(j[key] <= 0):
+                p.fail(f"joints.{key}", "every value must be > 0")
         for i in range(N_JOINTS):
             if not lower[i] <= home[i] <= upper[i]:
                 p.fail("joints.home_deg", f"joint {i + 1}: home {j['home_deg'][i]} deg is outside "
@@ -212,6 +227,8 @@ class Robot:
             da_full_scale_V=float(d["da_full_scale_V"]),
             dynamics=dynamics,
             source=source,
+            max_joint_accel=_frozen(accel),
+            max_joint_jerk=_frozen(jerk),
         )
 
     # ------------------------------------------------------------------ helpers
@@ -262,6 +279,9 @@ class _Parser:
         out: dict[str, Any] = {}
         for key, shape in keys.items():
             dotted = f"{name}.{key}"
+            if key not in table and dotted in _OPTIONAL:
+                out[key] = _OPTIONAL[dotted]  # absent: the default, already in the held unit
+                continue
             if key not in table:
                 self.fail(dotted, "missing key")
             value = self.array(table[key], shape, dotted)

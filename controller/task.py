@@ -206,10 +206,11 @@ class Controller:
                                   "home", policy, prepared)
 
     def move_joint(self, q_goal: Sequence[float], profile: ProfileKind = "S", speed_scale: float = 0.5,
-                   accel_rad_s2: float | Sequence[float] = 10.0, jerk_rad_s3: float | Sequence[float] = 200.0,
+                   accel_rad_s2: float | Sequence[float] | None = None, jerk_rad_s3: float | Sequence[float] | None = None,
                    policy: Policy = "queue", shaper: str | None = None, shaper_hz: float | None = None,
                    shaper_zeta: float = 0.0, prepared=None):
-        """Synchronised joint move (rad); optional input shaper (``"ZV"``, ``"ZVD"``, ...).
+        """Synchronised joint move (rad); limits None: the robot file's (``max_joint_accel`` /
+        ``max_joint_jerk``); optional input shaper (``"ZV"``, ``"ZVD"``, ...).
         ``prepared``: the same move planned ahead (see :meth:`ModeSwitch.command`)."""
         self._require_enabled("move_joint")
         goal = np.asarray(q_goal, dtype=float).copy()

@@ -488,7 +488,8 @@ class Bench:
     """A configured bench (see the module docstring). Use as a context manager."""
 
     def __init__(self, config: BenchConfig = BenchConfig(), *, robot: Robot | None = None,
-                 progress: bool = False, ring_s: float = 2.0) -> None:
+                 progress: bool = False, ring_s: float = 2.0, stream: bool = False) -> None:
+        """``stream``: record the streamed motion's signals (:func:`hil.signals.stream_signals`)."""
         self.config = config
         try:
             self.robot = robot or config.load_robot()
@@ -510,7 +511,7 @@ class Bench:
         self.step_ticks: list[tuple[str, int, int]] = []
         self._opened = False
         # the row's columns: the registry (names in hil.signals' scheme), 8 bench columns last
-        self.registry = bench_registry(self.backend.monitor_signals, extras=True)
+        self.registry = bench_registry(self.backend.monitor_signals, extras=True, stream=stream)  # issue 22 hook
         self.signals = [(s.name, s.unit) for s in self.registry]
         self.recorder = BenchRecorder(self.registry, period_s=self.period_s, ring_s=ring_s,
                                       lossless=not config.realtime)
@@ -534,6 +535,10 @@ class Bench:
         self.fault_defaults: dict[str, dict[str, Any]] = {}  # fault -> {key: value} (hil.params)
         self.params = bench_params(self)  # tunable by name, applied at the tick boundary
         self.live = None  # hil.live.session.LiveSession while the live view runs
+        from hil.stream_step import StreamState  # issue 22 hook: the streamed motion's queue
+
+        self.stream = StreamState(self, record=stream)
+        self._stream_fill = self.stream.fill if stream else None
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> "Bench":
@@ -659,6 +664,8 @@ class Bench:
         row[32:38] = s.status
         row[38:44] = s.counts
         row[44:47] = s.accel_mps2
+        if self._stream_fill is not None:  # issue 22 hook: the stream columns (a bench that streams)
+            self._stream_fill(row)
         end = self._mon_end
         if self._mon.size:
             be.monitor(self._mon)
@@ -790,6 +797,17 @@ class Bench:
         n = ctl.config.servo_enable.quick_stop_ticks + 5
         for _ in range(n):
             self._tick()
+
+    def retarget(self, to_deg: Sequence[float] | None = None, *, to_xyz_m: Sequence[float] | None = None,
+                 rpy_deg: Sequence[float] | None = None, after_s: float = 0.0) -> None:
+        """New target of the streamed motion (issue 22 hook, :mod:`hil.stream_step`): 6 joint
+        angles (deg), or a tool position (m) with the orientation held (or ``rpy_deg``), due
+        ``after_s`` (s) from now; any thread. Refused at once (:class:`~hil.stream_step.StreamError`,
+        and an event) when not finite, outside the joint limits or without an IK solution;
+        else queued, taken by the running ``stream`` step (refusals then are events)."""
+        from hil.stream_step import retarget
+
+        retarget(self, to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s)
 
     def inject(self, name: str, **params: Any) -> None:
         """Arm a named fault now (see :mod:`hil.faults`); marked in the recording."""

@@ -225,23 +225,19 @@ class MotionDefaults:
         return hz, (self.shaper_zeta if zeta is None else zeta)
 
 
-#: the joint planner's default limits (rad/s², rad/s³ per joint), the basis of the Cartesian
-#: acceleration and jerk bounds below
-_JOINT_ACCEL_RAD_S2, _JOINT_JERK_RAD_S3 = 10.0, 200.0
-
-
 def motion_bounds(robot: Any) -> dict[str, float]:
     """Upper bounds of the tool's motion from the robot file (SI): joint j moves the tool at
     most ``ω_j·r_j``, ``r_j`` ≤ the link lengths (|a|, |d|) beyond joint j plus the tool offset;
     ``v_mps`` = Σ ω_j·r_j with the joint speed limits, ``a_mps2`` / ``j_mps3`` the same with the
-    joint planner's default acceleration / jerk, ``w_rad_s`` = Σ ω_j."""
+    joint planners' acceleration / jerk limits of the robot file, ``w_rad_s`` = Σ ω_j."""
     mdh = np.asarray(robot.mdh, dtype=float)
     tool = float(np.linalg.norm(np.asarray(robot.tool, dtype=float)[:3, 3]))
     lengths = np.abs(mdh[:, 0]) + np.abs(mdh[:, 2])
     r = np.array([lengths[j:].sum() + tool for j in range(6)])
     w = np.asarray(robot.max_joint_speed, dtype=float)
-    return {"v_mps": float(w @ r), "a_mps2": float(_JOINT_ACCEL_RAD_S2 * r.sum()),
-            "j_mps3": float(_JOINT_JERK_RAD_S3 * r.sum()), "w_rad_s": float(w.sum())}
+    acc = np.asarray(robot.max_joint_accel, dtype=float)
+    jerk = np.asarray(robot.max_joint_jerk, dtype=float)
+    return {"v_mps": float(w @ r), "a_mps2": float(acc @ r), "j_mps3": float(jerk @ r), "w_rad_s": float(w.sum())}
 
 
 # fault parameters with a numeric default (hil.faults.PARAMETERS): the bench's defaults for the

@@ -25,6 +25,9 @@ reset_fault  —
 set_param    ``name`` (see :mod:`hil.params`), ``value``: applied at the next tick, an event there
 compare      ``metric``, ``baseline`` and ``candidate`` (labels of earlier moves),
              ``min_reduction_pct``
+stream       ``space`` ("joint"/"cartesian"), ``targets`` (tables ``at_s`` + ``to_deg``, or
+             ``to_xyz_m`` [+ ``rpy_deg``]), ``speed_scale``, ``hold_s``: online (Ruckig) motion,
+             targets changed while it moves (:mod:`hil.stream_step`)
 ============ ===================================================================================
 
 Motion steps take ``settle_s`` (ticks recorded after the motion ends, part of the step).
@@ -107,6 +110,7 @@ ACTIONS: dict[str, dict[str, type | tuple]] = {
     "set_param": {"name": str, "value": float},
     "compare": {"metric": str, "baseline": str, "candidate": str, "min_reduction_pct": float},
     "capture": {"name": str, "pre_s": float, "post_s": float, "signals": list, "decimation": int},
+    "stream": {"space": str, "targets": list, "speed_scale": float, "hold_s": float, **_MOTION},  # issue 22 hook
 }
 CAPTURE_KEYS: dict[str, type | tuple] = {
     "name": str, "start": dict, "stop": dict, "pre_s": float, "post_s": float, "signals": list,
@@ -219,6 +223,7 @@ STEP_BOUNDS: dict[str, tuple[float, float, str, bool]] = {
     "timeout_s": (0.0, 86400.0, "s", True),
     "speed_scale": (0.0, 1.0, "", True),
     "seconds": (0.0, 86400.0, "s", False),
+    "hold_s": (0.0, 86400.0, "s", False),
     "min_reduction_pct": (-1000.0, 100.0, "%", False),
 }
 EXPECT_BOUNDS: dict[str, tuple[float, float, str, bool]] = {
@@ -433,6 +438,10 @@ def _check_action(st: Mapping[str, Any], where: str, src: str, labels: set[str])
         if st["name"] not in PARAM_NAMES:
             raise ScenarioError(f"{src}: key '{where}.name': unknown parameter "
                                 f"{st['name']!r}{did_you_mean(st['name'], PARAM_NAMES)}")
+    if act == "stream":  # issue 22 hook
+        from hil.stream_step import targets_from_spec
+
+        targets_from_spec(st, f"{src}: key '{where}", ScenarioError)
     if act == "capture" and "name" not in st:
         raise ScenarioError(f"{src}: key '{where}.name': required for capture")
     if act == "wait" and "seconds" not in st:
@@ -541,6 +550,15 @@ class _ScenarioStep(Step):
             bench.params.request(sp["name"], sp["value"])
         elif act == "capture":
             bench.recorder.mark(bench.tick, _capture_event(sp["name"]))
+        elif act == "stream":  # issue 22 hook: the step of hil.stream_step does it all
+            from hil.stream_step import Stream
+
+            self._motion = Stream(sp["targets"], sp.get("space", "joint"), sp.get("speed_scale"),
+                                  sp.get("hold_s", 0.0), sp.get("settle_s", 0.0), sp.get("timeout_s"), self.label)
+            self.timeout_s = self._motion.timeout_s  # its own: the last target + hold + settle + 30 s
+            if sp.get("space", "joint") == "joint":  # the goal of final_position_tol_m: the last target
+                self.goal = fk(bench.robot, np.radians(sp["targets"][-1]["to_deg"]))
+            self._motion.start(bench)
 
     def poll(self, bench: Bench) -> bool:
         act = self.spec["do"]
@@ -551,6 +569,8 @@ class _ScenarioStep(Step):
             return ctl.state in (State.DISABLED, State.FAULT)
         if act == "wait":
             return bench.tick >= self._end_tick
+        if act == "stream":  # issue 22 hook
+            return self._motion.poll(bench)
         if act == "jog":
             if bench.tick >= self._jog_end and not self._jog_stopped:  # once, also for a jog shorter than a tick
                 ctl.stop()
@@ -616,6 +636,10 @@ class ScenarioRunner:
                 res = ik(robot, pose, robot.home)
                 if res.status.value in ("unreachable", "out of limits"):
                     raise ScenarioError(f"{where}.to_xyz_m': goal is {res.status.value} for {robot.name}")
+            if sp["do"] == "stream" and sp.get("space", "joint") == "joint":  # issue 22 hook
+                for k, t in enumerate(sp["targets"]):
+                    if not robot.within_limits(np.radians(t["to_deg"])):
+                        raise ScenarioError(f"{where}.targets[{k}].to_deg': outside the joint limits of {robot.name}")
             if sp["do"] == "inject":
                 from hil.faults import FaultError, make_fault
 
@@ -628,7 +652,8 @@ class ScenarioRunner:
         t0 = time.perf_counter()
         self.log(f"scenario '{self.sc.name}' on backend '{self.cfg.backend}' ({self.sc.path})")
         self._preflight()
-        with Bench(self.cfg, ring_s=self.ring_s) as bench:
+        streams = any(sp["do"] == "stream" for sp in self.sc.steps)  # issue 22 hook: record its signals
+        with Bench(self.cfg, ring_s=self.ring_s, stream=streams) as bench:
             self.bench = bench
             if self.out_dir is not None:  # streamed there from the first tick (crash safe)
                 bench.record_to(self.out_dir, "recording", metadata={"scenario": self.sc.name},

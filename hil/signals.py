@@ -7,7 +7,8 @@ Naming scheme (one for every signal; recordings, captures, scenarios and the CLI
 ``owner`` says where the value lives: ``joint1`` .. ``joint6`` (controller view of a joint),
 ``drive1`` .. (a servo drive as seen by the backend), ``tool`` (the tool accelerometer),
 ``ctl`` (controller state), ``plant`` (the plant model's own ports, e.g.
-``plant.joint1.link_rad``, ``plant.tcp.x_m``), ``loop`` (loop timing). The quantity carries its
+``plant.joint1.link_rad``, ``plant.tcp.x_m``), ``loop`` (loop timing), ``stream`` (the
+streamed motion's targets, on a bench that streams: ``stream.joint1.target_rad``). The quantity carries its
 SI unit as a suffix (``_rad``, ``_rad_s`` for rad/s, ``_m_s2`` for m/s^2, ``_s``); integer and
 state signals have none (``joint1.da_code``, ``drive1.status``, ``ctl.source``).
 Examples: ``joint1.q_rad``, ``joint1.q_set_rad``, ``joint1.qd_set_rad_s``, ``joint1.enable``,
@@ -16,7 +17,7 @@ Examples: ``joint1.q_rad``, ``joint1.q_set_rad``, ``joint1.qd_set_rad_s``, ``joi
 Each signal has a unit, a description, a storage data type (NumPy dtype string: ``f8`` for
 floats, ``u1``/``u2``/``i4``/``i8`` for integer and state values; recorders store the value
 with that type, so integer signals must hold integer values) and a group (the owner without its
-index: ``joint``, ``drive``, ``tool``, ``ctl``, ``plant``, ``loop``). Decimation is per group.
+index: ``joint``, ``drive``, ``tool``, ``ctl``, ``plant``, ``loop``, ``stream``). Decimation is per group.
 
 Selection (:meth:`Registry.select`) takes exact names and :mod:`fnmatch` globs
 (``joint*.q_rad``, ``plant.*``); an unknown name is an error with a did-you-mean hint.
@@ -34,7 +35,7 @@ import numpy as np
 
 from controller.config_file import did_you_mean
 
-__all__ = ["Signal", "Registry", "Selection", "SignalError", "bench_registry", "LEGACY_NAMES",
+__all__ = ["Signal", "Registry", "Selection", "SignalError", "bench_registry", "stream_signals", "LEGACY_NAMES",
            "N_JOINTS"]
 
 N_JOINTS = 6
@@ -203,8 +204,19 @@ def _joint_signals() -> list[Signal]:
     return out
 
 
+def stream_signals() -> list[Signal]:
+    """The streamed motion's signals (group ``stream``; NaN while no stream runs): the joint
+    target in effect, the setpoint's acceleration and the tool position of the target."""
+    out = [Signal(f"stream.joint{i}.target_rad", "rad", f"joint {i}: streamed target in effect")
+           for i in range(1, N_JOINTS + 1)]
+    out += [Signal(f"stream.joint{i}.qdd_set_rad_s2", "rad/s^2", f"joint {i}: acceleration of the streamed setpoint")
+            for i in range(1, N_JOINTS + 1)]
+    out += [Signal(f"stream.target.{a}_m", "m", f"tool position of the streamed target (FK), {a}") for a in "xyz"]
+    return out
+
+
 def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
-                   extras: bool = False) -> Registry:
+                   extras: bool = False, stream: bool = False) -> Registry:
     """The bench's registry, in the column order of the row ``hil.bench.Bench._tick`` fills today
     (``t``, ``source``, 7 per-joint blocks, 3 accelerations, then the backend's monitor signals,
     renamed by :data:`LEGACY_NAMES`).
@@ -214,6 +226,8 @@ def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
         extras: also append the columns the bench fills last in its row (``hil.bench.Bench``
             uses them): ``joint{i}.follow_err_rad`` (setpoint − measured), ``loop.lateness_s``
             (NaN in virtual time and outside a loop run) and ``loop.work_s``.
+        stream: also append :func:`stream_signals` after those (a bench that streams targets;
+            issue 22 hook: without it the registry is exactly what it was).
     """
     sig = [Signal("loop.t_s", "s", "bench time of the tick (tick index x period)"),
            Signal("ctl.source", "", "motion source (index into controller.modes.Source)", "u1")]
@@ -236,6 +250,8 @@ def bench_registry(monitor_signals: Sequence[tuple[str, str]] = (), *,
                        "(setpoint - measured)") for i in range(1, N_JOINTS + 1)]
         sig += [Signal("loop.lateness_s", "s", "how late the tick started after its slot"),
                 Signal("loop.work_s", "s", "time the tick's work took")]
+    if stream:
+        sig += stream_signals()
     return Registry(tuple(sig))
 
 
