@@ -79,7 +79,11 @@ def joint_target(robot: Robot, xyz_m: Sequence[float], q_near: Sequence[float],
 class OnlineSource:
     """Ruckig online source for six joints (see the module doc); ``step`` as every source."""
 
-    def __init__(self, robot: Robot, q_start: Sequence[float], dt: float, speed_scale: float = 0.5) -> None:
+    def __init__(self, robot: Robot, q_start: Sequence[float], dt: float, speed_scale: float = 0.5,
+                 qd_start: Sequence[float] | None = None, qdd_start: Sequence[float] | None = None) -> None:
+        """From the setpoint ``q_start`` (rad), at rest or moving (``qd_start`` rad/s,
+        ``qdd_start`` rad/s²; the mode switch starts every source at rest); its target is
+        ``q_start`` until :meth:`set_target`."""
         if not 0 < speed_scale <= 1:
             raise ValueError(f"speed_scale must be within (0, 1], got {speed_scale}")
         self.robot = robot
@@ -89,7 +93,9 @@ class OnlineSource:
         q0 = [float(x) for x in q_start]
         zeros = [0.0] * 6
         inp = InputParameter(6)
-        inp.current_position, inp.current_velocity, inp.current_acceleration = q0, zeros, zeros
+        inp.current_position = q0
+        inp.current_velocity = zeros if qd_start is None else [float(x) for x in qd_start]
+        inp.current_acceleration = zeros if qdd_start is None else [float(x) for x in qdd_start]
         inp.target_position, inp.target_velocity, inp.target_acceleration = q0, zeros, zeros
         inp.max_velocity = [float(v) for v in speed_scale * np.asarray(robot.max_joint_speed)]
         inp.max_acceleration = [float(a) for a in robot.max_joint_accel]
@@ -195,6 +201,10 @@ class OnlineSource:
         self.acc[:] = inp.current_acceleration
         if res is Result.Finished:
             self.at_target = not self.stopping
+            if self.at_target:  # arrived: exactly the target, at rest (Ruckig's ends within 1e-15)
+                q_out[:] = self.target
+                qd_out[:] = 0.0
+                self.acc[:] = 0.0
             if self.stopping or self._ending:
                 self.done = True
                 qd_out[:] = 0.0

@@ -533,12 +533,12 @@ class Bench:
         self.faults: list = []  # armed sensor-level faults (hil.faults)
         self.defaults = MotionDefaults()  # what steps use when they name no value (hil.params)
         self.fault_defaults: dict[str, dict[str, Any]] = {}  # fault -> {key: value} (hil.params)
-        self.params = bench_params(self)  # tunable by name, applied at the tick boundary
-        self.live = None  # hil.live.session.LiveSession while the live view runs
         from hil.stream_step import StreamState  # issue 22 hook: the streamed motion's queue
 
         self.stream = StreamState(self, record=stream)
         self._stream_fill = self.stream.fill if stream else None
+        self.params = bench_params(self)  # tunable by name, applied at the tick boundary
+        self.live = None  # hil.live.session.LiveSession while the live view runs
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> "Bench":

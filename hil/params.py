@@ -12,7 +12,9 @@ queued between runs are applied at the start of the next run, before it plans an
 Besides the position loop, the registry holds the bench's defaults: what a step or a fault
 injection uses when it does not name its own value (:class:`MotionDefaults`, ``fault.*``; a
 write changes the next step that reads it, never the running one), and ``record.signals``, the
-recording's selection (a list parameter, before the recording starts).
+recording's selection (a list parameter, before the recording starts), and the streamed
+motion's target (``motion.stream.target_deg.j1`` … ``j6``, ``motion.stream.target_xyz_m.x|y|z``,
+:mod:`hil.stream_step`; writable while a ``stream`` step runs).
 """
 
 from __future__ import annotations
@@ -344,6 +346,10 @@ def bench_params(bench: "Bench") -> ParamRegistry:
     for fault, key, unit in FAULT_PARAMS:
         reg.add(_fault_param(bench, fault, key, unit))
     reg.add(_record_param(bench))
+    from hil.stream_step import stream_params  # issue 22 hook: motion.stream.* (writable while streaming)
+
+    for p in stream_params(bench):
+        reg.add(p)
     return reg
 
 
@@ -377,4 +383,6 @@ PARAM_NAMES: tuple[str, ...] = tuple(
     + ["motion.cartesian.v_max_mps", "motion.cartesian.a_max_mps2", "motion.cartesian.j_max_mps3",
        "motion.joint.speed_scale", "motion.home.speed_scale", "shaper.hz", "shaper.zeta",
        "jog.speed_mps", "jog.speed_rad_s"]
-    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"])
+    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"]
+    + [f"motion.stream.target_deg.j{j}" for j in range(1, 7)]  # issue 22 hook
+    + [f"motion.stream.target_xyz_m.{a}" for a in "xyz"])

@@ -18,6 +18,8 @@ collection of ``*.scenario.toml`` files as test items.
   ``tmp_path`` (or ``--hil-out``) and finalised in a ``finally``, however the test ends.
   ``hil_bench.capture("name", start={"kind": "event", "event": "FAULT*"}, pre_s=0.2,
   post_s=2.0)`` (before the first step) adds a triggered capture, its own MF4 beside it.
+  Streamed motion: ``hil_bench.retarget([...], after_s=0.4)`` then
+  ``hil_bench.stream(targets=[...])`` (marker ``hil_stream``: record the ``stream.*`` signals).
 * ``pytest scenarios/`` runs every ``*.scenario.toml`` as one item, with pytest's reporting and
   ``--junitxml``.
 """
@@ -82,6 +84,12 @@ class HilBench:
             table["stop"] = dict(stop)
         self.bench.capture(_capture_spec(table, "capture", "<hil_bench>"))
 
+    def retarget(self, to_deg=None, *, to_xyz_m=None, rpy_deg=None, after_s: float = 0.0) -> None:
+        """New target of the streamed motion (issue 22 hook; :meth:`hil.bench.Bench.retarget`):
+        6 joint angles (deg) or ``to_xyz_m`` (m, orientation held or ``rpy_deg``), due ``after_s``
+        from now — e.g. queued before ``hil_bench.stream(...)``, it arrives while that step moves."""
+        self.bench.retarget(to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s)
+
     @property
     def controller(self):
         return self.bench.controller
@@ -106,6 +114,7 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "hil_backend(name): run this test's hil_bench on the named backend")
+    config.addinivalue_line("markers", "hil_stream: hil_bench records the streamed motion's stream.* signals")
 
 
 @pytest.fixture
@@ -121,7 +130,8 @@ def hil_bench(request: pytest.FixtureRequest, tmp_path: Path):
     out = Path(request.config.getoption("--hil-out") or tmp_path)
     runner = ScenarioRunner(Scenario(request.node.name, "<hil_bench>", cfg, [], {}), log=None)
     stem = request.node.name.replace("/", "_").replace("[", "_").strip("]")
-    with Bench(cfg) as bench:
+    stream = request.node.get_closest_marker("hil_stream") is not None  # issue 22 hook
+    with Bench(cfg, stream=stream) as bench:
         bench.record_to(out, stem, metadata={"test": request.node.nodeid})
         try:
             bench.power_on()

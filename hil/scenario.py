@@ -84,6 +84,7 @@ from hil.analysis.report import REPORT_KEYS
 from hil.recording.captures import KINDS as TRIGGER_KINDS
 from hil.recording.captures import CaptureSpec, Trigger
 from hil.signals import SignalError
+from hil.stream_step import STREAM_KEYS
 from controller.errors import UserError
 
 
@@ -110,7 +111,7 @@ ACTIONS: dict[str, dict[str, type | tuple]] = {
     "set_param": {"name": str, "value": float},
     "compare": {"metric": str, "baseline": str, "candidate": str, "min_reduction_pct": float},
     "capture": {"name": str, "pre_s": float, "post_s": float, "signals": list, "decimation": int},
-    "stream": {"space": str, "targets": list, "speed_scale": float, "hold_s": float, **_MOTION},  # issue 22 hook
+    "stream": STREAM_KEYS,  # issue 22 hook (hil.stream_step)
 }
 CAPTURE_KEYS: dict[str, type | tuple] = {
     "name": str, "start": dict, "stop": dict, "pre_s": float, "post_s": float, "signals": list,

@@ -13,7 +13,7 @@ tick: a target due at slot ``k`` is in effect from the tick of slot ``k`` on.
 Each change is an event in the recording at the row it takes effect: ``stream: target …
 (Ruckig: T s)`` with Ruckig's duration from the setpoint of the row before, or ``stream: target
 refused: <reason>`` (the motion then goes on unchanged); ``stream: target reached`` marks the
-row where the setpoint arrived. A bench built with ``stream=True`` records the signals of
+row after the one where the setpoint arrived (at rest, exactly on the target). A bench built with ``stream=True`` records the signals of
 :func:`hil.signals.stream_signals` (targets, setpoint acceleration, target tool position).
 
 The step is done when every target of its own and every queued retarget is applied, the last is
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
@@ -47,7 +47,7 @@ class StreamError(UserError):
     """A streamed target was refused (not finite, outside the joint limits, no IK solution)."""
 
 
-#: the keys of a ``stream`` step (scenario schema) and of one of its targets
+#: the keys of a ``stream`` step (the scenario schema, ``hil.scenario.ACTIONS``) and of one target
 STREAM_KEYS: dict[str, type] = {"space": str, "targets": list, "speed_scale": float, "hold_s": float,
                                 "settle_s": float, "timeout_s": float}
 TARGET_KEYS: dict[str, type] = {"at_s": float, "to_deg": list, "to_xyz_m": list, "rpy_deg": list}
@@ -161,6 +161,9 @@ class StreamState:
             q, why = joint_target(bench.robot, target.xyz_m, src.target, target.rpy_rad)
             if q is not None:
                 why = src.set_target(q)
+        if src is not None and not self._queue:  # what the parameters read: the target in effect
+            self.requested = src.target.copy()
+            self.requested_xyz = fk(bench.robot, self.requested)[:3, 3].copy()
         if why:
             bench.recorder.mark(bench.tick, f"stream: target refused: {why}")
             return
@@ -180,8 +183,9 @@ class StreamState:
 
 
 def retarget(bench: "Bench", to_deg: Sequence[float] | None = None, *, to_xyz_m: Sequence[float] | None = None,
-             rpy_deg: Sequence[float] | None = None, after_s: float = 0.0) -> None:
-    """Queue a target for the streamed motion (see :meth:`hil.bench.Bench.retarget`)."""
+             rpy_deg: Sequence[float] | None = None, after_s: float = 0.0, event: bool = True) -> None:
+    """Queue a target for the streamed motion (see :meth:`hil.bench.Bench.retarget`); ``event``
+    False: a refusal raises without its own event (a parameter write marks its refusal)."""
     st: StreamState = bench.stream
     if (to_deg is None) == (to_xyz_m is None):
         raise StreamError("retarget: give exactly one of to_deg (6 joint angles) or to_xyz_m (3 coordinates)")
@@ -209,7 +213,8 @@ def retarget(bench: "Bench", to_deg: Sequence[float] | None = None, *, to_xyz_m:
             target = Target(due, xyz_m=xyz, rpy_rad=rpy)
             st.requested = q
     except StreamError as exc:  # refused now; its event is written by the running stream
-        st.put(Target(due, refused=str(exc).removeprefix("retarget: ")))
+        if event:
+            st.put(Target(due, refused=str(exc).removeprefix("retarget: ")))
         raise
     st.requested_xyz = fk(bench.robot, st.requested)[:3, 3].copy()
     st.put(target)
@@ -285,7 +290,7 @@ class Stream(Step):
         if src is not None:
             if not self._reached and src.at_target:
                 self._reached = True
-                bench.recorder.mark(bench.tick - 1, "stream: target reached")  # the row it arrived
+                bench.recorder.mark(bench.tick, "stream: target reached")  # the row after its arrival
             if self._ended_tick is None:
                 self._apply_due(bench.slot)
                 if (not self._todo and bench.stream.pending == 0 and src.at_target and bench.slot >= self._hold_end
@@ -297,3 +302,65 @@ class Stream(Step):
         if self._ended_tick is None:
             self._ended_tick = bench.tick
         return bench.tick - self._ended_tick >= self._settle_ticks
+
+
+# ---------------------------------------------------------------------------- parameters
+STREAM_PARAM_NAMES = tuple([f"motion.stream.target_deg.j{j}" for j in range(1, 7)]
+                           + [f"motion.stream.target_xyz_m.{a}" for a in "xyz"])
+
+
+def stream_params(bench: "Bench") -> list:
+    """``motion.stream.target_deg.j1`` … ``j6`` (deg, within the joint's limits) and
+    ``motion.stream.target_xyz_m.x|y|z`` (m, within the robot's reach): read the target in
+    effect (the setpoint while no stream runs); a write, while a ``stream`` step runs, is a
+    retarget of that one coordinate (applied at the tick boundary, an event there)."""
+    from hil.params import Param, ParamError
+
+    robot, st = bench.robot, bench.stream
+
+    def running(name: str) -> None:
+        if st.source is None:
+            raise ParamError(f"{name}: no streamed motion is running (it is written while a 'stream' step runs)")
+
+    def joint_now() -> np.ndarray:
+        return st.requested if st.source is not None and st.requested is not None else bench.controller.q_set
+
+    def xyz_now() -> np.ndarray:
+        if st.source is not None and st.requested_xyz is not None:
+            return st.requested_xyz
+        return fk(robot, bench.controller.q_set)[:3, 3]
+
+    def write(name: str, **target: Any) -> None:
+        running(name)
+        try:
+            retarget(bench, **target, event=False)
+        except StreamError as exc:
+            raise ParamError(f"{name}: {exc}") from None
+
+    out = []
+    lim = np.degrees(robot.joint_limits)
+    for j in range(6):
+        name = f"motion.stream.target_deg.j{j + 1}"
+
+        def set_j(v: float, j: int = j, name: str = name) -> None:
+            q = np.degrees(joint_now()).copy()
+            q[j] = v
+            write(name, to_deg=q)
+        out.append(Param(name, "deg", float(lim[j, 0]), float(lim[j, 1]),
+                         (lambda j=j: float(math.degrees(joint_now()[j]))), set_j,
+                         check=(lambda _v, name=name: running(name)),
+                         doc=f"streamed joint target, joint {j + 1} (while a stream step runs)"))
+    mdh = np.asarray(robot.mdh, dtype=float)
+    reach = float(np.abs(mdh[:, 0]).sum() + np.abs(mdh[:, 2]).sum() + np.linalg.norm(robot.tool[:3, 3])
+                  + np.linalg.norm(robot.base[:3, 3]))
+    for k, a in enumerate("xyz"):
+        name = f"motion.stream.target_xyz_m.{a}"
+
+        def set_x(v: float, k: int = k, name: str = name) -> None:
+            p = np.array(xyz_now(), dtype=float)
+            p[k] = v
+            write(name, to_xyz_m=p)
+        out.append(Param(name, "m", -reach, reach, (lambda k=k: float(xyz_now()[k])), set_x,
+                         check=(lambda _v, name=name: running(name)),
+                         doc=f"streamed tool target, {a} (base frame, orientation held; while a stream step runs)"))
+    return out
