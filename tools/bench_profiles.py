@@ -5,8 +5,11 @@ Usage: ``python tools/bench_profiles.py [--n 2000] [--repeat 20] [--seed 1]``
 Prints median microseconds per call over seeded random feasible inputs (each input timed
 over ``--repeat`` calls), the duration agreement with Ruckig (max relative difference over
 the cases where Ruckig's own optimum is monotone) and the speed ratios; then sampling one
-2 s S-curve move at 1 kHz as one numpy array vs Ruckig's ``at_time`` per point.  Numbers
-only: nothing here asserts on time.
+2 s S-curve move at 1 kHz as one numpy array vs Ruckig's ``at_time`` per point; then the
+online update per 1 kHz tick of six joints (issue 22): the bare ``Ruckig.update`` +
+``pass_to_input`` beside :class:`controller.online.OnlineSource` ``.step`` (the Python overhead
+included) and the whole command path (:class:`controller.modes.ModeSwitch` with the source),
+moving, and with a new target every tick.  Numbers only: nothing here asserts on time.
 """
 
 from __future__ import annotations
@@ -159,6 +162,79 @@ def main(argv: list[str] | None = None) -> None:
         rs = np.array([tr.at_time(x)[0][0] for x in t.tolist()])
         err = np.abs(move.sample(t)[0] - rs).max()
         print(f"  max |s_profiles - s_ruckig| over the move: {err:.2e} m")
+
+    online_rows(max(200, rep * 10))
+
+
+def online_rows(ticks: int) -> None:
+    """Cost of the online update per tick (six joints, 1 kHz), medians of chunks of ``ticks``
+    ticks, all in one process: bare Ruckig vs the source vs the mode switch running it."""
+    from controller.modes import ModeSwitch, Source
+    from controller.online import OnlineSource
+    from controller.robot import default_robot
+
+    robot, dt = default_robot(), 1e-3
+    far = np.asarray(robot.home) + np.radians([150, 60, 90, 170, 30, 300])
+    near = [np.asarray(robot.home) + np.radians([k % 7 - 3, 0.5, 0, 0, 0, 0]) for k in range(ticks)]
+
+    def fresh() -> OnlineSource:
+        src = OnlineSource(robot, robot.home, dt, 0.5)
+        src.set_target(far)  # a long move: every timed tick is a moving one
+        return src
+
+    def chunks(make, body, n_chunks=15) -> float:
+        times = []
+        for _ in range(n_chunks):
+            state = make()
+            t0 = time.perf_counter()
+            body(state)
+            times.append((time.perf_counter() - t0) / ticks * 1e6)
+        return statistics.median(times)
+
+    def bare(src):
+        otg, inp, out = src._otg, src._inp, src._out
+        for _ in range(ticks):
+            otg.update(inp, out)
+            out.pass_to_input(inp)
+
+    def bare_retarget(src):
+        otg, inp, out = src._otg, src._inp, src._out
+        for q in near:
+            inp.target_position = q.tolist()
+            otg.update(inp, out)
+            out.pass_to_input(inp)
+
+    def source(src):
+        q, qd = np.zeros(6), np.zeros(6)
+        step = src.step
+        for _ in range(ticks):
+            step(q, qd)
+
+    def source_retarget(src):
+        q, qd = np.zeros(6), np.zeros(6)
+        step, set_target = src.step, src.set_target
+        for g in near:
+            set_target(g)
+            step(q, qd)
+
+    def switch_make():
+        ms = ModeSwitch(np.asarray(robot.home), dt, robot.joint_limits, robot.max_joint_speed)
+        ms.command(Source.STREAM, lambda q: fresh(), "stream")
+        return ms
+
+    def switch(ms):
+        for k in range(ticks):
+            ms.step(k * dt)
+
+    rows = [("bare Ruckig.update + pass_to_input", chunks(fresh, bare)),
+            ("OnlineSource.step (Python overhead incl.)", chunks(fresh, source)),
+            ("ModeSwitch.step running the stream", chunks(switch_make, switch)),
+            ("bare Ruckig, new target every tick", chunks(fresh, bare_retarget)),
+            ("OnlineSource.set_target + step every tick", chunks(fresh, source_retarget))]
+    print(f"online update per tick, 6 joints at 1 kHz (median of 15 chunks of {ticks} ticks):")
+    base = rows[0][1]
+    for name, us in rows:
+        print(f"  {name:44s} {us:8.2f} µs  ({us / base:4.1f}x the bare update)")
 
 
 if __name__ == "__main__":
