@@ -2,7 +2,8 @@
 
 A robot file is TOML (see ``robots/er3a_c60.toml``, the default). Angles are written in degrees
 in the file (``*_deg`` keys) and held in radians here. Every bad file raises
-:class:`RobotFileError` naming the file and the key.
+:class:`RobotFileError` naming the file and the key. Optional keys: ``joints.max_accel_deg_s2``
+and ``joints.max_jerk_deg_s3`` (the joint planners' limits; absent: 10 rad/s², 200 rad/s³).
 """
 
 from __future__ import annotations
