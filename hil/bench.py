@@ -799,15 +799,16 @@ class Bench:
             self._tick()
 
     def retarget(self, to_deg: Sequence[float] | None = None, *, to_xyz_m: Sequence[float] | None = None,
-                 rpy_deg: Sequence[float] | None = None, after_s: float = 0.0) -> None:
+                 rpy_deg: Sequence[float] | None = None, after_s: float = 0.0, stop: bool = False) -> None:
         """New target of the streamed motion (issue 22 hook, :mod:`hil.stream_step`): 6 joint
-        angles (deg), or a tool position (m) with the orientation held (or ``rpy_deg``), due
-        ``after_s`` (s) from now; any thread. Refused at once (:class:`~hil.stream_step.StreamError`,
-        and an event) when not finite, outside the joint limits or without an IK solution;
-        else queued, taken by the running ``stream`` step (refusals then are events)."""
+        angles (deg), or a tool position (m) with the orientation held (or ``rpy_deg``), or
+        ``stop=True`` (a jerk-limited quick stop), due ``after_s`` (s) from now; any thread.
+        Refused at once (:class:`~hil.stream_step.StreamError`, and an event) when not finite,
+        outside the joint limits or without an IK solution; else queued, taken by the running
+        ``stream`` step (refusals then are events)."""
         from hil.stream_step import retarget
 
-        retarget(self, to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s)
+        retarget(self, to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s, stop=stop)
 
     def inject(self, name: str, **params: Any) -> None:
         """Arm a named fault now (see :mod:`hil.faults`); marked in the recording."""

@@ -84,11 +84,12 @@ class HilBench:
             table["stop"] = dict(stop)
         self.bench.capture(_capture_spec(table, "capture", "<hil_bench>"))
 
-    def retarget(self, to_deg=None, *, to_xyz_m=None, rpy_deg=None, after_s: float = 0.0) -> None:
+    def retarget(self, to_deg=None, *, to_xyz_m=None, rpy_deg=None, after_s: float = 0.0, stop: bool = False) -> None:
         """New target of the streamed motion (issue 22 hook; :meth:`hil.bench.Bench.retarget`):
-        6 joint angles (deg) or ``to_xyz_m`` (m, orientation held or ``rpy_deg``), due ``after_s``
-        from now — e.g. queued before ``hil_bench.stream(...)``, it arrives while that step moves."""
-        self.bench.retarget(to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s)
+        6 joint angles (deg) or ``to_xyz_m`` (m, orientation held or ``rpy_deg``) or a quick
+        ``stop``, due ``after_s`` from now — e.g. queued before ``hil_bench.stream(...)``, it
+        arrives while that step moves."""
+        self.bench.retarget(to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s, stop=stop)
 
     @property
     def controller(self):

@@ -26,7 +26,8 @@ set_param    ``name`` (see :mod:`hil.params`), ``value``: applied at the next ti
 compare      ``metric``, ``baseline`` and ``candidate`` (labels of earlier moves),
              ``min_reduction_pct``
 stream       ``space`` ("joint"/"cartesian"), ``targets`` (tables ``at_s`` + ``to_deg``, or
-             ``to_xyz_m`` [+ ``rpy_deg``]), ``speed_scale``, ``hold_s``: online (Ruckig) motion,
+             ``to_xyz_m`` [+ ``rpy_deg``], or ``stop = true``: a quick stop), ``speed_scale``,
+             ``hold_s``: online (Ruckig) motion,
              targets changed while it moves (:mod:`hil.stream_step`)
 ============ ===================================================================================
 
@@ -557,8 +558,9 @@ class _ScenarioStep(Step):
             self._motion = Stream(sp["targets"], sp.get("space", "joint"), sp.get("speed_scale"),
                                   sp.get("hold_s", 0.0), sp.get("settle_s", 0.0), sp.get("timeout_s"), self.label)
             self.timeout_s = self._motion.timeout_s  # its own: the last target + hold + settle + 30 s
-            if sp.get("space", "joint") == "joint":  # the goal of final_position_tol_m: the last target
-                self.goal = fk(bench.robot, np.radians(sp["targets"][-1]["to_deg"]))
+            joints = [t["to_deg"] for t in sp["targets"] if "to_deg" in t]
+            if joints and not sp["targets"][-1].get("stop"):  # the goal of final_position_tol_m
+                self.goal = fk(bench.robot, np.radians(joints[-1]))
             self._motion.start(bench)
 
     def poll(self, bench: Bench) -> bool:
@@ -639,7 +641,7 @@ class ScenarioRunner:
                     raise ScenarioError(f"{where}.to_xyz_m': goal is {res.status.value} for {robot.name}")
             if sp["do"] == "stream" and sp.get("space", "joint") == "joint":  # issue 22 hook
                 for k, t in enumerate(sp["targets"]):
-                    if not robot.within_limits(np.radians(t["to_deg"])):
+                    if "to_deg" in t and not robot.within_limits(np.radians(t["to_deg"])):
                         raise ScenarioError(f"{where}.targets[{k}].to_deg': outside the joint limits of {robot.name}")
             if sp["do"] == "inject":
                 from hil.faults import FaultError, make_fault

@@ -3,7 +3,8 @@
 A :class:`Stream` step switches the controller to the online source
 (:class:`controller.online.OnlineSource`, ``Source.STREAM``) and feeds it timed targets
 (``at_s`` after the step's start; joint ``to_deg``, or Cartesian ``to_xyz_m`` with the
-orientation held or ``rpy_deg``). While it runs, more targets come from
+orientation held or ``rpy_deg``; or ``stop = true``: a quick stop, jerk-limited from any state,
+that ends the stream). While it runs, more targets come from
 :meth:`hil.bench.Bench.retarget` (any thread; the ``hil_bench`` fixture's ``retarget``) and from
 the parameters ``motion.stream.target_deg.j1`` … ``j6`` / ``motion.stream.target_xyz_m.x|y|z``
 (``robot-hil param set``, Foxglove's parameter panel). Every target goes through one queue
@@ -50,7 +51,7 @@ class StreamError(UserError):
 #: the keys of a ``stream`` step (the scenario schema, ``hil.scenario.ACTIONS``) and of one target
 STREAM_KEYS: dict[str, type] = {"space": str, "targets": list, "speed_scale": float, "hold_s": float,
                                 "settle_s": float, "timeout_s": float}
-TARGET_KEYS: dict[str, type] = {"at_s": float, "to_deg": list, "to_xyz_m": list, "rpy_deg": list}
+TARGET_KEYS: dict[str, type] = {"at_s": float, "to_deg": list, "to_xyz_m": list, "rpy_deg": list, "stop": bool}
 AT_S_MAX = 86400.0
 
 
@@ -64,6 +65,7 @@ class Target:
     xyz_m: tuple[float, ...] | None = None
     rpy_rad: tuple[float, ...] | None = None
     refused: str = ""  # a target refused when it was given: only its event is left to write
+    stop: bool = False  # a quick stop (jerk-limited, from any state) instead of a target
 
 
 def _floats(v: Any, n: int, what: str) -> tuple[float, ...]:
@@ -94,7 +96,10 @@ def targets_from_spec(spec: Mapping[str, Any], where: str, error: type[UserError
         for key in t:
             if key not in TARGET_KEYS:
                 raise error(f"{w}.{key}': unknown key; known: {', '.join(TARGET_KEYS)}")
-        if want not in t:
+        if "stop" in t:
+            if t["stop"] is not True or set(t) - {"at_s", "stop"}:
+                raise error(f"{w}.stop': a quick stop is {{ at_s = ..., stop = true }} (no target with it)")
+        elif want not in t:
             raise error(f"{w}.{want}': required for a {space} target")
         other = {"to_deg"} if space == "cartesian" else {"to_xyz_m", "rpy_deg"}
         if other & set(t):
@@ -155,6 +160,10 @@ class StreamState:
             why = target.refused
         elif src is None:
             why = "no streamed motion is running"
+        elif target.stop:
+            src.request_stop()
+            bench.recorder.mark(bench.tick, "stream: quick stop")
+            return
         elif target.q_rad is not None:
             why = src.set_target(target.q_rad)
         else:
@@ -183,14 +192,20 @@ class StreamState:
 
 
 def retarget(bench: "Bench", to_deg: Sequence[float] | None = None, *, to_xyz_m: Sequence[float] | None = None,
-             rpy_deg: Sequence[float] | None = None, after_s: float = 0.0, event: bool = True) -> None:
+             rpy_deg: Sequence[float] | None = None, after_s: float = 0.0, stop: bool = False,
+             event: bool = True) -> None:
     """Queue a target for the streamed motion (see :meth:`hil.bench.Bench.retarget`); ``event``
     False: a refusal raises without its own event (a parameter write marks its refusal)."""
     st: StreamState = bench.stream
-    if (to_deg is None) == (to_xyz_m is None):
-        raise StreamError("retarget: give exactly one of to_deg (6 joint angles) or to_xyz_m (3 coordinates)")
     if isinstance(after_s, bool) or not isinstance(after_s, (int, float)) or not 0 <= after_s <= AT_S_MAX:
         raise StreamError(f"retarget: after_s must be a time in [0, {AT_S_MAX:g}] s, got {after_s!r}")
+    if stop:
+        if to_deg is not None or to_xyz_m is not None:
+            raise StreamError("retarget: a quick stop (stop=True) takes no target")
+        st.put(Target(bench.slot + int(round(after_s / bench.period_s)), stop=True))
+        return
+    if (to_deg is None) == (to_xyz_m is None):
+        raise StreamError("retarget: give exactly one of to_deg (6 joint angles) or to_xyz_m (3 coordinates)")
     due = bench.slot + int(round(after_s / bench.period_s))
     try:
         if to_deg is not None:
@@ -228,7 +243,7 @@ class Stream(Step):
     def __init__(self, targets: Sequence[Mapping[str, Any]], space: str = "joint", speed_scale: float | None = None,
                  hold_s: float = 0.0, settle_s: float = 0.0, timeout_s: float | None = None,
                  label: str = "stream") -> None:
-        targets_from_spec({"space": space, "targets": list(targets)}, "stream", StreamError)
+        targets_from_spec({"space": space, "targets": list(targets)}, "key 'stream", StreamError)
         self.targets = [dict(t) for t in targets]
         self.space = space
         self.speed_scale = speed_scale
@@ -242,7 +257,9 @@ class Stream(Step):
         out = []
         for t in self.targets:
             due = s0 + int(round(float(t.get("at_s", 0.0)) / bench.period_s))
-            if self.space == "joint":
+            if t.get("stop"):
+                out.append(Target(due, stop=True))
+            elif self.space == "joint":
                 out.append(Target(due, q_rad=tuple(np.radians(t["to_deg"]))))
             else:
                 rpy = t.get("rpy_deg")

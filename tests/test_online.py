@@ -359,3 +359,33 @@ def test_hil_bench_retarget_mid_motion(hil_bench):
                             expect={"tracking_error_max_rad": 0.01})
     target = hil_bench.column("stream.joint1.target_rad", step)
     assert math.degrees(np.nanmax(target)) == pytest.approx(25.0) and math.degrees(np.nanmin(target)) == pytest.approx(-20.0)
+
+
+def test_quick_stop_target_on_the_bench_is_jerk_limited_from_the_moving_state(robot):
+    with Bench(BenchConfig(), stream=True) as b:
+        b.power_on()
+        res = b.run([Enable(), Stream([{"at_s": 0.0, "to_deg": [40, -10, 20, 0, 90, 0]},
+                                       {"at_s": 0.25, "stop": True},
+                                       {"at_s": 0.3, "to_deg": [0, 0, 0, 0, 90, 0]}], settle_s=0.1)])
+        assert res.ok, res.message
+        rec = b.recorder
+        events = list(rec.events)
+    q, qd = _cols(rec, "joint{}.q_set_rad"), _cols(rec, "joint{}.qd_set_rad_s")
+    qdd = np.nan_to_num(_cols(rec, "stream.joint{}.qdd_set_rad_s2"))
+    _check_bounds(q, qd, qdd, robot)
+    [k] = [e.row for e in events if e.label == "stream: quick stop"]
+    assert any(e.label == "stream: target refused: the streamed motion is stopping" for e in events)
+    vmax, amax, jmax = _limits(robot)
+    inp = InputParameter(6)
+    inp.control_interface = ControlInterface.Velocity
+    inp.current_position, inp.current_velocity, inp.current_acceleration = list(q[k - 1]), list(qd[k - 1]), list(qdd[k - 1])
+    inp.target_velocity = inp.target_acceleration = [0.0] * 6
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = list(vmax), list(amax), list(jmax)
+    inp.synchronization = Synchronization.Phase
+    traj = Trajectory(6)
+    Ruckig(6).calculate(inp, traj)
+    moving = np.abs(qd[k:]).max(axis=1) > 0
+    rest = k + int(np.argmin(moving))  # the first row at rest after the stop
+    assert np.abs(qd[k - 1]).max() > 0.5 and abs((rest - (k - 1)) * DT - traj.duration) <= DT
+    assert np.allclose(q[rest], traj.at_time(traj.duration)[0], atol=1e-9)
+    assert (q[rest:] == q[rest]).all()  # and stays there
