@@ -389,3 +389,39 @@ def test_quick_stop_target_on_the_bench_is_jerk_limited_from_the_moving_state(ro
     assert np.abs(qd[k - 1]).max() > 0.5 and abs((rest - (k - 1)) * DT - traj.duration) <= DT
     assert np.allclose(q[rest], traj.at_time(traj.duration)[0], atol=1e-9)
     assert (q[rest:] == q[rest]).all()  # and stays there
+
+
+def test_robot_hil_param_set_drags_the_streamed_robot(capsys):
+    """`robot-hil param set motion.stream.target_deg.j1 -15` from another "process" (a thread
+    through the parameter server) while a stream holds: the target changes at a tick boundary."""
+    import threading
+
+    from hil.cli import main
+    from hil.param_server import ParamServer
+
+    with Bench(BenchConfig(), stream=True) as b:
+        b.power_on()
+        server = ParamServer(b.params).start()
+        out: dict = {}
+
+        def person():
+            while b.stream.source is None:
+                threading.Event().wait(0.01)
+            out["set"] = main(["param", "--port", str(server.port), "set", "motion.stream.target_deg.j1", "-15"])
+            out["bad"] = main(["param", "--port", str(server.port), "set", "motion.stream.target_deg.j2", "95"])
+            while b.params.pending:
+                threading.Event().wait(0.01)
+            b.retarget(stop=True, after_s=1.0)  # ends the stream well before its hold
+
+        th = threading.Thread(target=person)
+        try:
+            th.start()
+            res = b.run([Enable(), Stream([{"at_s": 0.0, "to_deg": [10, 0, 0, 0, 90, 0]}], hold_s=20.0)])
+            th.join()
+        finally:
+            server.stop()
+        labels = [e.label for e in b.recorder.events]
+    assert res.ok, res.message
+    assert (out["set"], out["bad"]) == (0, 2) and "95 deg is outside" in capsys.readouterr().err
+    assert "param motion.stream.target_deg.j1 10 → -15" in labels
+    assert any(lb.startswith("stream: target [-15.000, 0.000, 0.000, 0.000, 90.000, 0.000] deg") for lb in labels)
