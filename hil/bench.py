@@ -239,7 +239,7 @@ def recording_table(table: Any, source: str, error: type[UserError], backend: st
     """A ``[recording]`` table checked against the signals of a bench on ``backend`` (an
     unknown backend: the types only; the backend key reports it)."""
     try:
-        registry = bench_registry(backend_class(backend).monitor_signals, extras=True)
+        registry = bench_registry(backend_class(backend).monitor_signals, extras=True, stream=True)  # issue 22 hook
     except UnknownBackend:
         registry = None
     return recording_from_table(table, source, error, registry)
