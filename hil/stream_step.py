@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 
+from controller.checks import number, numbers
 from controller.kinematics import fk
 from controller.modes import Source
 from controller.online import OnlineSource, joint_target
@@ -53,6 +54,8 @@ STREAM_KEYS: dict[str, type] = {"space": str, "targets": list, "speed_scale": fl
                                 "settle_s": float, "timeout_s": float}
 TARGET_KEYS: dict[str, type] = {"at_s": float, "to_deg": list, "to_xyz_m": list, "rpy_deg": list, "stop": bool}
 AT_S_MAX = 86400.0
+#: a target's vectors: length, bound (beyond any joint range / reach) and unit
+_VECTORS = {"to_deg": (6, 720.0, "deg"), "to_xyz_m": (3, 10.0, "m"), "rpy_deg": (3, 720.0, "deg")}
 
 
 @dataclass(frozen=True)
@@ -66,16 +69,6 @@ class Target:
     rpy_rad: tuple[float, ...] | None = None
     refused: str = ""  # a target refused when it was given: only its event is left to write
     stop: bool = False  # a quick stop (jerk-limited, from any state) instead of a target
-
-
-def _floats(v: Any, n: int, what: str) -> tuple[float, ...]:
-    try:
-        out = tuple(float(x) for x in v)
-    except (TypeError, ValueError):
-        raise StreamError(f"{what} must be {n} numbers, got {v!r}") from None
-    if len(out) != n or not all(math.isfinite(x) for x in out):
-        raise StreamError(f"{what} must be {n} finite numbers, got {list(v)!r}")
-    return out
 
 
 def targets_from_spec(spec: Mapping[str, Any], where: str, error: type[UserError]) -> list[dict[str, Any]]:
@@ -104,20 +97,13 @@ def targets_from_spec(spec: Mapping[str, Any], where: str, error: type[UserError
         other = {"to_deg"} if space == "cartesian" else {"to_xyz_m", "rpy_deg"}
         if other & set(t):
             raise error(f"{w}.{sorted(other & set(t))[0]}': not a key of a {space} target")
-        at = t.get("at_s", 0.0)
-        if isinstance(at, bool) or not isinstance(at, (int, float)) or not 0 <= at <= AT_S_MAX:
-            raise error(f"{w}.at_s': a time in [0, {AT_S_MAX:g}] s after the step's start, got {at!r}")
+        at = number(t.get("at_s", 0.0), f"{w}.at_s' (after the step's start)", 0.0, AT_S_MAX, "s", error=error)
         if at < last:
             raise error(f"{w}.at_s': {at:g} s is before the previous target's {last:g} s")
-        last = float(at)
-        for key, n, span, unit in (("to_deg", 6, 720.0, "deg"), ("to_xyz_m", 3, 10.0, "m"), ("rpy_deg", 3, 720.0, "deg")):
+        last = at
+        for key, (n, span, unit) in _VECTORS.items():
             if key in t:
-                v = t[key]
-                ok = isinstance(v, list) and len(v) == n and all(
-                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and abs(x) <= span
-                    for x in v)
-                if not ok:
-                    raise error(f"{w}.{key}': {n} finite numbers within ±{span:g} {unit}, got {v!r}")
+                numbers(t[key], f"{w}.{key}'", n, -span, span, unit, error=error)
     return targets
 
 
@@ -197,8 +183,7 @@ def retarget(bench: "Bench", to_deg: Sequence[float] | None = None, *, to_xyz_m:
     """Queue a target for the streamed motion (see :meth:`hil.bench.Bench.retarget`); ``event``
     False: a refusal raises without its own event (a parameter write marks its refusal)."""
     st: StreamState = bench.stream
-    if isinstance(after_s, bool) or not isinstance(after_s, (int, float)) or not 0 <= after_s <= AT_S_MAX:
-        raise StreamError(f"retarget: after_s must be a time in [0, {AT_S_MAX:g}] s, got {after_s!r}")
+    number(after_s, "retarget: after_s", 0.0, AT_S_MAX, "s", error=StreamError)
     if stop:
         if to_deg is not None or to_xyz_m is not None:
             raise StreamError("retarget: a quick stop (stop=True) takes no target")
@@ -209,7 +194,7 @@ def retarget(bench: "Bench", to_deg: Sequence[float] | None = None, *, to_xyz_m:
     due = bench.slot + int(round(after_s / bench.period_s))
     try:
         if to_deg is not None:
-            q = np.radians(_floats(to_deg, 6, "retarget to_deg (deg)"))
+            q = np.radians(numbers(to_deg, "retarget: to_deg", 6, -720.0, 720.0, "deg", error=StreamError))
             lim = bench.robot.joint_limits
             bad = np.nonzero((q < lim[:, 0]) | (q > lim[:, 1]))[0]
             if bad.size:
@@ -219,8 +204,9 @@ def retarget(bench: "Bench", to_deg: Sequence[float] | None = None, *, to_xyz_m:
             target = Target(due, q_rad=tuple(q))
             st.requested = q
         else:
-            xyz = _floats(to_xyz_m, 3, "retarget to_xyz_m (m)")
-            rpy = None if rpy_deg is None else tuple(np.radians(_floats(rpy_deg, 3, "retarget rpy_deg (deg)")))
+            xyz = numbers(to_xyz_m, "retarget: to_xyz_m", 3, -10.0, 10.0, "m", error=StreamError)
+            rpy = None if rpy_deg is None else tuple(np.radians(numbers(rpy_deg, "retarget: rpy_deg", 3, -720.0, 720.0,
+                                                                        "deg", error=StreamError)))
             near = st.requested if st.requested is not None else bench.controller.q_set.copy()
             q, why = joint_target(bench.robot, xyz, near, rpy)
             if q is None:
