@@ -256,6 +256,9 @@ def test_scenario_setpoint_continuous_and_arrival_as_ruckig_predicts(streamed, r
         assert abs((arrive - (k - 1)) * DT - expect) <= DT
         assert np.array_equal(q[arrive], target[k]) and not qd[arrive].any()
         assert not np.array_equal(q[arrive - 1], target[k])  # arrived at that row, not before
+        # synchronised: every joint that moves arrives at that row (none is there a tick early)
+        moved = np.abs(target[k] - q[k - 1]) > 1e-3
+        assert moved.sum() >= 2 and (np.abs(q[arrive - 1] - target[k])[moved] > 0).all()
         assert f"(Ruckig: {expect:.6f} s)" in next(e.label for e in rec.events if e.row == k
                                                       and e.label.startswith("stream: target ["))
 
