@@ -105,6 +105,11 @@ class OnlineSource:
         self._out = OutputParameter(6)
         self._otg = Ruckig(6, dt)
         self._calc = Ruckig(6)  # offline: a candidate target's trajectory, before it is taken
+        cand = self._cand = InputParameter(6)
+        cand.max_velocity, cand.max_acceleration, cand.max_jerk = inp.max_velocity, inp.max_acceleration, inp.max_jerk
+        cand.target_velocity = cand.target_acceleration = zeros
+        cand.synchronization = inp.synchronization
+        self._traj = Trajectory(6)
         self.q_start = np.array(q0)
         self.target = np.array(q0)  # the joint target in effect (rad)
         self.acc = np.zeros(6)  # the setpoint's acceleration (rad/s²)
@@ -125,7 +130,8 @@ class OnlineSource:
         return list(i.current_position), list(i.current_velocity), list(i.current_acceleration)
 
     def check_target(self, q_target: Sequence[float]) -> tuple[np.ndarray | None, Trajectory | None, str]:
-        """``(q, trajectory, "")`` for an acceptable target, else ``(None, None, reason)``."""
+        """``(q, trajectory, "")`` for an acceptable target, else ``(None, None, reason)`` (the
+        trajectory is the source's own, overwritten by the next check)."""
         q = np.asarray(q_target, dtype=float)
         if q.shape != (6,) or not np.isfinite(q).all():
             return None, None, f"joint target must be 6 finite angles, got {np.asarray(q_target).tolist()}"
@@ -137,15 +143,10 @@ class OnlineSource:
             i = int(bad[0])
             return None, None, (f"joint {i + 1} target {math.degrees(q[i]):.2f} deg is outside "
                                 f"[{math.degrees(lim[i, 0]):.1f}, {math.degrees(lim[i, 1]):.1f}] deg")
-        cand = InputParameter(6)
-        i = self._inp
+        cand, i, traj = self._cand, self._inp, self._traj
         cand.current_position, cand.current_velocity = i.current_position, i.current_velocity
         cand.current_acceleration = i.current_acceleration
-        cand.target_position = [float(x) for x in q]
-        cand.target_velocity = cand.target_acceleration = [0.0] * 6
-        cand.max_velocity, cand.max_acceleration, cand.max_jerk = i.max_velocity, i.max_acceleration, i.max_jerk
-        cand.synchronization = i.synchronization
-        traj = Trajectory(6)
+        cand.target_position = q.tolist()
         try:
             res = self._calc.calculate(cand, traj)
         except RuntimeError as exc:  # ruckig raises on invalid input
@@ -165,7 +166,7 @@ class OnlineSource:
         q, traj, why = self.check_target(q_target)
         if q is None:
             return why
-        self._inp.target_position = [float(x) for x in q]
+        self._inp.target_position = q.tolist()
         self.target = q
         self.duration_s = float(traj.duration)
         self.at_target = False

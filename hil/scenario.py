@@ -329,7 +329,7 @@ def _capture_spec(table: Any, where: str, src: str) -> CaptureSpec:
     try:
         from hil.signals import bench_registry
 
-        bench_registry(extras=True, stream=True).select([x for x in sigs if not x.startswith("plant.")] or "*")
+        bench_registry(extras=True, stream=True).select([x for x in sigs if not x.startswith("plant.")] or "*")  # issue 22 hook
         return CaptureSpec(table["name"], _trigger(table["start"], f"{where}.start", src),
                            _trigger(table["stop"], f"{where}.stop", src) if "stop" in table else None,
                            float(table.get("pre_s", 0.0)), float(table.get("post_s", 0.0)),
@@ -362,7 +362,7 @@ def validate_step(st: Any, i: int, src: str, labels: set[str]) -> None:
                 from hil.signals import bench_registry
 
                 try:
-                    bench_registry(extras=True, stream=True).match(k)
+                    bench_registry(extras=True, stream=True).match(k)  # issue 22 hook: stream.* too
                 except SignalError as exc:
                     raise ScenarioError(f"{src}: key '{where}.expect.signal_max_abs': {exc}") from None
         ds = st["expect"].get("drive_states")
