@@ -9,12 +9,14 @@ that ends the stream). While it runs, more targets come from
 the parameters ``motion.stream.target_deg.j1`` … ``j6`` / ``motion.stream.target_xyz_m.x|y|z``
 (``robot-hil param set``, Foxglove's parameter panel). Every target goes through one queue
 (:class:`StreamState`, one per bench) that the running step drains once per tick, after the
-tick: a target due at slot ``k`` is in effect from the tick of slot ``k`` on.
+tick: a target due at slot ``k`` is in effect from the tick of slot ``k`` on (a parameter
+write, applied at the start of a tick, from the tick after).
 
 Each change is an event in the recording at the row it takes effect: ``stream: target …
 (Ruckig: T s)`` with Ruckig's duration from the setpoint of the row before, or ``stream: target
 refused: <reason>`` (the motion then goes on unchanged); ``stream: target reached`` marks the
-row after the one where the setpoint arrived (at rest, exactly on the target). A bench built with ``stream=True`` records the signals of
+row after the one where the setpoint arrived (at rest, exactly on the target); ``stream: quick
+stop``. A bench built with ``stream=True`` records the signals of
 :func:`hil.signals.stream_signals` (targets, setpoint acceleration, target tool position).
 
 The step is done when every target of its own and every queued retarget is applied, the last is
