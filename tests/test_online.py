@@ -428,3 +428,23 @@ def test_robot_hil_param_set_drags_the_streamed_robot(capsys):
     assert (out["set"], out["bad"]) == (0, 2) and "95 deg is outside" in capsys.readouterr().err
     assert "param motion.stream.target_deg.j1 10 → -15" in labels
     assert any(lb.startswith("stream: target [-15.000, 0.000, 0.000, 0.000, 90.000, 0.000] deg") for lb in labels)
+
+
+def test_cartesian_stream_refuses_a_target_without_ik_when_it_is_due(robot):
+    from controller.kinematics import fk
+
+    def run(bad: bool):
+        targets = [{"at_s": 0.0, "to_xyz_m": [0.30, 0.10, 0.40]}]
+        if bad:
+            targets.append({"at_s": 0.2, "to_xyz_m": [2.0, 0.0, 0.5]})  # outside the workspace
+        with Bench(BenchConfig(), stream=True) as b:
+            b.power_on()
+            assert b.run([Enable(), Stream(targets, space="cartesian", settle_s=0.05)]).ok
+            return _cols(b.recorder, "joint{}.q_set_rad"), [e.label for e in b.recorder.events]
+    q_ref, _ = run(False)
+    q, labels = run(True)
+    assert np.array_equal(q, q_ref)
+    assert any(lb.startswith("stream: target refused: cartesian target [2.0000, 0.0000, 0.5000] m has no IK "
+                             "solution: unreachable") for lb in labels)
+    pose = fk(robot, q[-1])
+    assert np.allclose(pose[:3, 3], [0.30, 0.10, 0.40], atol=1e-9)
