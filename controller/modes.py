@@ -45,7 +45,7 @@ class Source(enum.Enum):
     LINEAR = "linear"
     JOG = "jog"
     VELOCITY = "velocity"
-    STREAM = "stream"  # issue 22 hook: the online (Ruckig) source; last, so the other codes stay
+    STREAM = "stream"  # the online (Ruckig) source; appended, so the codes before it stay
 
 
 @dataclass

@@ -25,7 +25,10 @@ import numpy as np
 from controller.kinematics import fk, ik, pose_from_xyz_rpy
 from controller.motion import CartesianLimits
 from controller.profiles import SCurve, TCurve
-from hil.bench import Bench, BenchConfig, Enable, Home, Mark, MoveJoint, MoveLinear, Wait, override
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, override
+from hil.steps import Enable, Home, Mark, MoveJoint, MoveLinear, Wait
+from hil.loop import format_settings
 from hil.plain_data import plain
 from hil.analysis.report import REPORT_KEYS, format_table, reduction_pct, write_report
 from hil.analysis.vibration import gravity_in_tool, vibration_metrics
@@ -75,8 +78,8 @@ class DemoConfig:
 def _vibration_signal(bench: Bench, first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(accelerometer xyz, gravity reading at the measured pose) over ticks first..first+n."""
     rec = bench.recorder.window(first, first + n - 1)  # read from the file, that window only
-    acc = np.column_stack([rec.column(c) for c in ("accel_x", "accel_y", "accel_z")])
-    q = np.column_stack([rec.column(f"q{i}") for i in range(1, 7)])
+    acc = np.column_stack([rec.column(c) for c in ("tool.accel_x_m_s2", "tool.accel_y_m_s2", "tool.accel_z_m_s2")])
+    q = np.column_stack([rec.column(f"joint{i}.q_rad") for i in range(1, 7)])
     rot = np.array([fk(bench.robot, qq)[:3, :3] for qq in q])
     return acc, gravity_in_tool(rot)
 
@@ -116,7 +119,7 @@ def commanded_acceleration(bench: Bench, first: int, n: int) -> np.ndarray:
     gravity apart)."""
     lo = max(first - 1, 0)
     rec = bench.recorder.window(lo, first + n)  # the file's rows lo .. first+n (fewer at its end)
-    q = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    q = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
     poses = [fk(bench.robot, qq) for qq in q]
     p = np.array([t[:3, 3] for t in poses])
     a = np.zeros_like(p)
@@ -374,5 +377,7 @@ def run_demo(out_dir: Path, bench_config: BenchConfig = BenchConfig(), demo: Dem
     log("")
     log(f"simulated {ticks * dt:.2f} s in {wall:.2f} s wall (x{ticks * dt / wall:.1f}); "
         f"loop: {loop.get('ticks')} ticks, {loop.get('overruns')} overruns, {loop.get('skipped')} skipped")
+    for line in format_settings(loop.get("settings") or {}):  # real time: what was applied / refused
+        log(f"  real time {line}")
     log(f"report: {out_dir / 'report.md'}")
     return report

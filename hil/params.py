@@ -9,12 +9,19 @@ the queue atomically at the start of its next tick (:meth:`ParamRegistry.apply_p
 every change becomes an event ``param NAME old → new`` in the recording at that tick (writes
 queued between runs are applied at the start of the next run, before it plans and records).
 
-Besides the position loop, the registry holds the bench's defaults: what a step or a fault
-injection uses when it does not name its own value (:class:`MotionDefaults`, ``fault.*``; a
-write changes the next step that reads it, never the running one), and ``record.signals``, the
-recording's selection (a list parameter, before the recording starts), and the streamed
-motion's target (``motion.stream.target_deg.j1`` … ``j6``, ``motion.stream.target_xyz_m.x|y|z``,
-:mod:`hil.stream_step`; writable while a ``stream`` step runs).
+Besides the position loop, the registry holds the bench's defaults — it owns them, the bench
+reads them (:attr:`ParamRegistry.defaults`, :attr:`ParamRegistry.fault_defaults`): what a step
+or a fault injection uses when it does not name its own value (:class:`MotionDefaults`,
+``fault.*``; a write changes the next step that reads it, never the running one) — and
+``record.signals``, the recording's selection (a list parameter, before the recording starts) —
+and the streamed motion's target (``motion.stream.target_deg.j1`` … ``j6``,
+``motion.stream.target_xyz_m.x|y|z``, :mod:`hil.stream_step`; written while a ``stream`` step
+runs, each write a retarget).
+
+The registry never sees the bench: :func:`bench_params` is given the objects it tunes (the
+controller, whose position loop takes a write through ``PositionLoop.reconfigure``, the robot
+for the ranges, the recorder for ``record.signals``, the streamed motion for ``motion.stream.*``), and :meth:`ParamRegistry.apply_pending`
+reports each change to a function (the bench's event stream).
 """
 
 from __future__ import annotations
@@ -22,18 +29,15 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from controller.errors import UserError
 from controller.motion import JOG_MAX_SPEED_M_S, JOG_MAX_SPEED_RAD_S, CartesianLimits
 
-if TYPE_CHECKING:  # pragma: no cover
-    from hil.bench import Bench
-
-__all__ = ["FAULT_PARAMS", "PARAM_NAMES", "MotionDefaults", "Param", "ParamError", "ParamRegistry",
-           "bench_params", "motion_bounds", "value_text"]
+__all__ = ["FAULT_PARAMS", "PARAM_NAMES", "STREAM_PARAM_NAMES", "MotionDefaults", "Param", "ParamError",
+           "ParamRegistry", "Streamed", "bench_params", "motion_bounds", "value_text"]
 
 
 class ParamError(UserError):
@@ -77,6 +81,10 @@ class ParamRegistry:
         self._moving = moving
         #: every applied change: (tick, name, old, new)
         self.changes: list[tuple[int, str, float, float]] = []
+        #: the step defaults in force (replaced, a new object, by every write of one)
+        self.defaults = MotionDefaults()
+        #: fault -> {key: value}: the defaults of the next injections (hil.faults)
+        self.fault_defaults: dict[str, dict[str, Any]] = {}
 
     def add(self, p: Param) -> Param:
         if p.name in self._params:
@@ -164,8 +172,9 @@ class ParamRegistry:
     def pending(self) -> int:
         return len(self._pending)
 
-    def apply_pending(self, bench: "Bench") -> None:
-        """Apply the queued writes (loop thread, start of a tick); each change is an event."""
+    def apply_pending(self, tick: int, emit: Callable[[int, str], None]) -> None:
+        """Apply the queued writes (loop thread, start of tick ``tick``); each change (or a
+        refusal) is an event ``emit(tick, text)``."""
         if not self._pending:  # the hot path: one attribute read when nothing is queued
             return
         with self._lock:
@@ -181,10 +190,10 @@ class ParamRegistry:
             except ParamError as exc:  # its state changed since the request (e.g. recording)
                 marks.append(f"param {p.name} refused: {exc}")
                 continue
-            self.changes.append((bench.tick, p.name, old, v))
+            self.changes.append((tick, p.name, old, v))
             marks.append(f"param {p.name} {value_text(old)} → {value_text(v)}")
         for label in marks:
-            bench.recorder.mark(bench.tick, label)
+            emit(tick, label)
 
 
 def value_text(v: Any) -> str:
@@ -265,23 +274,56 @@ def _fault_check(fault: str, key: str) -> Callable[[float], None]:
 
 
 # ---------------------------------------------------------------------------- the bench's set
-def _loop_setter(ctl: Any, key: str, index: int | None) -> Callable[[float], None]:
+class Tuned(Protocol):
+    """What :func:`bench_params` tunes of a controller: ``idle`` (not moving) and ``loop``, a
+    position loop with ``config`` and ``reconfigure(config)``."""
+
+    idle: bool
+    loop: Any
+
+
+class Recorded(Protocol):
+    """What ``record.signals`` needs of a recorder: its ``registry`` (the row's signals),
+    ``started`` and the ``selection`` it will record."""
+
+    registry: Any
+    started: bool
+    selection: Any
+
+
+class Streamed(Protocol):
+    """What the ``motion.stream.*`` parameters need of a bench's streamed motion
+    (:class:`hil.stream_step.StreamState`): ``running`` (a ``stream`` step runs), the joint
+    target in effect ``target_q()`` (rad; the setpoint while none runs), its tool position
+    ``target_xyz()`` (m) and ``write(to_deg=...)`` / ``write(to_xyz_m=...)``, a retarget
+    (a refusal: a :class:`~controller.errors.UserError`)."""
+
+    running: bool
+
+    def target_q(self) -> Any: ...
+
+    def target_xyz(self) -> Any: ...
+
+    def write(self, **target: Any) -> None: ...
+
+
+def _loop_setter(ctl: Tuned, key: str, index: int | None) -> Callable[[float], None]:
     def set_(v: float) -> None:
         loop = ctl.loop
         cur = getattr(loop.config, key)
         new = v if index is None else tuple(v if i == index else c for i, c in enumerate(cur))
-        loop.config = replace(loop.config, **{key: new})  # validated by the config itself
-        loop.__post_init__()  # refresh the loop's arrays from the new config (between ticks)
+        loop.reconfigure(replace(loop.config, **{key: new}))  # validated by the config itself
     return set_
 
 
-def _defaults_param(bench: "Bench", name: str, key: str, unit: str, lo: float, hi: float, doc: str) -> Param:
+def _defaults_param(reg: ParamRegistry, name: str, key: str, unit: str, lo: float, hi: float,
+                    doc: str) -> Param:
     def set_(v: float) -> None:
-        bench.defaults = replace(bench.defaults, **{key: v})
-    return Param(name, unit, lo, hi, lambda: float(getattr(bench.defaults, key)), set_, doc=doc)
+        reg.defaults = replace(reg.defaults, **{key: v})
+    return Param(name, unit, lo, hi, lambda: float(getattr(reg.defaults, key)), set_, doc=doc)
 
 
-def _fault_param(bench: "Bench", fault: str, key: str, unit: str) -> Param:
+def _fault_param(reg: ParamRegistry, fault: str, key: str, unit: str) -> Param:
     from hil.faults import PARAMETERS
 
     default = PARAMETERS[fault][key][0]
@@ -293,22 +335,21 @@ def _fault_param(bench: "Bench", fault: str, key: str, unit: str) -> Param:
         lo, hi = (-(1 << 31) if key == "counts" else 0.0), float((1 << 31) - 1)
 
     def get() -> float:
-        return bench.fault_defaults.get(fault, {}).get(key, default)
+        return reg.fault_defaults.get(fault, {}).get(key, default)
 
     def set_(v: float) -> None:
-        bench.fault_defaults = {**bench.fault_defaults,
-                                fault: {**bench.fault_defaults.get(fault, {}), key: v}}
+        reg.fault_defaults = {**reg.fault_defaults, fault: {**reg.fault_defaults.get(fault, {}), key: v}}
     kind = float if isinstance(default, float) else int
     return Param(f"fault.{fault}.{key}", unit, float(lo), hi, get, set_, kind=kind,
                  check=_fault_check(fault, key),
                  doc=f"{fault}'s '{key}' at its next injection that does not name it")
 
 
-def bench_params(bench: "Bench") -> ParamRegistry:
-    """The tunable parameters of ``bench``: its controller's position loop, the defaults of its
-    steps (:class:`MotionDefaults`, ranges within the robot file's :func:`motion_bounds`) and
-    of its fault injections."""
-    ctl = bench.controller
+def bench_params(ctl: Tuned, robot: Any, recorder: Recorded, stream: Streamed | None = None) -> ParamRegistry:
+    """The tunable parameters of a bench: its controller ``ctl``'s position loop, the defaults
+    of its steps (:class:`MotionDefaults`, ranges within ``robot``'s :func:`motion_bounds`), of
+    its fault injections, the signals its ``recorder`` records and (given) the target of its
+    streamed motion ``stream``."""
     reg = ParamRegistry(moving=lambda: not ctl.idle)
     for j in range(6):
         reg.add(Param(f"position_loop.kp_1_s.j{j + 1}", "1/s", 0.1, 1000.0,
@@ -322,7 +363,7 @@ def bench_params(bench: "Bench") -> ParamRegistry:
                       (lambda j=j: float(ctl.loop.config.following_error_limit_rad[j])),
                       _loop_setter(ctl, "following_error_limit_rad", j), during_motion=False,
                       doc=f"following-error fault limit, joint {j + 1}"))
-    b = motion_bounds(bench.robot)
+    b = motion_bounds(robot)
     for name, key, unit, lo, hi, doc in (
             ("motion.cartesian.v_max_mps", "v_max_mps", "m/s", 1e-3, b["v_mps"],
              "line-move speed limit of moves without their own v_max"),
@@ -342,39 +383,87 @@ def bench_params(bench: "Bench") -> ParamRegistry:
              "speed of a jog along x/y/z without its own speed"),
             ("jog.speed_rad_s", "jog_speed_rad_s", "rad/s", 1e-3, min(b["w_rad_s"], JOG_MAX_SPEED_RAD_S),
              "speed of a jog about rx/ry/rz without its own speed")):
-        reg.add(_defaults_param(bench, name, key, unit, lo, hi, doc))
+        reg.add(_defaults_param(reg, name, key, unit, lo, hi, doc))
     for fault, key, unit in FAULT_PARAMS:
-        reg.add(_fault_param(bench, fault, key, unit))
-    reg.add(_record_param(bench))
-    from hil.stream_step import stream_params  # issue 22 hook: motion.stream.* (writable while streaming)
-
-    for p in stream_params(bench):
-        reg.add(p)
+        reg.add(_fault_param(reg, fault, key, unit))
+    reg.add(_record_param(recorder))
+    if stream is not None:
+        for p in _stream_params(robot, stream):
+            reg.add(p)
     return reg
 
 
-def _record_param(bench: "Bench") -> Param:
+def _stream_params(robot: Any, stream: Streamed) -> list[Param]:
+    """``motion.stream.target_deg.j1`` … ``j6`` (deg, within the joint's limits) and
+    ``motion.stream.target_xyz_m.x|y|z`` (m, within the robot's reach): read the target in
+    effect (the setpoint while no stream runs); a write, while a ``stream`` step runs, is a
+    retarget of that one coordinate (applied at the tick boundary, an event there)."""
+    def running(name: str) -> None:
+        if not stream.running:
+            raise ParamError(f"{name}: no streamed motion is running (it is written while a 'stream' step runs)")
+
+    def write(name: str, **target: Any) -> None:
+        running(name)
+        try:
+            stream.write(**target)
+        except UserError as exc:
+            raise ParamError(f"{name}: {exc}") from None
+
+    out = []
+    lim = np.degrees(robot.joint_limits)
+    for j in range(6):
+        name = STREAM_PARAM_NAMES[j]
+
+        def set_j(v: float, j: int = j, name: str = name) -> None:
+            q = np.degrees(stream.target_q()).copy()
+            q[j] = v
+            write(name, to_deg=q)
+        out.append(Param(name, "deg", float(lim[j, 0]), float(lim[j, 1]),
+                         (lambda j=j: float(math.degrees(stream.target_q()[j]))), set_j,
+                         check=(lambda _v, name=name: running(name)),
+                         doc=f"streamed joint target, joint {j + 1} (while a stream step runs)"))
+    mdh = np.asarray(robot.mdh, dtype=float)
+    reach = float(np.abs(mdh[:, 0]).sum() + np.abs(mdh[:, 2]).sum() + np.linalg.norm(robot.tool[:3, 3])
+                  + np.linalg.norm(robot.base[:3, 3]))
+    for k, a in enumerate("xyz"):
+        name = STREAM_PARAM_NAMES[6 + k]
+
+        def set_x(v: float, k: int = k, name: str = name) -> None:
+            p = np.array(stream.target_xyz(), dtype=float)
+            p[k] = v
+            write(name, to_xyz_m=p)
+        out.append(Param(name, "m", -reach, reach, (lambda k=k: float(stream.target_xyz()[k])), set_x,
+                         check=(lambda _v, name=name: running(name)),
+                         doc=f"streamed tool target, {a} (base frame, orientation held; while a stream step runs)"))
+    return out
+
+
+def _record_param(recorder: Recorded) -> Param:
     """``record.signals``: the signals the bench's recording will hold (names / globs of
     ``robot-hil signals``), for a recording not started yet."""
     state = {"globs": "*"}
 
     def check(text: str) -> None:
-        if bench.recorder.started:
+        if recorder.started:
             raise ParamError("record.signals: the recording has started and keeps its signals to "
                              "the end; set it before the bench's first run")
         try:
-            bench.registry.select(text.split(","))
+            recorder.registry.select(text.split(","))
         except ValueError as exc:
             raise ParamError(f"record.signals: {exc}") from None
 
     def set_(text: str) -> None:
         check(text)
-        bench.recorder.selection = bench.registry.select(text.split(","))
+        recorder.selection = recorder.registry.select(text.split(","))
         state["globs"] = text
     return Param("record.signals", "", math.nan, math.nan, lambda: state["globs"], set_, kind=str,
                  during_motion=False, check=check,
                  doc="signals the recording holds (globs); before the first run")
 
+
+#: the streamed motion's target parameters (registered when the bench has a streamed motion)
+STREAM_PARAM_NAMES: tuple[str, ...] = tuple([f"motion.stream.target_deg.j{j}" for j in range(1, 7)]
+                                            + [f"motion.stream.target_xyz_m.{a}" for a in "xyz"])
 
 #: the names :func:`bench_params` registers (for checking scenario files before a bench exists)
 PARAM_NAMES: tuple[str, ...] = tuple(
@@ -383,6 +472,4 @@ PARAM_NAMES: tuple[str, ...] = tuple(
     + ["motion.cartesian.v_max_mps", "motion.cartesian.a_max_mps2", "motion.cartesian.j_max_mps3",
        "motion.joint.speed_scale", "motion.home.speed_scale", "shaper.hz", "shaper.zeta",
        "jog.speed_mps", "jog.speed_rad_s"]
-    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"]
-    + [f"motion.stream.target_deg.j{j}" for j in range(1, 7)]  # issue 22 hook
-    + [f"motion.stream.target_xyz_m.{a}" for a in "xyz"])
+    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"] + list(STREAM_PARAM_NAMES))

@@ -10,7 +10,7 @@ collection of ``*.scenario.toml`` files as test items.
           step = hil_bench.move_linear(by_xyz_m=[0, 0.1, 0], profile="S",
                                        expect={"tracking_error_max_rad": 0.005})
           assert step.metrics["band_10_30_max"] < 5.0
-          q = hil_bench.column("q2", step)
+          q = hil_bench.column("joint2.q_rad", step)
 
   A failing expectation raises :class:`HilExpectationError` naming the signal, the bound and
   the tick. Column names are the signal names of ``robot-hil signals`` (old names like ``q2``
@@ -56,9 +56,9 @@ class HilBench:
         return res
 
     def __getattr__(self, name: str):
-        from hil.scenario import ACTIONS  # the one list of step actions (compare: its own method)
+        from hil.steps import ACTIONS  # the one list of step actions (compare: its own method)
 
-        if name in ACTIONS and name != "compare":
+        if name in ACTIONS and ACTIONS[name].in_loop:
             return lambda expect=None, **keys: self.step(name, expect, **keys)
         raise AttributeError(name)
 
@@ -76,16 +76,16 @@ class HilBench:
                 decimation: int = 1, max_count: int = 1) -> None:
         """A triggered capture (keys of a scenario's ``[[capture]]`` table); before the first
         step."""
-        from hil.scenario import _capture_spec
+        from hil.scenario import capture_spec
 
         table = {"name": name, "start": dict(start), "pre_s": float(pre_s), "post_s": float(post_s),
                  "signals": list(signals), "decimation": int(decimation), "max_count": int(max_count)}
         if stop is not None:
             table["stop"] = dict(stop)
-        self.bench.capture(_capture_spec(table, "capture", "<hil_bench>"))
+        self.bench.capture(capture_spec(table, "capture", "<hil_bench>"))
 
     def retarget(self, to_deg=None, *, to_xyz_m=None, rpy_deg=None, after_s: float = 0.0, stop: bool = False) -> None:
-        """New target of the streamed motion (issue 22 hook; :meth:`hil.bench.Bench.retarget`):
+        """New target of the streamed motion (:meth:`hil.bench.Bench.retarget`):
         6 joint angles (deg) or ``to_xyz_m`` (m, orientation held or ``rpy_deg``) or a quick
         ``stop``, due ``after_s`` from now — e.g. queued before ``hil_bench.stream(...)``, it
         arrives while that step moves."""
@@ -120,7 +120,8 @@ def pytest_configure(config: pytest.Config) -> None:
 
 @pytest.fixture
 def hil_bench(request: pytest.FixtureRequest, tmp_path: Path):
-    from hil.bench import Bench, BenchConfig, load_bench, override
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig, load_bench, override
     from hil.scenario import Scenario, ScenarioRunner
 
     bench_file = request.config.getoption("--hil-bench")
@@ -131,7 +132,7 @@ def hil_bench(request: pytest.FixtureRequest, tmp_path: Path):
     out = Path(request.config.getoption("--hil-out") or tmp_path)
     runner = ScenarioRunner(Scenario(request.node.name, "<hil_bench>", cfg, [], {}), log=None)
     stem = request.node.name.replace("/", "_").replace("[", "_").strip("]")
-    stream = request.node.get_closest_marker("hil_stream") is not None  # issue 22 hook
+    stream = request.node.get_closest_marker("hil_stream") is not None  # record the stream.* signals
     with Bench(cfg, stream=stream) as bench:
         bench.record_to(out, stem, metadata={"test": request.node.nodeid})
         try:

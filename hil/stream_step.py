@@ -1,23 +1,26 @@
 """Streamed motion on the bench: the ``stream`` step, retargets from Python and parameters.
 
-A :class:`Stream` step switches the controller to the online source
+A :class:`Stream` step (a :class:`hil.steps.Step`; its dataclass fields are its scenario keys)
+switches the controller to the online source
 (:class:`controller.online.OnlineSource`, ``Source.STREAM``) and feeds it timed targets
 (``at_s`` after the step's start; joint ``to_deg``, or Cartesian ``to_xyz_m`` with the
 orientation held or ``rpy_deg``; or ``stop = true``: a quick stop, jerk-limited from any state,
 that ends the stream). While it runs, more targets come from
 :meth:`hil.bench.Bench.retarget` (any thread; the ``hil_bench`` fixture's ``retarget``) and from
 the parameters ``motion.stream.target_deg.j1`` … ``j6`` / ``motion.stream.target_xyz_m.x|y|z``
-(``robot-hil param set``, Foxglove's parameter panel). Every target goes through one queue
+(``robot-hil param set``, Foxglove's parameter panel; registered by :func:`hil.params.bench_params`
+on the bench's :class:`StreamState`). Every target goes through one queue
 (:class:`StreamState`, one per bench) that the running step drains once per tick, after the
 tick: a target due at slot ``k`` is in effect from the tick of slot ``k`` on (a parameter
 write, applied at the start of a tick, from the tick after).
 
-Each change is an event in the recording at the row it takes effect: ``stream: target …
+Each change is an event (the bench's event stream, :mod:`hil.events`) in the recording at the row it takes effect: ``stream: target …
 (Ruckig: T s)`` with Ruckig's duration from the setpoint of the row before, or ``stream: target
 refused: <reason>`` (the motion then goes on unchanged); ``stream: target reached`` marks the
 row after the one where the setpoint arrived (at rest, exactly on the target); ``stream: quick
 stop``. A bench built with ``stream=True`` records the signals of
-:func:`hil.signals.stream_signals` (targets, setpoint acceleration, target tool position).
+:func:`hil.signals.stream_signals` (targets, setpoint acceleration, target tool position), its
+columns bound by name in the bench's row.
 
 The step is done when every target of its own and every queued retarget is applied, the last is
 reached, ``hold_s`` after the start has passed (targets may still come until then), the source
@@ -29,35 +32,41 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from controller.checks import number, numbers
+from controller.checks import number, numbers, positive
+from controller.errors import UserError
 from controller.kinematics import fk
 from controller.modes import Source
 from controller.online import OnlineSource, joint_target
-from controller.errors import UserError
-from hil.bench import Step
+from hil.steps import SETTLE_MAX_S, STEP_TIMEOUT_MAX_S, Step, StepError
+from hil.steps import Bench as StepBench
 
-if TYPE_CHECKING:  # pragma: no cover
-    from hil.bench import Bench
-
-__all__ = ["Stream", "StreamState", "StreamError", "Target", "STREAM_KEYS", "TARGET_KEYS", "stream_params",
-           "STREAM_PARAM_NAMES", "targets_from_spec"]
+__all__ = ["Stream", "StreamState", "StreamError", "Target", "TARGET_KEYS", "check_targets"]
 
 
 class StreamError(UserError):
     """A streamed target was refused (not finite, outside the joint limits, no IK solution)."""
 
 
-#: the keys of a ``stream`` step (the scenario schema, ``hil.scenario.ACTIONS``) and of one target
-STREAM_KEYS: dict[str, type] = {"space": str, "targets": list, "speed_scale": float, "hold_s": float,
-                                "settle_s": float, "timeout_s": float}
-TARGET_KEYS: dict[str, type] = {"at_s": float, "to_deg": list, "to_xyz_m": list, "rpy_deg": list, "stop": bool}
+#: the keys of one target table of a ``stream`` step (its ``targets``)
+TARGET_KEYS: tuple[str, ...] = ("at_s", "to_deg", "to_xyz_m", "rpy_deg", "stop")
 AT_S_MAX = 86400.0
 #: a target's vectors: length, bound (beyond any joint range / reach) and unit
 _VECTORS = {"to_deg": (6, 720.0, "deg"), "to_xyz_m": (3, 10.0, "m"), "rpy_deg": (3, 720.0, "deg")}
+#: a step's own timeout beyond its last target, hold and settling (s)
+_TIMEOUT_MARGIN_S = 30.0
+
+
+class Bench(StepBench, Protocol):
+    """What the stream uses of the bench (:class:`hil.bench.Bench` has it): a step's bench
+    (:class:`hil.steps.Bench`) with its signal ``registry`` (the row's columns) and its
+    streamed motion ``stream`` (:class:`StreamState`)."""
+
+    registry: Any
+    stream: "StreamState"
 
 
 @dataclass(frozen=True)
@@ -73,45 +82,46 @@ class Target:
     stop: bool = False  # a quick stop (jerk-limited, from any state) instead of a target
 
 
-def targets_from_spec(spec: Mapping[str, Any], where: str, error: type[UserError]) -> list[dict[str, Any]]:
-    """Check a ``stream`` step's ``space`` and ``targets`` (types, finite, ``at_s`` rising);
-    ``error`` names ``where`` and the key. Returns the targets."""
-    space = spec.get("space", "joint")
+def check_targets(targets: Any, space: str, error: type[Exception] = StepError) -> None:
+    """Check a ``stream`` step's ``space`` and ``targets`` (tables of :data:`TARGET_KEYS`:
+    types, finite, ``at_s`` not decreasing); ``error`` names the key (``targets[1].to_deg``)."""
     if space not in ("joint", "cartesian"):
-        raise error(f"{where}.space': 'joint' or 'cartesian', got {space!r}")
-    targets = spec.get("targets")
-    if not isinstance(targets, list) or not targets:
-        raise error(f"{where}.targets': at least one target table {{ at_s = ..., to_deg = [...] }}")
+        raise error(f"space: 'joint' or 'cartesian', got {space!r}")
+    if not isinstance(targets, (list, tuple)) or not targets:
+        raise error("targets: at least one target table { at_s = ..., to_deg = [...] }")
     want = "to_deg" if space == "joint" else "to_xyz_m"
+    other = {"to_deg"} if space == "cartesian" else {"to_xyz_m", "rpy_deg"}
     last = 0.0
     for k, t in enumerate(targets):
-        w = f"{where}.targets[{k}]"
-        if not isinstance(t, dict):
-            raise error(f"{w}': must be a table")
+        w = f"targets[{k}]"
+        if not isinstance(t, Mapping):
+            raise error(f"{w}: must be a table")
         for key in t:
             if key not in TARGET_KEYS:
-                raise error(f"{w}.{key}': unknown key; known: {', '.join(TARGET_KEYS)}")
+                raise error(f"{w}.{key}: unknown key; known: {', '.join(TARGET_KEYS)}")
         if "stop" in t:
             if t["stop"] is not True or set(t) - {"at_s", "stop"}:
-                raise error(f"{w}.stop': a quick stop is {{ at_s = ..., stop = true }} (no target with it)")
+                raise error(f"{w}.stop: a quick stop is {{ at_s = ..., stop = true }} (no target with it)")
         elif want not in t:
-            raise error(f"{w}.{want}': required for a {space} target")
-        other = {"to_deg"} if space == "cartesian" else {"to_xyz_m", "rpy_deg"}
+            raise error(f"{w}.{want}: required for a {space} target")
         if other & set(t):
-            raise error(f"{w}.{sorted(other & set(t))[0]}': not a key of a {space} target")
-        at = number(t.get("at_s", 0.0), f"{w}.at_s' (after the step's start)", 0.0, AT_S_MAX, "s", error=error)
+            raise error(f"{w}.{sorted(other & set(t))[0]}: not a key of a {space} target")
+        at = number(t.get("at_s", 0.0), f"{w}.at_s", 0.0, AT_S_MAX, "s", error=error)
         if at < last:
-            raise error(f"{w}.at_s': {at:g} s is before the previous target's {last:g} s")
+            raise error(f"{w}.at_s: {at:g} s is before the previous target's {last:g} s")
         last = at
         for key, (n, span, unit) in _VECTORS.items():
             if key in t:
-                numbers(t[key], f"{w}.{key}'", n, -span, span, unit, error=error)
-    return targets
+                numbers(t[key], f"{w}.{key}", n, -span, span, unit, error=error)
 
 
 class StreamState:
-    """A bench's stream queue and recorded values (thread-safe :meth:`put`; the rest runs in
-    the loop thread)."""
+    """A bench's streamed motion: the queue of targets (thread-safe :meth:`put` /
+    :meth:`retarget`; the rest runs in the loop thread), the target in effect and the stream
+    columns of the bench's row (``record``: bound by name from the bench's registry).
+
+    The ``motion.stream.*`` parameters (:func:`hil.params.bench_params`) read and write it
+    through :attr:`running`, :meth:`target_q`, :meth:`target_xyz` and :meth:`write`."""
 
     def __init__(self, bench: "Bench", record: bool) -> None:
         self.bench = bench
@@ -120,8 +130,12 @@ class StreamState:
         self.source: OnlineSource | None = None  # the running stream's source
         self.requested: np.ndarray | None = None  # the last joint target given (rad), queued ones included
         self.requested_xyz: np.ndarray | None = None  # its tool position (m)
-        self._col = bench.registry.index("stream.joint1.target_rad") if record else -1
         self._xyz = np.full(3, math.nan)
+        if record:
+            reg, J = bench.registry, range(1, 7)
+            self._c_target = reg.span([f"stream.joint{i}.target_rad" for i in J])
+            self._c_acc = reg.span([f"stream.joint{i}.qdd_set_rad_s2" for i in J])
+            self._c_xyz = reg.span([f"stream.target.{a}_m" for a in "xyz"])
 
     # -------------------------------------------------------------- any thread
     def put(self, target: Target) -> None:
@@ -132,6 +146,28 @@ class StreamState:
     def pending(self) -> int:
         return len(self._queue)
 
+    @property
+    def running(self) -> bool:
+        """A ``stream`` step's source is running (its target may be written)."""
+        return self.source is not None
+
+    def target_q(self) -> np.ndarray:
+        """The joint target in effect or last given (rad); the setpoint while no stream runs."""
+        if self.source is not None and self.requested is not None:
+            return self.requested
+        return self.bench.controller.q_set
+
+    def target_xyz(self) -> np.ndarray:
+        """The tool position of :meth:`target_q` (m, base frame)."""
+        if self.source is not None and self.requested_xyz is not None:
+            return self.requested_xyz
+        return fk(self.bench.robot, self.bench.controller.q_set)[:3, 3]
+
+    def write(self, **target: Any) -> None:
+        """A parameter's retarget (:meth:`retarget` without its own refusal event: the
+        parameter write marks its refusal)."""
+        self.retarget(**target, event=False)
+
     def due(self, slot: int) -> list[Target]:
         """The queued targets due at or before ``slot``, in order (removed from the queue)."""
         with self._lock:
@@ -140,17 +176,60 @@ class StreamState:
                 self._queue = [t for t in self._queue if t.due_slot > slot]
         return now
 
+    def retarget(self, to_deg: Sequence[float] | None = None, *, to_xyz_m: Sequence[float] | None = None,
+                 rpy_deg: Sequence[float] | None = None, after_s: float = 0.0, stop: bool = False,
+                 event: bool = True) -> None:
+        """Queue a target for the streamed motion (see :meth:`hil.bench.Bench.retarget`);
+        ``event`` False: a refusal raises without its own event."""
+        bench = self.bench
+        number(after_s, "retarget: after_s", 0.0, AT_S_MAX, "s", error=StreamError)
+        due = bench.slot + int(round(after_s / bench.period_s))
+        if stop:
+            if to_deg is not None or to_xyz_m is not None:
+                raise StreamError("retarget: a quick stop (stop=True) takes no target")
+            self.put(Target(due, stop=True))
+            return
+        if (to_deg is None) == (to_xyz_m is None):
+            raise StreamError("retarget: give exactly one of to_deg (6 joint angles) or to_xyz_m (3 coordinates)")
+        try:
+            if to_deg is not None:
+                q = np.radians(numbers(to_deg, "retarget: to_deg", 6, -720.0, 720.0, "deg", error=StreamError))
+                lim = bench.robot.joint_limits
+                bad = np.nonzero((q < lim[:, 0]) | (q > lim[:, 1]))[0]
+                if bad.size:
+                    i = int(bad[0])
+                    raise StreamError(f"retarget: joint {i + 1} target {math.degrees(q[i]):.2f} deg is outside "
+                                      f"[{math.degrees(lim[i, 0]):.1f}, {math.degrees(lim[i, 1]):.1f}] deg")
+                target = Target(due, q_rad=tuple(q))
+            else:
+                xyz = numbers(to_xyz_m, "retarget: to_xyz_m", 3, -10.0, 10.0, "m", error=StreamError)
+                rpy = None if rpy_deg is None else tuple(np.radians(
+                    numbers(rpy_deg, "retarget: rpy_deg", 3, -720.0, 720.0, "deg", error=StreamError)))
+                near = self.requested if self.requested is not None else bench.controller.q_set.copy()
+                q, why = joint_target(bench.robot, xyz, near, rpy)
+                if q is None:
+                    raise StreamError(f"retarget: {why}")
+                target = Target(due, xyz_m=xyz, rpy_rad=rpy)
+        except StreamError as exc:  # refused now; its event is written by the running stream
+            if event:
+                self.put(Target(due, refused=str(exc).removeprefix("retarget: ")))
+            raise
+        self.requested = q
+        self.requested_xyz = fk(bench.robot, q)[:3, 3].copy()
+        self.put(target)
+
     # -------------------------------------------------------------- loop thread
     def apply(self, target: Target) -> None:
-        """Give ``target`` to the running source now; its event (change or refusal) marked."""
+        """Give ``target`` to the running source now; its event (change or refusal) put."""
         bench, src = self.bench, self.source
+        put = bench.events.put
         if target.refused:
             why = target.refused
         elif src is None:
             why = "no streamed motion is running"
         elif target.stop:
             src.request_stop()
-            bench.recorder.mark(bench.tick, "stream: quick stop")
+            put(bench.tick, "stream: quick stop")
             return
         elif target.q_rad is not None:
             why = src.set_target(target.q_rad)
@@ -162,84 +241,63 @@ class StreamState:
             self.requested = src.target.copy()
             self.requested_xyz = fk(bench.robot, self.requested)[:3, 3].copy()
         if why:
-            bench.recorder.mark(bench.tick, f"stream: target refused: {why}")
+            put(bench.tick, f"stream: target refused: {why}")
             return
         self._xyz = fk(bench.robot, src.target)[:3, 3].copy()
         deg = ", ".join(f"{math.degrees(x):.3f}" for x in src.target)
-        bench.recorder.mark(bench.tick, f"stream: target [{deg}] deg (Ruckig: {src.duration_s:.6f} s)")
+        put(bench.tick, f"stream: target [{deg}] deg (Ruckig: {src.duration_s:.6f} s)")
 
     def fill(self, row: np.ndarray) -> None:
         """This tick's stream columns of the bench's row (NaN while no stream runs)."""
-        c, src = self._col, self.source
+        src = self.source
         if src is None:
-            row[c:c + 15] = math.nan
+            row[self._c_target] = math.nan
+            row[self._c_acc] = math.nan
+            row[self._c_xyz] = math.nan
             return
-        row[c:c + 6] = src.target
-        row[c + 6:c + 12] = src.acc
-        row[c + 12:c + 15] = self._xyz
+        row[self._c_target] = src.target
+        row[self._c_acc] = src.acc
+        row[self._c_xyz] = self._xyz
 
 
-def retarget(bench: "Bench", to_deg: Sequence[float] | None = None, *, to_xyz_m: Sequence[float] | None = None,
-             rpy_deg: Sequence[float] | None = None, after_s: float = 0.0, stop: bool = False,
-             event: bool = True) -> None:
-    """Queue a target for the streamed motion (see :meth:`hil.bench.Bench.retarget`); ``event``
-    False: a refusal raises without its own event (a parameter write marks its refusal)."""
-    st: StreamState = bench.stream
-    number(after_s, "retarget: after_s", 0.0, AT_S_MAX, "s", error=StreamError)
-    if stop:
-        if to_deg is not None or to_xyz_m is not None:
-            raise StreamError("retarget: a quick stop (stop=True) takes no target")
-        st.put(Target(bench.slot + int(round(after_s / bench.period_s)), stop=True))
-        return
-    if (to_deg is None) == (to_xyz_m is None):
-        raise StreamError("retarget: give exactly one of to_deg (6 joint angles) or to_xyz_m (3 coordinates)")
-    due = bench.slot + int(round(after_s / bench.period_s))
-    try:
-        if to_deg is not None:
-            q = np.radians(numbers(to_deg, "retarget: to_deg", 6, -720.0, 720.0, "deg", error=StreamError))
-            lim = bench.robot.joint_limits
-            bad = np.nonzero((q < lim[:, 0]) | (q > lim[:, 1]))[0]
-            if bad.size:
-                i = int(bad[0])
-                raise StreamError(f"retarget: joint {i + 1} target {math.degrees(q[i]):.2f} deg is outside "
-                                  f"[{math.degrees(lim[i, 0]):.1f}, {math.degrees(lim[i, 1]):.1f}] deg")
-            target = Target(due, q_rad=tuple(q))
-            st.requested = q
-        else:
-            xyz = numbers(to_xyz_m, "retarget: to_xyz_m", 3, -10.0, 10.0, "m", error=StreamError)
-            rpy = None if rpy_deg is None else tuple(np.radians(numbers(rpy_deg, "retarget: rpy_deg", 3, -720.0, 720.0,
-                                                                        "deg", error=StreamError)))
-            near = st.requested if st.requested is not None else bench.controller.q_set.copy()
-            q, why = joint_target(bench.robot, xyz, near, rpy)
-            if q is None:
-                raise StreamError(f"retarget: {why}")
-            target = Target(due, xyz_m=xyz, rpy_rad=rpy)
-            st.requested = q
-    except StreamError as exc:  # refused now; its event is written by the running stream
-        if event:
-            st.put(Target(due, refused=str(exc).removeprefix("retarget: ")))
-        raise
-    st.requested_xyz = fk(bench.robot, st.requested)[:3, 3].copy()
-    st.put(target)
-
-
+@dataclass
 class Stream(Step):
-    """The ``stream`` step (see the module doc). ``targets``: dicts with ``at_s`` and ``to_deg``
-    (joint space) or ``to_xyz_m`` (+ ``rpy_deg``) (``space = "cartesian"``); ``speed_scale``
-    None: the bench's ``motion.joint.speed_scale``."""
+    """The ``stream`` step (see the module doc). ``targets``: tables with ``at_s`` (s after
+    the step's start) and ``to_deg`` (joint space, 6 angles) or ``to_xyz_m`` (m, 3) [+
+    ``rpy_deg``] (``space = "cartesian"``), or ``stop = true``; ``speed_scale`` None: the
+    bench's ``motion.joint.speed_scale``; ``hold_s`` (s): stream (accept targets) at least that
+    long after the start; ``settle_s`` (s) recorded after the source ended. ``timeout_s`` None:
+    the last ``at_s`` + ``hold_s`` + ``settle_s`` + 30 s."""
 
-    def __init__(self, targets: Sequence[Mapping[str, Any]], space: str = "joint", speed_scale: float | None = None,
-                 hold_s: float = 0.0, settle_s: float = 0.0, timeout_s: float | None = None,
-                 label: str = "stream") -> None:
-        targets_from_spec({"space": space, "targets": list(targets)}, "key 'stream", StreamError)
-        self.targets = [dict(t) for t in targets]
-        self.space = space
-        self.speed_scale = speed_scale
-        self.hold_s = float(hold_s)
-        self.settle_s = float(settle_s)
-        self.label = label
-        last = max(float(t.get("at_s", 0.0)) for t in self.targets)
-        self.timeout_s = float(timeout_s) if timeout_s is not None else last + self.hold_s + self.settle_s + 30.0
+    targets: Sequence[Mapping[str, Any]] = ()
+    space: str = "joint"
+    speed_scale: float | None = None
+    hold_s: float = 0.0
+    settle_s: float = 0.0
+
+    action = "stream"
+    moves = True
+    table_keys = ("space", "targets", "speed_scale", "hold_s", "settle_s", "timeout_s")
+    required = ("targets",)
+
+    def __post_init__(self) -> None:
+        check_targets(self.targets, self.space)
+        self.targets = tuple(dict(t) for t in self.targets)
+        number(self.hold_s, "hold_s", 0.0, AT_S_MAX, "s", error=StepError)
+        number(self.settle_s, "settle_s", 0.0, SETTLE_MAX_S, "s", error=StepError)
+        if self.speed_scale is not None:
+            positive(self.speed_scale, "speed_scale", 1.0, error=StepError)
+        if self.timeout_s is None:
+            last = max(float(t.get("at_s", 0.0)) for t in self.targets)
+            self.timeout_s = min(STEP_TIMEOUT_MAX_S, last + self.hold_s + self.settle_s + _TIMEOUT_MARGIN_S)
+        super().__post_init__()
+
+    def preflight(self, robot: Any) -> tuple[str, str] | None:
+        """A joint target outside ``robot``'s joint limits (before the bench starts)."""
+        for k, t in enumerate(self.targets):
+            if "to_deg" in t and not robot.within_limits(np.radians(t["to_deg"])):
+                return f"targets[{k}].to_deg", f"outside the joint limits of {robot.name}"
+        return None
 
     def _own(self, bench: "Bench", s0: int) -> list[Target]:
         out = []
@@ -260,6 +318,9 @@ class Stream(Step):
         ctl._require_enabled("stream")
         scale = bench.defaults.joint_speed_scale if self.speed_scale is None else self.speed_scale
         robot, dt = bench.robot, bench.period_s
+        joints = [t["to_deg"] for t in self.targets if "to_deg" in t]
+        if joints and not self.targets[-1].get("stop"):  # the goal of expect.final_position_tol_m
+            self.goal = fk(robot, np.radians(joints[-1]))
         ctl.modes.command(Source.STREAM, lambda q: OnlineSource(robot, q, dt, scale), "stream", "queue")
         self._s0 = bench.slot
         self._todo = self._own(bench, self._s0)
@@ -295,7 +356,7 @@ class Stream(Step):
         if src is not None:
             if not self._reached and src.at_target:
                 self._reached = True
-                bench.recorder.mark(bench.tick, "stream: target reached")  # the row after its arrival
+                bench.events.put(bench.tick, "stream: target reached")  # the row after its arrival
             if self._ended_tick is None:
                 self._apply_due(bench.slot)
                 if (not self._todo and bench.stream.pending == 0 and src.at_target and bench.slot >= self._hold_end
@@ -307,65 +368,3 @@ class Stream(Step):
         if self._ended_tick is None:
             self._ended_tick = bench.tick
         return bench.tick - self._ended_tick >= self._settle_ticks
-
-
-# ---------------------------------------------------------------------------- parameters
-STREAM_PARAM_NAMES = tuple([f"motion.stream.target_deg.j{j}" for j in range(1, 7)]
-                           + [f"motion.stream.target_xyz_m.{a}" for a in "xyz"])
-
-
-def stream_params(bench: "Bench") -> list:
-    """``motion.stream.target_deg.j1`` … ``j6`` (deg, within the joint's limits) and
-    ``motion.stream.target_xyz_m.x|y|z`` (m, within the robot's reach): read the target in
-    effect (the setpoint while no stream runs); a write, while a ``stream`` step runs, is a
-    retarget of that one coordinate (applied at the tick boundary, an event there)."""
-    from hil.params import Param, ParamError
-
-    robot, st = bench.robot, bench.stream
-
-    def running(name: str) -> None:
-        if st.source is None:
-            raise ParamError(f"{name}: no streamed motion is running (it is written while a 'stream' step runs)")
-
-    def joint_now() -> np.ndarray:
-        return st.requested if st.source is not None and st.requested is not None else bench.controller.q_set
-
-    def xyz_now() -> np.ndarray:
-        if st.source is not None and st.requested_xyz is not None:
-            return st.requested_xyz
-        return fk(robot, bench.controller.q_set)[:3, 3]
-
-    def write(name: str, **target: Any) -> None:
-        running(name)
-        try:
-            retarget(bench, **target, event=False)
-        except StreamError as exc:
-            raise ParamError(f"{name}: {exc}") from None
-
-    out = []
-    lim = np.degrees(robot.joint_limits)
-    for j in range(6):
-        name = f"motion.stream.target_deg.j{j + 1}"
-
-        def set_j(v: float, j: int = j, name: str = name) -> None:
-            q = np.degrees(joint_now()).copy()
-            q[j] = v
-            write(name, to_deg=q)
-        out.append(Param(name, "deg", float(lim[j, 0]), float(lim[j, 1]),
-                         (lambda j=j: float(math.degrees(joint_now()[j]))), set_j,
-                         check=(lambda _v, name=name: running(name)),
-                         doc=f"streamed joint target, joint {j + 1} (while a stream step runs)"))
-    mdh = np.asarray(robot.mdh, dtype=float)
-    reach = float(np.abs(mdh[:, 0]).sum() + np.abs(mdh[:, 2]).sum() + np.linalg.norm(robot.tool[:3, 3])
-                  + np.linalg.norm(robot.base[:3, 3]))
-    for k, a in enumerate("xyz"):
-        name = f"motion.stream.target_xyz_m.{a}"
-
-        def set_x(v: float, k: int = k, name: str = name) -> None:
-            p = np.array(xyz_now(), dtype=float)
-            p[k] = v
-            write(name, to_xyz_m=p)
-        out.append(Param(name, "m", -reach, reach, (lambda k=k: float(xyz_now()[k])), set_x,
-                         check=(lambda _v, name=name: running(name)),
-                         doc=f"streamed tool target, {a} (base frame, orientation held; while a stream step runs)"))
-    return out

@@ -11,15 +11,18 @@ import numpy as np
 import pytest
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
+from controller.modes import Source
 from controller.motion import joint_move
 from controller.online import OnlineSource, joint_target
 from controller.position_loop import PositionLoopConfig
 from controller.profiles import SCurve
 from controller.robot import Robot, RobotFileError, default_robot
-from hil.bench import Bench, BenchConfig, Enable
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
 from hil.params import ParamError
 from hil.recorder import load_recording
 from hil.scenario import ScenarioError, run_file, scenario_from_dict
+from hil.steps import Enable
 from hil.stream_step import Stream, StreamError
 
 DT = 1e-3
@@ -249,6 +252,8 @@ def test_scenario_setpoint_continuous_and_arrival_as_ruckig_predicts(streamed, r
     changes = [e.row for e in rec.events if e.label.startswith("stream: target [")]
     reached = [e.row - 1 for e in rec.events if e.label == "stream: target reached"]  # marked the row after
     assert len(changes) == 4 and len(reached) == 2
+    # the streamed rows are the STREAM source's (its code derived from the enum, not written here)
+    assert (rec.column("ctl.source")[changes] == list(Source).index(Source.STREAM)).all()
     # the second target of each step arrives mid-motion: the setpoint moves at that tick
     assert np.abs(qd[changes[1] - 1]).max() > 0.1 and np.abs(qd[changes[3] - 1]).max() > 0.1
     for k, arrive in ((changes[1], reached[0]), (changes[3], reached[1])):

@@ -107,7 +107,7 @@ def test_impossible_goal_refused_before_motion(tmp_path, capsys):
 
 def test_impossible_step_refused_before_the_bench_starts(tmp_path, monkeypatch):
     """Nothing is started (no hub, no cabinet process, no drives) for a scenario that cannot run."""
-    import hil.scenario as scenario_module
+    import hil.scenario.runner as scenario_module
 
     f = tmp_path / "far.scenario.toml"
     f.write_text('[bench]\nbackend = { name = "cabinet", cabinet = "process", can = { interface = "socketcand", '
@@ -136,7 +136,7 @@ def test_line_move(hil_bench):
     hil_bench.enable()
     step = hil_bench.move_linear(by_xyz_m=[0.0, 0.08, 0.0], profile="S", settle_s=0.2,
                                  expect={"tracking_error_max_rad": 0.01})
-    assert hil_bench.column("q1", step).size == step.last_tick - step.first_tick + 1
+    assert hil_bench.column("joint1.q_rad", step).size == step.last_tick - step.first_tick + 1
     assert step.metrics["band_10_30_max"] > 0
 
 def test_too_strict(hil_bench):
@@ -174,7 +174,7 @@ def test_pytest_plugin_fixture_and_scenario_items(tmp_path):
 @pytest.mark.parametrize("name", ["paper_experiment", "faults"])
 def test_examples_pass_on_cabinet_over_the_hub(name, tmp_path, hub_config):
     """As the shipped hub bench runs them: the drives booted as CiA 402 (CSV) from the bus file
-    (the private PDO set in a thread: test_examples_pass_on_cabinet_backend)."""
+    (cabinet_analog.bus.toml in a thread: test_examples_pass_on_cabinet_backend)."""
     from hil.scenario import ScenarioRunner
 
     sc = load_scenario(EXAMPLES / f"{name}.scenario.toml")
@@ -234,11 +234,11 @@ def test_scenario_vocabulary_jog_shaper_vibration_stop_disable(tmp_path):
     rec = bench.recorder
     import numpy as np
 
-    q = np.column_stack([rec.column(f"q_set{i}") for i in range(1, 7)])
+    q = np.column_stack([rec.column(f"joint{i}.q_set_rad") for i in range(1, 7)])
     jog = res.steps[1]
     z0, z1 = fk(bench.robot, q[jog.first_tick])[2, 3], fk(bench.robot, q[jog.last_tick])[2, 3]
     assert 0.8 * 0.02 * 0.3 < z1 - z0 < 1.01 * 0.02 * 0.3  # up by about speed x time (ramps shorten it)
-    assert not np.column_stack([rec.column(f"enable{i}") for i in range(1, 7)])[-1].any()
+    assert not np.column_stack([rec.column(f"joint{i}.enable") for i in range(1, 7)])[-1].any()
     # the same vibration bound made impossible fails, naming the metric and the bound
     bound = shaped.metrics["band_10_30_max"] / 2
     f.write_text(VOCABULARY.replace("BAND", repr(bound)))

@@ -1,9 +1,10 @@
 """Benchmark of the cabinet link: the CAN cycle (RPDOs + SYNC → six TPDOs + accelerometer)
 in-process on python-can's ``virtual`` bus and across processes through the loopback hub, in
-lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slots) — on the
-private PDO set and on the CiA 402 master booted from the shipped bus file (CSV), side by side.
+lockstep (virtual time) and paced at 1 kHz (real time: overruns and skipped slots) — the CiA 402
+master booted from the shipped bus files, analog velocity mode −1 (``cabinet_analog.bus.toml``,
+the default) and CSV (``cabinet.bus.toml``), side by side.
 
-    python tools/bench_cabinet.py [--seconds 3] [--only private|cia402]
+    python tools/bench_cabinet.py [--seconds 3] [--only analog|csv]
 """
 
 
@@ -14,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bench import Bench, BenchConfig, Enable, Wait, override
+from hil.bench import Bench
+from hil.bench_config import BenchConfig, override
+from hil.steps import Enable, Wait
 from hil.stats import summary
 
 BUS_CSV = str(Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet.bus.toml")
@@ -34,7 +37,7 @@ def _run(cfg: BenchConfig, seconds: float) -> tuple[np.ndarray, dict, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=3.0)
-    ap.add_argument("--only", choices=("private", "cia402"), help="one client only")
+    ap.add_argument("--only", choices=("analog", "csv"), help="one bus file only")
     args = ap.parse_args()
     from hil.transport.canhub import CanHub
 
@@ -47,7 +50,7 @@ def main() -> None:
                     "tcp_tune": True}, "cabinet": "process", "allow_overload": True,
             "tpdo_timeout_cycles": 1000})
         cases = []
-        for client, extra in (("private", {}), ("cia402", {"bus": BUS_CSV})):
+        for client, extra in (("analog", {}), ("csv", {"bus": BUS_CSV})):
             if args.only not in (None, client):
                 continue
             v = override(virtual, backend_options={**virtual.backend_options, **extra})
@@ -61,7 +64,8 @@ def main() -> None:
         for name, cfg in cases:
             lat, loop, missed = _run(cfg, args.seconds)
             s = summary(lat)
-            print(f"{name:54s} {s['n']:7d} {s['p50']:10.1f} {s['p99']:8.1f} "
+            p50, p99 = ("-", "-") if not s["n"] else (f"{s['p50']:.1f}", f"{s['p99']:.1f}")
+            print(f"{name:54s} {s['n']:7d} {p50:>10s} {p99:>8s} "
                   f"{missed:7d} {loop['overruns']:9d} {loop['skipped']:8d}")
     print("cycle = RPDOs + SYNC sent -> the 6 TPDOs and 3 accelerometer frames answering it received;\n"
           "real-time rows: the cabinet answers while the loop sleeps; 'missed' cycles had not all\n"
