@@ -453,3 +453,54 @@ def test_cartesian_stream_refuses_a_target_without_ik_when_it_is_due(robot):
                              "solution: unreachable") for lb in labels)
     pose = fk(robot, q[-1])
     assert np.allclose(pose[:3, 3], [0.30, 0.10, 0.40], atol=1e-9)
+
+
+def test_stream_parameters_are_registered_on_the_objects_given_without_a_bench(robot):
+    """hil.params registers motion.stream.* on any object with the Streamed protocol: a write is
+    validated at once (refused while no stream runs), applied at the tick boundary as a retarget
+    of that one coordinate, a refused retarget is the write's refusal event."""
+    from controller.kinematics import fk
+    from controller.task import Controller
+    from hil.params import PARAM_NAMES, STREAM_PARAM_NAMES, bench_params
+    from hil.signals import bench_registry
+
+    class Rec:  # what record.signals needs of a recorder
+        registry = bench_registry(extras=True)
+        started = False
+        selection = None
+
+    class Streamed:  # what motion.stream.* needs of a streamed motion
+        running = False
+        q = np.radians([10.0, 0, 0, 0, 90, 0])
+        writes: list = []
+
+        def target_q(self):
+            return self.q
+
+        def target_xyz(self):
+            return fk(robot, self.q)[:3, 3]
+
+        def write(self, **target):
+            if target.get("to_deg") is not None and target["to_deg"][1] > 50:
+                raise StreamError("retarget: joint 2 is not allowed there")
+            self.writes.append(target)
+
+    stream = Streamed()
+    reg = bench_params(Controller(robot, DT), robot, Rec(), stream)
+    assert set(reg.names()) == set(PARAM_NAMES) and set(STREAM_PARAM_NAMES) <= set(reg.names())
+    assert reg.get("motion.stream.target_deg.j1") == pytest.approx(10.0)
+    assert reg.get("motion.stream.target_xyz_m.z") == pytest.approx(fk(robot, stream.q)[2, 3])
+    with pytest.raises(ParamError, match="no streamed motion is running"):
+        reg.request("motion.stream.target_deg.j1", 20.0)
+    stream.running = True
+    reg.request("motion.stream.target_deg.j1", 20.0)
+    reg.request("motion.stream.target_deg.j2", 60.0)
+    reg.request("motion.stream.target_xyz_m.x", 0.3)
+    assert not stream.writes  # queued only
+    events: list = []
+    reg.apply_pending(3, lambda tick, text: events.append((tick, text)))
+    assert np.allclose(stream.writes[0]["to_deg"], [20, 0, 0, 0, 90, 0])
+    xyz = fk(robot, stream.q)[:3, 3]
+    assert np.allclose(stream.writes[1]["to_xyz_m"], [0.3, xyz[1], xyz[2]]) and len(stream.writes) == 2
+    assert events[0] == (3, "param motion.stream.target_deg.j1 10 → 20")
+    assert events[1][1].startswith("param motion.stream.target_deg.j2 refused:") and "not allowed" in events[1][1]
