@@ -42,7 +42,7 @@ from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ru
 from controller.kinematics import IkStatus, fk, ik, rpy_to_matrix
 from controller.robot import Robot
 
-__all__ = ["OnlineSource", "joint_target", "LIMIT_TOL_RAD"]
+__all__ = ["OnlineSource", "joint_target", "outside_limits", "LIMIT_TOL_RAD"]
 
 #: slack on the joint limits for a trajectory's position extrema (rad): rounding only
 LIMIT_TOL_RAD = 1e-9
@@ -51,6 +51,18 @@ _RUNNING = (Result.Working, Result.Finished)
 
 def _deg(q: Sequence[float]) -> str:
     return "[" + ", ".join(f"{math.degrees(x):.2f}" for x in q) + "] deg"
+
+
+def outside_limits(robot: Robot, q: np.ndarray) -> str:
+    """The one-line reason the joint target ``q`` (rad) lies outside ``robot``'s joint limits
+    (the first joint that does), or "" when it is inside."""
+    lim = robot.joint_limits
+    bad = np.nonzero((q < lim[:, 0]) | (q > lim[:, 1]))[0]
+    if not bad.size:
+        return ""
+    i = int(bad[0])
+    return (f"joint {i + 1} target {math.degrees(q[i]):.2f} deg is outside "
+            f"[{math.degrees(lim[i, 0]):.1f}, {math.degrees(lim[i, 1]):.1f}] deg")
 
 
 def joint_target(robot: Robot, xyz_m: Sequence[float], q_near: Sequence[float],
@@ -137,12 +149,9 @@ class OnlineSource:
             return None, None, f"joint target must be 6 finite angles, got {np.asarray(q_target).tolist()}"
         if self.stopping or self._ending:
             return None, None, "the streamed motion is stopping"
-        lim = self.robot.joint_limits
-        bad = np.nonzero((q < lim[:, 0]) | (q > lim[:, 1]))[0]
-        if bad.size:
-            i = int(bad[0])
-            return None, None, (f"joint {i + 1} target {math.degrees(q[i]):.2f} deg is outside "
-                                f"[{math.degrees(lim[i, 0]):.1f}, {math.degrees(lim[i, 1]):.1f}] deg")
+        why = outside_limits(self.robot, q)
+        if why:
+            return None, None, why
         cand, i, traj = self._cand, self._inp, self._traj
         cand.current_position, cand.current_velocity = i.current_position, i.current_velocity
         cand.current_acceleration = i.current_acceleration

@@ -14,7 +14,10 @@ The row's blocks are bound by name from the registry once, when the bench is mad
 Events (controller, backend, step ends, parameter changes, faults, marks) go once into the
 bench's :attr:`Bench.events` stream (:mod:`hil.events`): the recorder and the live view each
 receive every one once. Parameters (:attr:`Bench.params`, :mod:`hil.params`) own the step
-defaults the bench reads; their writes are applied at the start of a tick.
+defaults the bench reads; their writes are applied at the start of a tick. The streamed motion
+(:attr:`Bench.stream`, :mod:`hil.stream_step`) takes targets from :meth:`Bench.retarget`, the
+``stream`` step and the ``motion.stream.*`` parameters; a bench made with ``stream=True`` also
+records its ``stream.*`` signals (bound by name as the rest of the row).
 What is recorded: the config's ``[recording]`` table (:mod:`hil.recording.table`). On a CAN
 backend (:meth:`hil.io.BackendABC.can_bus_config`) a passive bus monitor, opened before the
 backend (after it for a socketcand hub the backend starts) and stopped before it closes, logs
