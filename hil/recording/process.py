@@ -50,14 +50,12 @@ from __future__ import annotations
 import collections
 import os
 import queue
-import signal
 import subprocess
 import sys
 import threading
 import time
 import weakref
 from dataclasses import dataclass
-from multiprocessing import Pipe
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
@@ -66,6 +64,8 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from controller.errors import RunError
+from hil.helper_process import (attach_block, block_layout, death_reason, end_process, helper_main,
+                                off_loop_cpus, spawn)
 from hil.recording.captures import Capture, CaptureSpec
 from hil.recording.mf4 import can_frame_dtype
 from hil.recording.ring import RecordRing, RowRing, ring_bytes, row_dtype
@@ -109,11 +109,7 @@ def _layout(width: int, capacity: int, can_bytes: int | None) -> list[tuple[int,
     sizes = [ring_bytes(row_dtype(width), capacity), ring_bytes(MARK_DTYPE, _MARKS)]
     if can_bytes is not None:
         sizes.append(ring_bytes(can_frame_dtype(can_bytes), _FRAMES))
-    out, off = [], 0
-    for n in sizes:
-        out.append((off, n))
-        off += (n + 63) // 64 * 64
-    return out
+    return block_layout(sizes)
 
 
 def _rings(buf: memoryview, spec_width: int, capacity: int, can_bytes: int | None, *,
@@ -131,19 +127,8 @@ def _rings(buf: memoryview, spec_width: int, capacity: int, can_bytes: int | Non
     return rows, marks, frames
 
 
-def writer_cpus() -> set[int] | None:
-    """The CPUs for a helper: every CPU but the loop's — the one the loop process is pinned to,
-    else the highest it may use (where a real-time loop pins itself, ``cpu = "auto"`` of
-    :class:`hil.loop.LoopConfig`: CPU 0 takes most interrupts); None with a single CPU."""
-    n = os.cpu_count() or 1
-    if n < 2 or not hasattr(os, "sched_setaffinity"):
-        return None
-    own = os.sched_getaffinity(0)
-    if len(own) == 1:
-        loop, allowed = next(iter(own)), set(range(n))
-    else:
-        loop, allowed = max(own), set(own)
-    return (allowed - {loop}) or None
+#: the CPUs for the writer: every CPU but the loop's (:func:`hil.helper_process.off_loop_cpus`)
+writer_cpus = off_loop_cpus
 
 
 class _Frames:
@@ -229,28 +214,12 @@ class WriterProcess:
         spec = self._spec
         begin_file(self.path, spec.selection, separate=spec.separate, can=self.can,
                    metadata=spec.metadata, start_ns=spec.start_ns)
-        mine, theirs = Pipe(duplex=True)
-        # the helper imports this very package (first on its path), whatever its directory
-        root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
         try:
-            self._proc = subprocess.Popen(
-                [sys.executable, "-m", "hil.recording.process", "--fd", str(theirs.fileno())],
-                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env)
+            self._proc, mine, self.pinning = spawn("hil.recording.process", self._cpus)
         except BaseException:
-            mine.close()
             self._release()
             raise
-        finally:
-            theirs.close()
         self._conn = mine
-        if self._cpus:
-            try:
-                os.sched_setaffinity(self._proc.pid, self._cpus)
-                self.pinning = f"CPUs {sorted(self._cpus)}"
-            except OSError as exc:
-                self.pinning = f"not pinned ({exc.strerror})"
         mine.send(self._spec)
         threading.Thread(target=self._read, args=(weakref.ref(self), mine, self._replies),
                          name="mf4-writer-replies", daemon=True).start()
@@ -299,12 +268,7 @@ class WriterProcess:
             del self
 
     def _death(self) -> str:
-        proc = self._proc
-        try:
-            rc = proc.wait(timeout=2.0)
-        except subprocess.TimeoutExpired:
-            return "its connection closed"
-        return f"killed by signal {-rc}" if rc < 0 else f"exit status {rc}"
+        return death_reason(self._proc)
 
     def _fail(self, why: str) -> None:
         if self.error is None:
@@ -435,11 +399,7 @@ class WriterProcess:
         if self._conn is not None:
             self._conn.close()
         if self._proc is not None:
-            try:
-                self._proc.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                self._proc.wait()
+            end_process(self._proc)
         self._release()
 
     def _release(self) -> None:
@@ -470,21 +430,6 @@ def _free_block(shm: SharedMemory, rings: Sequence[RecordRing | None]) -> None:
 
 
 # ---------------------------------------------------------------------- the helper process
-def _attach(name: str) -> SharedMemory:
-    """The bench's block, not registered with this process's resource tracker (the bench owns
-    and unlinks it; CPython gh-82300: an attaching process would unlink it at its exit)."""
-    if sys.version_info >= (3, 13):
-        return SharedMemory(name, track=False)
-    from multiprocessing import resource_tracker
-
-    register = resource_tracker.register
-    resource_tracker.register = lambda *a, **k: None
-    try:
-        return SharedMemory(name)
-    finally:
-        resource_tracker.register = register
-
-
 def _marks_taker(ring: RecordRing) -> Callable[[], list[tuple[int, str]]]:
     out = np.zeros(ring.capacity, dtype=MARK_DTYPE)
 
@@ -499,7 +444,7 @@ def serve(conn: Connection) -> int:
     """The helper's work: build the writer on the shared rings, drain on commands and every
     chunk, until ``close`` (0) or the bench's end (0, file left unfinalised)."""
     spec: WriterSpec = conn.recv()
-    shm = _attach(spec.shm_name)
+    shm = attach_block(spec.shm_name)
     can_bytes = spec.can[1] if spec.can else None
     rings = _rings(shm.buf, spec.width, spec.capacity, can_bytes, attach=True)
     try:
@@ -545,22 +490,7 @@ def _serve(conn: Connection, spec: WriterSpec, rows: RowRing, marks: RecordRing,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(prog="python -m hil.recording.process")
-    ap.add_argument("--fd", type=int, required=True)
-    args = ap.parse_args(argv)
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):   # the bench's to handle
-        signal.signal(sig, signal.SIG_IGN)
-    conn = Connection(args.fd)
-    try:
-        return serve(conn)
-    except BaseException as exc:   # said to the bench in one line; the file stays as it is
-        try:
-            conn.send(("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
-        except OSError:
-            pass
-        return 1
+    return helper_main("python -m hil.recording.process", serve, argv)
 
 
 if __name__ == "__main__":
