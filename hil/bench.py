@@ -338,7 +338,7 @@ class Bench:
         row[c_work] = (clock_ns() - t0_ns) * 1e-9
         self.recorder.record(self.slot, row)  # the file's time is the slot's
         if self.live is not None:
-            self.live.push(row)
+            self.live.push(self.tick, row)
         self.tick += 1
         self.slot += 1
 

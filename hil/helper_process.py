@@ -18,9 +18,10 @@ from multiprocessing import Pipe
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
-__all__ = ["attach_block", "block_layout", "death_reason", "helper_main", "off_loop_cpus", "spawn"]
+__all__ = ["attach_block", "block_layout", "closed_push", "death_reason", "end_process", "free_block",
+           "helper_main", "off_loop_cpus", "spawn"]
 
 
 def off_loop_cpus() -> set[int] | None:
@@ -89,6 +90,27 @@ def end_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def free_block(shm: SharedMemory, rings: Sequence[Any]) -> None:
+    """Release the rings' views (:mod:`hil.recording.ring`; None entries skipped), unlink the
+    block's name (if still there) and unmap it (at close, or when its owner is dropped)."""
+    for r in rings:
+        if r is not None:
+            r.release()
+    try:
+        shm.unlink()
+    except FileNotFoundError:
+        pass
+    try:
+        shm.close()
+    except BufferError:   # a view still held somewhere: the mapping goes with the process
+        pass
+
+
+def closed_push(tick: int, row: Any) -> bool:
+    """What a ring's push becomes once its helper is closed: nothing kept."""
+    return False
 
 
 def attach_block(name: str) -> SharedMemory:

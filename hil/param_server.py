@@ -27,7 +27,7 @@ class ParamClientError(RunError):
 
 class _Handler(socketserver.StreamRequestHandler):
     def handle(self) -> None:
-        reg: ParamRegistry = self.server.registry  # type: ignore[attr-defined]
+        reg = self.server.registry  # type: ignore[attr-defined]
         for line in self.rfile:
             try:
                 req = json.loads(line)
@@ -54,9 +54,11 @@ class _Server(socketserver.ThreadingTCPServer):
 
 
 class ParamServer:
-    """Serve ``registry`` on ``host:port`` (port 0: a free one, see :attr:`port`)."""
+    """Serve ``registry`` on ``host:port`` (port 0: a free one, see :attr:`port`): a
+    :class:`~hil.params.ParamRegistry`, or the live view's :class:`~hil.live.publisher.BenchParams`
+    (the bench's registry seen from the live view's process; ``describe``, ``get``, ``request``)."""
 
-    def __init__(self, registry: ParamRegistry, host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, registry: ParamRegistry | Any, host: str = "127.0.0.1", port: int = 0) -> None:
         self._srv = _Server((host, port), _Handler)
         self._srv.registry = registry  # type: ignore[attr-defined]
         self.port = int(self._srv.server_address[1])

@@ -20,7 +20,6 @@ from hil.bench_config import BenchConfig, override
 from hil.steps import Enable, MoveJoint, Wait
 from hil.live.config import LiveConfig, LiveConfigError, parse_live  # noqa: E402
 from hil.live.pose import link_points, link_transforms, quaternion  # noqa: E402
-from hil.live.ring import LiveRing  # noqa: E402
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 KP = "position_loop.kp_1_s.j1"
@@ -75,7 +74,7 @@ class FoxgloveClient:
 
 def _wait_for_sink(bench: Bench, group: str) -> None:
     end = time.monotonic() + 5
-    while not bench.live._chan[group].has_sinks():
+    while not bench.live.subscribed(group):
         assert time.monotonic() < end, "the server never registered the subscription"
         time.sleep(0.01)
 
@@ -165,7 +164,7 @@ def _run(live: LiveConfig | None, stalled_client: bool = False):
             client = FoxgloveClient(bench.live.url)
             for i, topic in enumerate(sorted(client.channels)):
                 client.subscribe(topic, i + 1)
-            for g in bench.live._groups:
+            for g in bench.live.groups:
                 _wait_for_sink(bench, g)
         res = bench.run([Enable(), MoveJoint(q_goal=q_goal), Wait(0.1)])
         if client is not None:
@@ -181,20 +180,6 @@ def test_a_stalled_client_does_not_change_the_run():
     assert rec.ticks == ref_rec.ticks
     for name in ("joint1.q_rad", "joint1.da_code", "joint6.q_rad", "tool.accel_x_m_s2"):
         np.testing.assert_array_equal(rec.column(name), ref_rec.column(name))
-
-
-def test_ring_drops_the_oldest_rows_and_counts_them():
-    ring = LiveRing(3, 8)
-    for k in range(5):
-        ring.push(np.full(3, float(k)))
-    first, rows = ring.take()
-    assert first == 0 and rows[:, 0].tolist() == [0, 1, 2, 3, 4] and ring.dropped == 0
-    for k in range(5, 30):
-        ring.push(np.full(3, float(k)))
-    first, rows = ring.take()
-    assert rows[:, 0].tolist() == list(range(first, 30))
-    assert rows.shape[0] == 7 and ring.dropped == 30 - 5 - 7
-    assert ring.take()[1].shape[0] == 0
 
 
 def test_frames_compose_to_the_forward_kinematics(robot):
@@ -218,7 +203,7 @@ def test_frames_compose_to_the_forward_kinematics(robot):
 
 
 def test_spectrum_finds_a_sine_with_its_amplitude():
-    from hil.live.session import accel_spectrum
+    from hil.live.publisher import accel_spectrum
 
     n, dt = 1024, 1e-3
     t = np.arange(n) * dt
@@ -274,7 +259,7 @@ def test_shipped_layout_names_only_what_the_bench_publishes():
         topics = sorted(client.channels)
         for i, topic in enumerate(topics):
             client.subscribe(topic, i + 1)
-        for g in bench.live._groups:
+        for g in bench.live.groups:
             _wait_for_sink(bench, g)
         bench.params.request(KP, 41.0)  # an event for /events
         res = bench.run([Enable(), MoveJoint(q_goal=bench.robot.home + np.radians([10, 0, 0, 0, 0, 0])), Wait(1.2)])
@@ -298,8 +283,8 @@ def client_encoding_is_json(topic: str) -> bool:
 
 def test_every_event_reaches_the_live_log_and_the_recording_exactly_once(tmp_path):
     """Events put while the loop runs — by the controller (its list, drained by the bench each
-    tick), by a step and by another thread — are published once each to the live log (the
-    publisher thread, running at the same time) and recorded once each in the MF4 file."""
+    tick), by a step and by another thread — are published once each to the live log (read by a
+    Foxglove client from the helper process, running at the same time) and recorded once each in the MF4 file."""
     from dataclasses import dataclass
 
     from hil.recorder import load_recording
@@ -322,17 +307,23 @@ def test_every_event_reaches_the_live_log_and_the_recording_exactly_once(tmp_pat
 
     live = LiveConfig(rate_hz=50.0, pace="realtime", param_port=-1)  # ~0.3 s: the publisher runs meanwhile
     with Bench(override(BenchConfig(), live=live)) as bench:
-        logged: list[str] = []
-        publish = bench.live.log_event
-        bench.live.log_event = lambda text, *a, **k: (logged.append(text), publish(text, *a, **k))
+        client = FoxgloveClient(bench.live.url)
+        client.pump(lambda: "/events" in client.channels, 5)
+        client.subscribe("/events", 1)
+        time.sleep(0.3)  # the subscription lands before the first event
+        done = threading.Event()
+        reader = threading.Thread(target=client.pump, args=(done.is_set, 60))
+        reader.start()
         bench.record_to(tmp_path, "run")
         bench.power_on()
         stop = threading.Event()
+        put: list[str] = []
 
         def other_thread() -> None:
             i = 0
             while not stop.is_set() and i < 200:
-                bench.events.put(bench.tick, f"thread {i}")
+                put.append(f"thread {i}")
+                bench.events.put(bench.tick, put[-1])
                 i += 1
                 time.sleep(0.001)
 
@@ -341,16 +332,51 @@ def test_every_event_reaches_the_live_log_and_the_recording_exactly_once(tmp_pat
         res = bench.run([Chatty(), Wait(0.05)])
         stop.set()
         th.join()
-        published_during_run = len(logged)
+        published_during_run = len(client.messages)
         files = bench.write_recording(tmp_path, "run")
+        n_events = len(bench.events)
+    # the bench closed: the helper published the last events before it ended
+    client.pump(lambda: len(client.messages) >= n_events, 5)
+    done.set()
+    reader.join()
+    client.close()
+    logged = [_log_message(payload) for _sub, _t, payload in client.messages]
     assert res.ok, res.message
-    assert 0 < published_during_run  # the publisher thread took events while the loop ran
-    sent = [f"ctl {k}" for k in range(300)] + [f"step {k}" for k in range(300)]
-    sent += [t for t in logged if t.startswith("thread ")]
-    assert len([t for t in logged if t.startswith("thread ")]) > 0
+    assert 0 < published_during_run  # the helper published events while the loop ran
+    sent = [f"ctl {k}" for k in range(300)] + [f"step {k}" for k in range(300)] + put
+    assert put
     recorded = [e.label for e in load_recording(files[0]).events]
     for text in sent:
         assert logged.count(text) == 1, text
         assert recorded.count(text) == 1, text
     # and nothing else twice: the bench's own events (power on, done: ...) too
     assert len(logged) == len(set(logged)) and sorted(logged) == sorted(recorded)
+
+
+def _varint(b: bytes, i: int) -> tuple[int, int]:
+    v = shift = 0
+    while True:
+        c = b[i]
+        i += 1
+        v |= (c & 0x7F) << shift
+        shift += 7
+        if c < 0x80:
+            return v, i
+
+
+def _log_message(payload: bytes) -> str:
+    """The ``message`` (field 3) of a protobuf-encoded ``foxglove.Log``."""
+    i = 0
+    while i < len(payload):
+        key, i = _varint(payload, i)
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            _, i = _varint(payload, i)
+        elif wire == 2:
+            n, i = _varint(payload, i)
+            if field == 3:
+                return payload[i:i + n].decode("utf-8")
+            i += n
+        else:
+            i += 8 if wire == 1 else 4
+    raise AssertionError("a Log message without text")

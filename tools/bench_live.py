@@ -83,13 +83,14 @@ def run_case(name: str, seconds: float, live: LiveConfig | None, client: str | N
         q_goal = bench.robot.home + np.radians([30, -15, 20, 10, -10, 45])
         r = bench.run([Enable(), MoveJoint(q_goal=q_goal, speed_scale=0.4), Wait(seconds)])
         rep = bench.reports[-1]
-        if bench.live is not None:
-            res["published"] = bench.live.published
-            res["ring_dropped"] = bench.live.ring.dropped
+        session = bench.live
         stop.set()
         if th is not None:
             th.join(timeout=5)
             res["client_received"] = out.get("received", 0)
+    if session is not None:  # the helper's figures, told at its close
+        res["published"] = session.published
+        res["ring_dropped"] = session.dropped
     res.update(ok=r.ok, ticks=rep.ticks, overruns=rep.overruns, skipped=rep.skipped,
                lateness_us=summary(rep.lateness_ns / 1e3) if rep.lateness_ns is not None else None,
                work_us=summary(rep.work_ns / 1e3) if rep.work_ns is not None else None)

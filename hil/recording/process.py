@@ -64,8 +64,8 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from controller.errors import RunError
-from hil.helper_process import (attach_block, block_layout, death_reason, end_process, helper_main,
-                                off_loop_cpus, spawn)
+from hil.helper_process import (attach_block, block_layout, closed_push, death_reason, end_process,
+                                free_block, helper_main, off_loop_cpus, spawn)
 from hil.recording.captures import Capture, CaptureSpec
 from hil.recording.mf4 import can_frame_dtype
 from hil.recording.ring import RecordRing, RowRing, ring_bytes, row_dtype
@@ -175,7 +175,7 @@ class WriterProcess:
         self._shm = SharedMemory(create=True, size=off + size)
         self.ring, self._marks, self._frames = _rings(self._shm.buf, width, cap, can_bytes,
                                                       attach=False)
-        self._free = weakref.finalize(self, _free_block, self._shm,
+        self._free = weakref.finalize(self, free_block, self._shm,
                                       (self.ring, self._marks, self._frames))
         self.record = self.ring.push          # the loop's call: no extra Python frame
         self._mark_rec = np.zeros(1, dtype=MARK_DTYPE)
@@ -377,6 +377,10 @@ class WriterProcess:
         if self.error is None:
             if self.can is not None:
                 self._forward_frames()
+            for _ in range(len(self._pending) // _MARKS + 2):  # marks waiting here: into the file
+                if not self._pending or self.error is not None:
+                    break
+                self.sync()
             self._flush_marks()
             meta = dict(metadata or {})
             meta["writer"] = f"process, {self.pinning}"
@@ -405,28 +409,8 @@ class WriterProcess:
     def _release(self) -> None:
         if self.ring._hdr is not None:
             self._counts = (self.ring.pushed, self.ring.dropped, self.ring.first_drop_tick)
-        self.record = _closed_record
+        self.record = closed_push
         self._free()
-
-
-def _closed_record(tick: int, row: np.ndarray) -> bool:
-    return False
-
-
-def _free_block(shm: SharedMemory, rings: Sequence[RecordRing | None]) -> None:
-    """Release the rings' views, unlink the block's name (if still there) and unmap it (at
-    close, or when a writer is dropped without one)."""
-    for r in rings:
-        if r is not None:
-            r.release()
-    try:
-        shm.unlink()
-    except FileNotFoundError:
-        pass
-    try:
-        shm.close()
-    except BufferError:   # a view still held somewhere: the mapping goes with the process
-        pass
 
 
 # ---------------------------------------------------------------------- the helper process
