@@ -4,9 +4,15 @@ Foxglove protocol) against the bench's server on 127.0.0.1, during a run on the 
 from __future__ import annotations
 
 import json
+import os
+import signal
 import struct
+import subprocess
+import sys
+import textwrap
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,8 +22,11 @@ from websockets.exceptions import ConnectionClosed  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
 from hil.bench import Bench  # noqa: E402
-from hil.bench_config import BenchConfig, override
-from hil.steps import Enable, MoveJoint, Wait
+from hil.bench_config import BenchConfig, override  # noqa: E402
+from hil.cli import main  # noqa: E402
+from hil.helper_process import off_loop_cpus  # noqa: E402
+from hil.recorder import load_recording  # noqa: E402
+from hil.steps import Enable, MoveJoint, Step, Wait  # noqa: E402
 from hil.live.config import LiveConfig, LiveConfigError, parse_live  # noqa: E402
 from hil.live.pose import link_points, link_transforms, quaternion  # noqa: E402
 
@@ -380,3 +389,182 @@ def _log_message(payload: bytes) -> str:
         else:
             i += 8 if wire == 1 else 4
     raise AssertionError("a Log message without text")
+
+# ---------------------------------------------------------------------------- the helper process
+# The live view in its own process (hil.live.publisher, fed by hil.live.session): a separate
+# process, pinned off the loop's CPU, that owns the Foxglove and parameter servers; parameter
+# writes through it (Foxglove client, ``robot-hil param``) validated by the bench's registry and
+# applied at a tick start; its death said loudly while the run goes on; never left behind.
+
+def _listening_inode(port: int) -> int:
+    """The socket inode listening on 127.0.0.1:``port`` (/proc/net/tcp)."""
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        f = line.split()
+        addr, state = f[1], f[3]
+        if state == "0A" and int(addr.split(":")[1], 16) == port:
+            return int(f[9])
+    raise AssertionError(f"nothing listens on port {port}")
+
+
+def _socket_inodes(pid: int) -> set[int]:
+    out = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            out.add(int(target[8:-1]))
+    return out
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] in "ZX"
+    except OSError:
+        return True
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc")
+def test_the_live_view_is_a_separate_process_pinned_off_the_loop_cpu_owning_the_servers():
+    live = LiveConfig(pace="free", param_port=0)
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        session = bench.live
+        pid = session.pid
+        assert pid is not None and pid != os.getpid()
+        assert int(Path(f"/proc/{pid}/stat").read_text().split(") ")[1].split()[1]) == os.getpid()
+        # both servers listen in the helper, not in the bench's process
+        for port in (session.port, session.param_port):
+            inode = _listening_inode(port)
+            assert inode in _socket_inodes(pid) and inode not in _socket_inodes(os.getpid())
+        cpus = off_loop_cpus()
+        if cpus is None:
+            assert session.pinning == "not pinned"
+        else:
+            assert os.sched_getaffinity(pid) == cpus
+            assert max(os.sched_getaffinity(0)) not in cpus   # the loop's CPU ("auto")
+            assert session.pinning == f"CPUs {sorted(cpus)}"
+        bench.power_on()
+        assert bench.run([Enable(), Wait(0.05)]).ok
+    assert _gone(pid)   # waited for at the bench's close
+
+
+class KillLive(Step):
+    """SIGKILL the live view's process once the run has gone ``after_s``."""
+
+    label = "kill live view"
+    keeps_setpoint = True
+
+    def __init__(self, after_s: float) -> None:
+        self.after_s, self.timeout_s = after_s, 10.0
+
+    def start(self, bench) -> None:
+        self.at = bench.time_s + self.after_s
+
+    def poll(self, bench) -> bool:
+        if bench.time_s >= self.at:
+            os.kill(bench.live.pid, signal.SIGKILL)
+            return True
+        return False
+
+
+def test_a_killed_live_view_is_said_in_one_line_and_in_the_recording_and_the_run_goes_on(tmp_path, capfd):
+    live = LiveConfig(pace="realtime", param_port=0)
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        session = bench.live
+        bench.record_to(tmp_path, "run")
+        bench.power_on()
+        home = bench.robot.home
+        res = bench.run([Enable(), KillLive(0.1), MoveJoint(q_goal=home + np.radians([10, 0, 0, 0, 0, 0])),
+                         Wait(0.3)])
+        files = bench.write_recording(tmp_path, "run")
+    assert res.ok, res.message   # the live view only observes: the run ended as planned
+    err = capfd.readouterr().err
+    lines = [ln for ln in err.splitlines() if "live view process failed" in ln]
+    assert lines == ["robot-hil: warning: the live view process failed (killed by signal 9): "
+                     "the run goes on without the live view and its parameter server"]
+    assert session.error is not None and "Traceback" not in err
+    events = [e for e in load_recording(files[0]).events if e.label.startswith("live view lost")]
+    assert [e.label for e in events] == ["live view lost: killed by signal 9"]
+    assert _gone(session.pid)
+
+
+def test_writes_from_a_foxglove_client_and_robot_hil_param_are_validated_by_the_bench_and_applied_at_a_tick_start(capsys):
+    live = LiveConfig(pace="free", param_port=0)
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        bench.power_on()
+        client = FoxgloveClient(bench.live.url)
+        port = str(bench.live.param_port)
+        # between runs: queued, then applied at the start of the run's first tick
+        assert main(["param", "--port", port, "set", KP, "55"]) == 0
+        assert main(["param", "--port", port, "set", KP, "1e6"]) == 2   # refused by the registry
+        client.set_param(KP, -3.0, "bad")                                 # refused too
+        client.pump(lambda: any(r.get("id") == "bad" for r in client.replies) and client.status, 10)
+        assert bench.params.pending == 1 and bench.controller.loop.config.kp_1_s[0] == 40.0
+        tick0 = bench.tick
+        res = bench.run([Enable(), Wait(0.05)])
+        assert main(["param", "--port", port, "get", KP]) == 0
+        client.close()
+    assert res.ok, res.message
+    text = capsys.readouterr()
+    assert f"{KP} := 55 (applied at the next tick)" in text.out and f"{KP} = 55" in text.out
+    refusal = [ln for ln in text.err.splitlines() if "outside" in ln]
+    assert len(refusal) == 1 and "1e+06 1/s is outside [0.1, 1000] 1/s" in refusal[0]
+    [status] = client.status
+    assert "-3 1/s is outside" in status["message"] and "\n" not in status["message"]
+    [reply] = [r for r in client.replies if r.get("id") == "bad"]
+    assert reply["parameters"] == [{"name": KP, "type": "float64", "value": 55.0}]  # the queued value
+    assert bench.params.changes == [(tick0, KP, 40.0, 55.0)]   # at the first tick's start
+    assert bench.controller.loop.config.kp_1_s[0] == 55.0
+
+
+def test_the_live_view_never_outlives_a_killed_bench(tmp_path):
+    script = tmp_path / "bench.py"
+    script.write_text(textwrap.dedent("""
+        import sys, time
+        from hil.bench import Bench
+        from hil.bench_config import BenchConfig, override
+        from hil.live.config import LiveConfig
+        bench = Bench(override(BenchConfig(), live=LiveConfig(pace="free"))).open()
+        print(bench.live.pid, flush=True)
+        time.sleep(60)
+    """))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            env=env, text=True)
+    try:
+        helper = int(proc.stdout.readline())
+        assert not _gone(helper)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        end = time.monotonic() + 20
+        while not _gone(helper) and time.monotonic() < end:
+            time.sleep(0.05)
+        assert _gone(helper)
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_an_event_put_from_another_thread_reaches_the_client_once_with_its_tick_time():
+    """A bench event (here from another thread, between runs) goes to the helper once, with
+    the time of the tick it was put before."""
+    live = LiveConfig(pace="free", param_port=-1)
+    with Bench(override(BenchConfig(), live=live)) as bench:
+        client = FoxgloveClient(bench.live.url)
+        client.pump(lambda: "/events" in client.channels, 5)
+        client.subscribe("/events", 1)
+        time.sleep(0.3)
+        bench.power_on()
+        assert bench.run([Enable(), Wait(0.05)]).ok
+        tick = bench.tick
+        th = threading.Thread(target=bench.events.put, args=(tick, "hello from a thread"))
+        th.start()
+        th.join()
+        client.pump(lambda: any(b"hello from a thread" in p for _, _, p in client.messages), 5)
+        time.sleep(0.1)  # a second copy would be there by now
+        client.pump(lambda: False, 0.2)
+        client.close()
+    hits = [(t, p) for _, t, p in client.messages if b"hello from a thread" in p]
+    assert len(hits) == 1 and hits[0][0] == int(round(tick * bench.period_s * 1e9))
+    assert _log_message(hits[0][1]) == "hello from a thread"

@@ -77,8 +77,8 @@ def _write(reg: Any, name: str, value: Any) -> tuple[str, Any, str | None]:
     """One write of a client: (name, the value that will be in force, the refusal or None)."""
     try:
         return name, reg.request(name, value), None
-    except ParamError as exc:
-        return name, (reg.get(name) if name in reg else None), str(exc)
+    except ParamError as exc:   # the value in force stays (a queued write's, if any)
+        return name, dict(param_values(reg, [name], pending=True)).get(name), str(exc)
 
 
 def _answer(reg: Any, op: str, args: tuple) -> tuple[bool, Any]:
