@@ -1,8 +1,9 @@
-"""What the recording costs a real-time loop: the bench in real time (FMU in-process, 1 kHz)
-with no recording (the row copy skipped), the MF4 writer as a thread of the loop's process, and the writer as a
-helper process fed through shared memory (hil.recording.process), interleaved run by run in one
-process; per case the skipped slots of each run and the medians over the runs of lateness
-p50/p99/max and tick work p50 (µs), side by side.
+"""What the helpers cost a real-time loop: the bench in real time (FMU in-process, 1 kHz)
+with no recording (the row copy skipped), the MF4 writer as a thread of the loop's process, the
+writer as a helper process fed through shared memory (hil.recording.process), and the writer
+process plus the live view (its helper process, hil.live.publisher) with a Foxglove client
+reading every channel, interleaved run by run in one process; per case the skipped slots of each
+run and the medians over the runs of lateness p50/p99/max and tick work p50 (µs), side by side.
 
     python tools/bench_rt_helpers.py [--seconds S] [--rounds N]
 
@@ -12,6 +13,8 @@ Numbers from a loaded machine are indicative only: compare the cases with each o
 from __future__ import annotations
 
 import argparse
+import json
+import multiprocessing
 import statistics
 import tempfile
 from dataclasses import replace
@@ -19,10 +22,31 @@ from dataclasses import replace
 import numpy as np
 
 from hil.bench import Bench
-from hil.bench_config import BenchConfig
+from hil.bench_config import BenchConfig, override
+from hil.live.config import LiveConfig
 from hil.steps import Enable, MoveJoint, Wait
 
-CASES = ("no recording", "writer thread", "writer process")
+CASES = ("no recording", "writer thread", "writer process", "live + a reading client")
+
+
+def _read_all(url: str, stop, got) -> None:
+    """A Foxglove WebSocket client (its own process, as a Foxglove app would be) subscribed to
+    every channel, reading all until ``stop`` is set (``got``: the binary messages received)."""
+    from websockets.sync.client import connect
+
+    with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
+        ids: list[int] = []
+        while len(ids) < 6:   # the signal groups, /ctl/state, /events, /tf, ... advertised at once
+            m = ws.recv(timeout=5)
+            if isinstance(m, str) and json.loads(m)["op"] == "advertise":
+                ids += [c["id"] for c in json.loads(m)["channels"]]
+        ws.send(json.dumps({"op": "subscribe",
+                            "subscriptions": [{"id": k, "channelId": c} for k, c in enumerate(ids)]}))
+        while not stop.is_set():
+            try:
+                got.value += isinstance(ws.recv(timeout=0.2), bytes)
+            except TimeoutError:
+                continue
 
 
 def _no_recording(bench: Bench) -> None:
@@ -44,15 +68,26 @@ def _steps(bench: Bench, seconds: float) -> list:
 
 def run_case(case: str, seconds: float, out: str) -> dict:
     """One real-time run of about ``seconds``; its loop report's figures."""
-    with Bench(replace(BenchConfig(), realtime=True)) as b:
+    live = LiveConfig(param_port=0) if case.startswith("live") else None
+    mp = multiprocessing.get_context("spawn")
+    stop, got, reader = mp.Event(), mp.Value("q", 0), None
+    with Bench(override(replace(BenchConfig(), realtime=True), live=live)) as b:
         b.recorder.writer = "thread" if case == "writer thread" else "process"
         b.record_to(out, case.replace(" ", "_"))
         if case == "no recording":
             _no_recording(b)
+        if live is not None:
+            reader = mp.Process(target=_read_all, args=(b.live.url, stop, got), daemon=True)
+            reader.start()
+            while not b.live.subscribed("joint"):
+                pass
         b.power_on()
         res = b.run(_steps(b, seconds))
         rep = res.loop
-        return {"ok": res.ok, "ticks": rep.ticks, "skipped": rep.skipped,
+        stop.set()
+        if reader is not None:
+            reader.join()
+        return {"received": got.value, "ok": res.ok, "ticks": rep.ticks, "skipped": rep.skipped,
                 "overruns": rep.overruns, "late_p50": rep.lateness_us["p50"],
                 "late_p99": rep.lateness_us["p99"], "late_max": rep.lateness_us["max"],
                 "work_p50": rep.work_us["p50"], "dropped": res.dropped_rows,
@@ -76,12 +111,12 @@ def main() -> None:
                 results[case].append(run_case(case, args.seconds, out))
     print(f"real time, FMU in-process, 1 kHz, {args.rounds} interleaved runs of ~{args.seconds:g} s "
           f"per case (medians over the runs; µs)")
-    print(f"{'case':<16} {'ticks':>7} {'skipped slots per run':<24} {'late p50':>8} {'late p99':>8} "
+    print(f"{'case':<24} {'ticks':>7} {'skipped slots per run':<24} {'late p50':>8} {'late p99':>8} "
           f"{'late max':>8} {'work p50':>8} {'dropped':>8}")
     for case, rows in results.items():
         skipped = ", ".join(str(r["skipped"]) for r in rows)
         ticks = statistics.median(r["ticks"] for r in rows)
-        print(f"{case:<16} {ticks:>7.0f} {skipped:<24} {_med(rows, 'late_p50')} "
+        print(f"{case:<24} {ticks:>7.0f} {skipped:<24} {_med(rows, 'late_p50')} "
               f"{_med(rows, 'late_p99')} {_med(rows, 'late_max')} {_med(rows, 'work_p50')} "
               f"{sum(r['dropped'] for r in rows):>8}")
         drops = [(r["dropped"], r["first_drop"]) for r in rows if r["dropped"]]
@@ -91,6 +126,10 @@ def main() -> None:
         if not all(r["ok"] for r in rows):
             print(f"  {case}: a run did not end ok")
     notes = {n for rows in results.values() for r in rows for n in r["notes"]}
+    for case, rows in results.items():
+        if any(r["received"] for r in rows):
+            print(f"  {case}: the client received " + ", ".join(str(r["received"]) for r in rows)
+                  + " messages")
     for n in sorted(notes):
         print(f"note: {n}")
 
