@@ -394,7 +394,10 @@ def _serve(conn: Connection, spec: LiveSpec, rows: RowRing) -> int:
             param_server.stop()
         pub.server.stop()
     if not link.gone.is_set():
-        link.send(("closed", {"published": pub.published, "dropped": rows.dropped}))
+        try:
+            link.send(("closed", {"published": pub.published, "dropped": rows.dropped}))
+        except OSError:   # the bench went meanwhile
+            pass
     return 0
 
 
