@@ -6,7 +6,8 @@ Two kinds of consumer: a *listener* (:meth:`EventStream.listen`) is called in th
 thread at once, one event at a time (the recorder: captures may trigger on an event at its
 tick); a *subscription*
 (:meth:`EventStream.subscribe`) reads from another thread what was put since its last
-:meth:`Subscription.take` (the live view's publisher thread). Thread-safe: any thread may put.
+:meth:`Subscription.take` (the live view's service thread, which sends them to its process).
+Thread-safe: any thread may put.
 """
 
 from __future__ import annotations

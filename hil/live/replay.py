@@ -1,7 +1,7 @@
 """Replay a recorded MF4 into the live Foxglove server, or export it to MCAP for Foxglove
 offline: ``robot-hil replay REC.mf4 --live [HOST:]PORT | --mcap OUT.mcap``.
 
-Messages are those of a live run (:mod:`hil.live.session`): ``/signals/<group>`` JSON by
+Messages are those of a live run (:mod:`hil.live.publisher`): ``/signals/<group>`` JSON by
 signal name, log time = the recording's time (ns); decimated to ``--rate`` per group.
 """
 
