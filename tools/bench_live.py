@@ -7,8 +7,8 @@ Usage::
 Cases, each a fresh FMU bench running enable + a joint move + a wait in real time:
 
 * ``no live``: the bench alone;
-* ``live + reader``: the Foxglove server and publisher, a real WebSocket client subscribed to
-  every topic and reading everything;
+* ``live + reader``: the live view's helper process (the Foxglove server and publisher), a
+  real WebSocket client (a process of its own) subscribed to every topic and reading everything;
 * ``live + stalled``: the same, but the client stops reading after subscribing (its socket
   fills; the server drops messages for it).
 
@@ -21,9 +21,10 @@ from __future__ import annotations
 import argparse
 import json
 import struct
+import multiprocessing
 import sys
-import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -34,23 +35,22 @@ from hil.live.config import LiveConfig
 from hil.stats import summary
 
 
-def _client(url: str, read: bool, stop: threading.Event, out: dict) -> threading.Thread:
+def _client(url: str, read: bool, stop: Any, got: Any) -> None:
+    """A Foxglove client in its own process (as the Foxglove app is): subscribe to every topic,
+    then read all (``got``: the message-data frames received) or, stalled, never read again."""
     from websockets.sync.client import connect
 
-    ws = connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5).__enter__()
-    channels: dict[str, int] = {}
-    end = time.monotonic() + 5
-    while time.monotonic() < end and "/tf" not in channels:
-        m = ws.recv(timeout=5)
-        if isinstance(m, str):
-            msg = json.loads(m)
-            if msg["op"] == "advertise":
-                channels.update({c["topic"]: c["id"] for c in msg["channels"]})
-    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i + 1, "channelId": cid}
-                                                             for i, cid in enumerate(channels.values())]}))
-    out["received"] = 0
-
-    def run() -> None:
+    with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
+        channels: dict[str, int] = {}
+        end = time.monotonic() + 5
+        while time.monotonic() < end and "/tf" not in channels:
+            m = ws.recv(timeout=5)
+            if isinstance(m, str):
+                msg = json.loads(m)
+                if msg["op"] == "advertise":
+                    channels.update({c["topic"]: c["id"] for c in msg["channels"]})
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i + 1, "channelId": cid}
+                                                                 for i, cid in enumerate(channels.values())]}))
         while not stop.is_set():
             if not read:
                 time.sleep(0.05)
@@ -59,16 +59,9 @@ def _client(url: str, read: bool, stop: threading.Event, out: dict) -> threading
                 m = ws.recv(timeout=0.2)
             except TimeoutError:
                 continue
-            except Exception:
-                break
             if isinstance(m, bytes) and m[0] == 1:
                 struct.unpack_from("<IQ", m, 1)
-                out["received"] += 1
-        ws.close()
-
-    th = threading.Thread(target=run, daemon=True)
-    th.start()
-    return th
+                got.value += 1
 
 
 def run_case(name: str, seconds: float, live: LiveConfig | None, client: str | None) -> dict:
@@ -76,10 +69,13 @@ def run_case(name: str, seconds: float, live: LiveConfig | None, client: str | N
     res: dict = {"case": name}
     with Bench(cfg) as bench:
         bench.power_on()
-        stop, out, th = threading.Event(), {}, None
+        mp = multiprocessing.get_context("spawn")
+        stop, got, th = mp.Event(), mp.Value("q", 0), None
         if client is not None:
-            th = _client(bench.live.url, client == "reader", stop, out)
-            time.sleep(0.3)  # let the subscription land
+            th = mp.Process(target=_client, args=(bench.live.url, client == "reader", stop, got), daemon=True)
+            th.start()
+            while not bench.live.subscribed("joint"):  # the subscription landed
+                pass
         q_goal = bench.robot.home + np.radians([30, -15, 20, 10, -10, 45])
         r = bench.run([Enable(), MoveJoint(q_goal=q_goal, speed_scale=0.4), Wait(seconds)])
         rep = bench.reports[-1]
@@ -87,7 +83,7 @@ def run_case(name: str, seconds: float, live: LiveConfig | None, client: str | N
         stop.set()
         if th is not None:
             th.join(timeout=5)
-            res["client_received"] = out.get("received", 0)
+            res["client_received"] = got.value
     if session is not None:  # the helper's figures, told at its close
         res["published"] = session.published
         res["ring_dropped"] = session.dropped
