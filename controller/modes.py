@@ -1,6 +1,7 @@
 """Position-command logic switching: which source feeds the position loop.
 
-Sources: HOLD, HOMING, JOINT, LINEAR, JOG, VELOCITY (external joint-velocity command), EXCITE
+Sources: HOLD, HOMING, JOINT, LINEAR, JOG, VELOCITY (external joint-velocity command), STREAM
+(the online source, :class:`controller.online.OnlineSource`: its target changes while it runs), EXCITE
 (an excitation signal on one joint, :mod:`controller.excitation`). Switching
 is bumpless: every new source starts from the current setpoint, at rest (a running source is
 first brought to rest). A command arriving while a source runs is handled by its ``policy``:
@@ -45,7 +46,8 @@ class Source(enum.Enum):
     LINEAR = "linear"
     JOG = "jog"
     VELOCITY = "velocity"
-    EXCITE = "excite"  # hook (issue 21): controller.excitation.ExcitationSource on one joint
+    STREAM = "stream"  # the online (Ruckig) source; appended, so the codes before it stay
+    EXCITE = "excite"  # an excitation on one joint (controller.excitation); appended after STREAM
 
 
 @dataclass

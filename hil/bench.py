@@ -14,7 +14,11 @@ The row's blocks are bound by name from the registry once, when the bench is mad
 Events (controller, backend, step ends, parameter changes, faults, marks) go once into the
 bench's :attr:`Bench.events` stream (:mod:`hil.events`): the recorder and the live view each
 receive every one once. Parameters (:attr:`Bench.params`, :mod:`hil.params`) own the step
-defaults the bench reads; their writes are applied at the start of a tick.
+defaults the bench reads; their writes are applied at the start of a tick. The streamed motion
+(:attr:`Bench.stream`, :mod:`hil.stream_step`) takes targets from :meth:`Bench.retarget`, the
+``stream`` step and the ``motion.stream.*`` parameters; a bench made with ``stream=True`` also
+records its ``stream.*`` signals (bound by name as the rest of the row); one made with
+``excite=True`` its ``jointN.excitation_rad`` (:mod:`hil.excite_step`).
 What is recorded: the config's ``[recording]`` table (:mod:`hil.recording.table`). On a CAN
 backend (:meth:`hil.io.BackendABC.can_bus_config`) a passive bus monitor, opened before the
 backend (after it for a socketcand hub the backend starts) and stopped before it closes, logs
@@ -57,6 +61,7 @@ from hil.progress import Progress
 from hil.recorder import BenchRecorder
 from hil.signals import SignalError, bench_registry
 from hil.steps import Step, step_deadline_slots
+from hil.stream_step import StreamState
 
 __all__ = ["Bench", "BenchError", "RunResult", "make_backend"]
 
@@ -112,8 +117,8 @@ def _run_metadata(config: BenchConfig, robot: Robot) -> dict[str, Any]:
 def _row_columns(registry: Any, monitor_signals: Sequence[tuple[str, str]]) -> tuple:
     """The row's columns the tick fills, bound by name once: (t, source) indices, the
     per-joint blocks (q_set, qd_set, q, da_code, enable), drive status, counts, tool
-    acceleration, the backend's monitor block, the following error (slices), (lateness,
-    work) indices and the excitation block (slice)."""
+    acceleration, the backend's monitor block, the following error (slices) and (lateness,
+    work) indices."""
     J = range(1, 7)
 
     def joints(q: str) -> slice:
@@ -125,8 +130,7 @@ def _row_columns(registry: Any, monitor_signals: Sequence[tuple[str, str]]) -> t
             joints("q_set_rad"), joints("qd_set_rad_s"), joints("q_rad"), joints("da_code"), joints("enable"),
             registry.span([f"drive{i}.status" for i in J]), joints("counts"),
             registry.span([f"tool.accel_{a}_m_s2" for a in "xyz"]), registry.span(monitor),
-            joints("follow_err_rad"), registry.index("loop.lateness_s"), registry.index("loop.work_s"),
-            joints("excitation_rad"))
+            joints("follow_err_rad"), registry.index("loop.lateness_s"), registry.index("loop.work_s"))
 
 
 @dataclass
@@ -143,7 +147,9 @@ class Bench:
     """A configured bench (see the module docstring). Use as a context manager."""
 
     def __init__(self, config: BenchConfig = BenchConfig(), *, robot: Robot | None = None,
-                 progress: bool = False, ring_s: float = 2.0) -> None:
+                 progress: bool = False, ring_s: float = 2.0, stream: bool = False, excite: bool = False) -> None:
+        """``stream``: record the streamed motion's signals (:func:`hil.signals.stream_signals`);
+        ``excite``: record ``jointN.excitation_rad`` (:mod:`hil.excite_step`)."""
         self.config = config
         try:
             self.robot = robot or config.load_robot()
@@ -165,7 +171,7 @@ class Bench:
         self.step_ticks: list[tuple[str, int, int]] = []
         self._opened = False
         # the row's columns: the registry (names in hil.signals' scheme), 8 bench columns last
-        self.registry = bench_registry(self.backend.monitor_signals, extras=True)
+        self.registry = bench_registry(self.backend.monitor_signals, extras=True, stream=stream, excite=excite)
         self.signals = [(s.name, s.unit) for s in self.registry]
         self.recorder = BenchRecorder(self.registry, period_s=self.period_s, ring_s=ring_s,
                                       lossless=not config.realtime)
@@ -181,6 +187,8 @@ class Bench:
         self._row = np.zeros(len(self.registry))
         self._mon = np.zeros(len(self.backend.monitor_signals))
         self._cols = _row_columns(self.registry, self.backend.monitor_signals)
+        #: the excitation block of a bench that excites (bound by name), else None
+        self._excite_cols = self.registry.span([f"joint{i}.excitation_rad" for i in range(1, 7)]) if excite else None
         self._late_col = self.registry.index("loop.lateness_s")
         self._k = -1  # the loop's slot of the running tick (-1: outside a loop run)
         self._source_code = {s: float(i) for i, s in enumerate(Source)}
@@ -188,8 +196,11 @@ class Bench:
         #: every event of the bench, once: the recorder marks each (the live view subscribes)
         self.events = EventStream()
         self.events.listen(self.recorder.mark)
+        #: the streamed motion (hil.stream_step): its target queue and, ``stream``: its row columns
+        self.stream = StreamState(self, record=stream)
+        self._stream_fill = self.stream.fill if stream else None
         #: tunable by name (hil.params), applied at the tick boundary; owns the step defaults
-        self.params = bench_params(self.controller, self.robot, self.recorder)
+        self.params = bench_params(self.controller, self.robot, self.recorder, self.stream)
         self.live = None  # hil.live.session.LiveSession while the live view runs
 
     # ------------------------------------------------------------------ lifecycle
@@ -317,7 +328,7 @@ class Bench:
             self.faults = [f for f in self.faults if not f.done]
         act = ctl.step(t, self.period_s, s)
         row = self._row
-        c_t, c_src, q_set, qd_set, q, da, enable, status, counts, accel, mon, ferr, c_late, c_work, excite = self._cols
+        c_t, c_src, q_set, qd_set, q, da, enable, status, counts, accel, mon, ferr, c_late, c_work = self._cols
         row[c_t] = t
         row[c_src] = self._source_code[ctl.modes.source]
         row[q_set] = ctl.q_set
@@ -328,20 +339,23 @@ class Bench:
         row[status] = s.status
         row[counts] = s.counts
         row[accel] = s.accel_mps2
+        if self._stream_fill is not None:  # a bench that streams: the stream.* columns
+            self._stream_fill(row)
         if self._mon.size:
             be.monitor(self._mon)
             row[mon] = self._mon
         np.subtract(row[q_set], row[q], out=row[ferr])  # following error
         be.write(act)
-        ex = ctl.modes.active if ctl.modes.source is Source.EXCITE else None  # jointN.excitation_rad
-        row[excite] = 0.0 if ex is None else ex.excitation_rad
+        if self._excite_cols is not None:  # a bench that excites: jointN.excitation_rad
+            ex = ctl.modes.active if ctl.modes.source is Source.EXCITE else None
+            row[self._excite_cols] = 0.0 if ex is None else ex.excitation_rad
         k = self._k
         row[c_late] = ((t0_ns - self.loop.deadline_ns(k)) * 1e-9
                        if k >= 0 and self.config.realtime else math.nan)
         row[c_work] = (clock_ns() - t0_ns) * 1e-9
         self.recorder.record(self.slot, row)  # the file's time is the slot's
         if self.live is not None:
-            self.live.push(row)
+            self.live.push(self.tick, row)
         self.tick += 1
         self.slot += 1
 
@@ -469,6 +483,16 @@ class Bench:
         n = ctl.config.servo_enable.quick_stop_ticks + 5
         for _ in range(n):
             self._tick()
+
+    def retarget(self, to_deg: Sequence[float] | None = None, *, to_xyz_m: Sequence[float] | None = None,
+                 rpy_deg: Sequence[float] | None = None, after_s: float = 0.0, stop: bool = False) -> None:
+        """New target of the streamed motion (:mod:`hil.stream_step`): 6 joint angles (deg), or
+        a tool position (m) with the orientation held (or ``rpy_deg``), or ``stop=True`` (a
+        jerk-limited quick stop), due ``after_s`` (s) from now; any thread. Refused at once
+        (:class:`~hil.stream_step.StreamError`, and an event) when not finite, outside the joint
+        limits or without an IK solution; else queued, taken by the running ``stream`` step
+        (refusals then are events)."""
+        self.stream.retarget(to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s, stop=stop)
 
     def inject(self, name: str, **params: Any) -> None:
         """Arm a named fault now (see :mod:`hil.faults`); marked in the recording."""

@@ -5,7 +5,7 @@ event exactly once.
 Two kinds of consumer: a *listener* (:meth:`EventStream.listen`) is called in the putting
 thread at once, one event at a time (the recorder: captures may trigger on an event at its
 tick); a *subscription* (:meth:`EventStream.subscribe`) reads from another thread what was put
-since its last :meth:`Subscription.take` (the live view's publisher thread). Thread-safe: any
+since its last :meth:`Subscription.take` (the live view's service thread, which sends them to its process). Thread-safe: any
 thread may put. The stream keeps an event only until every subscription has taken it (nothing
 without one): memory stays flat over a long run.
 """

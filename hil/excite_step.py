@@ -111,10 +111,15 @@ class Excite(Step, _Settling):
         spec = checked_dataclass(ExcitationSpec, signal, where, source, error)
         return checked_dataclass(cls, {**own, "spec": spec}, where, source, error, keys=(*cls.keys(), "spec"))
 
-    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> None:
+    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> tuple[str, str] | None:
         """The robot's limits, Nyquist of ``period_s`` and, with the pose ``q_from`` (rad) it
-        starts at, the position limits: :class:`ExcitationError` naming the key."""
-        check_excitation(self.spec, robot, period_s, q_from)
+        starts at, the position limits: ``(key, reason)`` of the first violated, or None."""
+        try:
+            check_excitation(self.spec, robot, period_s, q_from)
+        except ExcitationError as exc:
+            key, _, why = str(exc).partition(": ")
+            return key, why
+        return None
 
     def start(self, bench: Any) -> None:
         ctl = bench.controller

@@ -9,7 +9,8 @@ start at (the plan is used when the setpoint at their start is that one).
 
 Each class is its own schema: its dataclass fields are its keys (those a file may set:
 :attr:`Step.table_keys`; ``label`` is always allowed), their type hints the types and its
-``__post_init__`` the values (ranges, which keys go together). A scenario table becomes a step
+``__post_init__`` the values (ranges, which keys go together); :meth:`Step.preflight` what only the
+robot can tell (a goal outside its joint limits), before a bench starts. A scenario table becomes a step
 through :meth:`Step.from_table` (:func:`controller.checks.checked_dataclass`: one line naming the
 file and key); Python code builds the same classes directly (a bad value: :class:`StepError`).
 
@@ -140,10 +141,12 @@ class Step:
                 raise error(f"{source}: key '{where}.{k}': required for {cls.action}")
         return checked_dataclass(cls, table, where, source, error, keys=cls.keys())
 
-    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> None:
-        """Check the step against a bench's robot and period (s) before that bench starts;
-        ``q_from``: the setpoint (rad) it will start at where that is known (None: not). A
-        refusal is a :class:`UserError` ``"key: why"`` (the scenario names the file and step)."""
+    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> tuple[str, str] | None:
+        """What makes the step impossible on a bench of ``robot`` and ``period_s`` (s), found
+        before any bench starts (the scenario runner refuses the file there): ``(key, reason)``,
+        or None. ``q_from``: the setpoint (rad) it will start at where the steps before fix it
+        (None: not known)."""
+        return None
 
     def setpoint_after(self, robot: Any, q_from: np.ndarray | None) -> np.ndarray | None:
         """The setpoint (rad) the step ends at, started at ``q_from``, where that is known

@@ -142,6 +142,7 @@ def test_modal_fit_recovers_analytic_modes():
         assert m.zeta == pytest.approx(z, rel=1e-2)
 
 
+@pytest.mark.hil_excite
 def test_hil_bench_excite_records_the_signal_sample_for_sample(hil_bench):
     """hil_bench.excite: the setpoint of the excited joint is the pose plus the samples, exactly;
     the others hold; the recorded jointN.excitation_rad is the signal; start and end are events."""

@@ -209,8 +209,8 @@ def test_the_row_is_bound_by_name(bench):
 
     reg = bench.registry
     cols = _row_columns(reg, bench.backend.monitor_signals)
-    assert reg.names[cols[0]] == "loop.t_s" and reg.names[cols[13]] == "loop.work_s"
-    assert reg.names[cols[-1]] == tuple(f"joint{i}.excitation_rad" for i in range(1, 7))
+    assert reg.names[cols[0]] == "loop.t_s" and reg.names[cols[-1]] == "loop.work_s"
+    assert "joint1.excitation_rad" not in reg.names  # only a bench made with excite=True records it
     assert reg.names[cols[2]] == tuple(f"joint{i}.q_set_rad" for i in range(1, 7))
     assert reg.names[cols[10]] == tuple(n for n in reg.names if n.startswith("plant."))
     shuffled = Registry(tuple(reversed(bench_registry(extras=True).signals)))

@@ -10,14 +10,15 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from controller.errors import UserError
 from controller.kinematics import ik, pose_from_xyz_rpy
 from hil.bench import Bench
 from hil.bench_config import BenchConfig, override
 from hil.scenario.expect import ScenarioResult, StepResult, compare, evaluate, fault_in_bounds, run_checks
 from hil.scenario.junit import write_summary
 from hil.scenario.schema import Scenario, ScenarioError, ScenarioStep, build_step, load_scenario, validate_step
-from hil.steps import Inject, Step
+from hil.steps import ACTIONS, Inject, Step
+from hil.excite_step import Excite
+from hil.stream_step import Stream
 
 __all__ = ["ScenarioRunner", "run_file"]
 
@@ -53,13 +54,6 @@ class ScenarioRunner:
         q = backend.start_pose_rad(self.cfg.backend_options, robot)
         for i, sp in enumerate(self.sc.steps):
             where = f"{self.sc.path}: key 'steps[{i}]"
-            step = build_step(sp, i, self.sc.path).step
-            try:
-                step.preflight(robot, self.cfg.period_s, q)
-            except UserError as exc:
-                key, _, why = str(exc).partition(": ")
-                raise ScenarioError(f"{where}.{key}': {why}") from None
-            q = step.setpoint_after(robot, q)
             if sp["do"] == "move_joint" and "to_deg" in sp:
                 q = np.radians(sp["to_deg"])
                 if not robot.within_limits(q):
@@ -69,6 +63,11 @@ class ScenarioRunner:
                 res = ik(robot, pose, robot.home)
                 if res.status.value in ("unreachable", "out of limits"):
                     raise ScenarioError(f"{where}.to_xyz_m': goal is {res.status.value} for {robot.name}")
+            step = build_step(sp, i, self.sc.path).step
+            bad = step.preflight(robot, self.cfg.period_s, q)
+            if bad is not None:
+                raise ScenarioError(f"{where}.{bad[0]}': {bad[1]}")
+            q = step.setpoint_after(robot, q)
             if sp["do"] == "inject":
                 from hil.faults import FaultError, make_fault
 
@@ -81,7 +80,9 @@ class ScenarioRunner:
         t0 = time.perf_counter()
         self.log(f"scenario '{self.sc.name}' on backend '{self.cfg.backend}' ({self.sc.path})")
         self._preflight()
-        with Bench(self.cfg, ring_s=self.ring_s) as bench:
+        streams = any(issubclass(ACTIONS[sp["do"]], Stream) for sp in self.sc.steps)  # record its signals
+        excites = any(issubclass(ACTIONS[sp["do"]], Excite) for sp in self.sc.steps)  # jointN.excitation_rad
+        with Bench(self.cfg, ring_s=self.ring_s, stream=streams, excite=excites) as bench:
             self.bench = bench
             if self.out_dir is not None:  # streamed there from the first tick (crash safe)
                 bench.record_to(self.out_dir, "recording", metadata={"scenario": self.sc.name},
