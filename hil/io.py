@@ -57,7 +57,9 @@ class BackendABC(abc.ABC):
     * :meth:`isolated_options`: options giving a run a bus of its own (default: the options
       as they are, no isolation needed);
     * :meth:`can_bus_config`: the CAN bus it talks on, for the recording's bus monitor
-      (default None: no CAN bus).
+      (default None: no CAN bus);
+    * :meth:`start_pose_rad`: the joint angles the robot starts at, where the options fix them
+      (checks before a run; default None: not known before power-on, e.g. real drives).
 
     A backend is a context manager: ``with cls(...) as be`` opens and closes it.
     """
@@ -117,6 +119,12 @@ class BackendABC(abc.ABC):
         after ``tag``, or None when the bus is a real one the runs would share. Default: the
         options as they are (no bus, nothing to isolate)."""
         return dict(options)
+
+    @classmethod
+    def start_pose_rad(cls, options: Mapping[str, Any], robot: Any) -> np.ndarray | None:
+        """The joint angles (rad) a bench with ``options`` starts at, known before it runs
+        (None: only the power-on read tells)."""
+        return None
 
     def can_bus_config(self) -> Mapping[str, Any] | None:
         """``can.Bus`` kwargs of the backend's CAN bus, for a second, passive connection (the

@@ -13,11 +13,14 @@ Besides the position loop, the registry holds the bench's defaults — it owns t
 reads them (:attr:`ParamRegistry.defaults`, :attr:`ParamRegistry.fault_defaults`): what a step
 or a fault injection uses when it does not name its own value (:class:`MotionDefaults`,
 ``fault.*``; a write changes the next step that reads it, never the running one) — and
-``record.signals``, the recording's selection (a list parameter, before the recording starts).
+``record.signals``, the recording's selection (a list parameter, before the recording starts) —
+and the streamed motion's target (``motion.stream.target_deg.j1`` … ``j6``,
+``motion.stream.target_xyz_m.x|y|z``, :mod:`hil.stream_step`; written while a ``stream`` step
+runs, each write a retarget).
 
 The registry never sees the bench: :func:`bench_params` is given the objects it tunes (the
 controller, whose position loop takes a write through ``PositionLoop.reconfigure``, the robot
-for the ranges, the recorder for ``record.signals``), and :meth:`ParamRegistry.apply_pending`
+for the ranges, the recorder for ``record.signals``, the streamed motion for ``motion.stream.*``), and :meth:`ParamRegistry.apply_pending`
 reports each change to a function (the bench's event stream).
 """
 
@@ -33,8 +36,8 @@ import numpy as np
 from controller.errors import UserError
 from controller.motion import JOG_MAX_SPEED_M_S, JOG_MAX_SPEED_RAD_S, CartesianLimits
 
-__all__ = ["FAULT_PARAMS", "PARAM_NAMES", "MotionDefaults", "Param", "ParamError", "ParamRegistry",
-           "bench_params", "motion_bounds", "value_text"]
+__all__ = ["FAULT_PARAMS", "PARAM_NAMES", "STREAM_PARAM_NAMES", "MotionDefaults", "Param", "ParamError",
+           "ParamRegistry", "Streamed", "bench_params", "motion_bounds", "value_text"]
 
 
 class ParamError(UserError):
@@ -233,23 +236,19 @@ class MotionDefaults:
         return hz, (self.shaper_zeta if zeta is None else zeta)
 
 
-#: the joint planner's default limits (rad/s², rad/s³ per joint), the basis of the Cartesian
-#: acceleration and jerk bounds below
-_JOINT_ACCEL_RAD_S2, _JOINT_JERK_RAD_S3 = 10.0, 200.0
-
-
 def motion_bounds(robot: Any) -> dict[str, float]:
     """Upper bounds of the tool's motion from the robot file (SI): joint j moves the tool at
     most ``ω_j·r_j``, ``r_j`` ≤ the link lengths (|a|, |d|) beyond joint j plus the tool offset;
     ``v_mps`` = Σ ω_j·r_j with the joint speed limits, ``a_mps2`` / ``j_mps3`` the same with the
-    joint planner's default acceleration / jerk, ``w_rad_s`` = Σ ω_j."""
+    joint planners' acceleration / jerk limits of the robot file, ``w_rad_s`` = Σ ω_j."""
     mdh = np.asarray(robot.mdh, dtype=float)
     tool = float(np.linalg.norm(np.asarray(robot.tool, dtype=float)[:3, 3]))
     lengths = np.abs(mdh[:, 0]) + np.abs(mdh[:, 2])
     r = np.array([lengths[j:].sum() + tool for j in range(6)])
     w = np.asarray(robot.max_joint_speed, dtype=float)
-    return {"v_mps": float(w @ r), "a_mps2": float(_JOINT_ACCEL_RAD_S2 * r.sum()),
-            "j_mps3": float(_JOINT_JERK_RAD_S3 * r.sum()), "w_rad_s": float(w.sum())}
+    acc = np.asarray(robot.max_joint_accel, dtype=float)
+    jerk = np.asarray(robot.max_joint_jerk, dtype=float)
+    return {"v_mps": float(w @ r), "a_mps2": float(acc @ r), "j_mps3": float(jerk @ r), "w_rad_s": float(w.sum())}
 
 
 # fault parameters with a numeric default (hil.faults.PARAMETERS): the bench's defaults for the
@@ -292,6 +291,22 @@ class Recorded(Protocol):
     selection: Any
 
 
+class Streamed(Protocol):
+    """What the ``motion.stream.*`` parameters need of a bench's streamed motion
+    (:class:`hil.stream_step.StreamState`): ``running`` (a ``stream`` step runs), the joint
+    target in effect ``target_q()`` (rad; the setpoint while none runs), its tool position
+    ``target_xyz()`` (m) and ``write(to_deg=...)`` / ``write(to_xyz_m=...)``, a retarget
+    (a refusal: a :class:`~controller.errors.UserError`)."""
+
+    running: bool
+
+    def target_q(self) -> Any: ...
+
+    def target_xyz(self) -> Any: ...
+
+    def write(self, **target: Any) -> None: ...
+
+
 def _loop_setter(ctl: Tuned, key: str, index: int | None) -> Callable[[float], None]:
     def set_(v: float) -> None:
         loop = ctl.loop
@@ -330,10 +345,11 @@ def _fault_param(reg: ParamRegistry, fault: str, key: str, unit: str) -> Param:
                  doc=f"{fault}'s '{key}' at its next injection that does not name it")
 
 
-def bench_params(ctl: Tuned, robot: Any, recorder: Recorded) -> ParamRegistry:
+def bench_params(ctl: Tuned, robot: Any, recorder: Recorded, stream: Streamed | None = None) -> ParamRegistry:
     """The tunable parameters of a bench: its controller ``ctl``'s position loop, the defaults
     of its steps (:class:`MotionDefaults`, ranges within ``robot``'s :func:`motion_bounds`), of
-    its fault injections and the signals its ``recorder`` records."""
+    its fault injections, the signals its ``recorder`` records and (given) the target of its
+    streamed motion ``stream``."""
     reg = ParamRegistry(moving=lambda: not ctl.idle)
     for j in range(6):
         reg.add(Param(f"position_loop.kp_1_s.j{j + 1}", "1/s", 0.1, 1000.0,
@@ -371,7 +387,55 @@ def bench_params(ctl: Tuned, robot: Any, recorder: Recorded) -> ParamRegistry:
     for fault, key, unit in FAULT_PARAMS:
         reg.add(_fault_param(reg, fault, key, unit))
     reg.add(_record_param(recorder))
+    if stream is not None:
+        for p in _stream_params(robot, stream):
+            reg.add(p)
     return reg
+
+
+def _stream_params(robot: Any, stream: Streamed) -> list[Param]:
+    """``motion.stream.target_deg.j1`` … ``j6`` (deg, within the joint's limits) and
+    ``motion.stream.target_xyz_m.x|y|z`` (m, within the robot's reach): read the target in
+    effect (the setpoint while no stream runs); a write, while a ``stream`` step runs, is a
+    retarget of that one coordinate (applied at the tick boundary, an event there)."""
+    def running(name: str) -> None:
+        if not stream.running:
+            raise ParamError(f"{name}: no streamed motion is running (it is written while a 'stream' step runs)")
+
+    def write(name: str, **target: Any) -> None:
+        running(name)
+        try:
+            stream.write(**target)
+        except UserError as exc:
+            raise ParamError(f"{name}: {exc}") from None
+
+    out = []
+    lim = np.degrees(robot.joint_limits)
+    for j in range(6):
+        name = STREAM_PARAM_NAMES[j]
+
+        def set_j(v: float, j: int = j, name: str = name) -> None:
+            q = np.degrees(stream.target_q()).copy()
+            q[j] = v
+            write(name, to_deg=q)
+        out.append(Param(name, "deg", float(lim[j, 0]), float(lim[j, 1]),
+                         (lambda j=j: float(math.degrees(stream.target_q()[j]))), set_j,
+                         check=(lambda _v, name=name: running(name)),
+                         doc=f"streamed joint target, joint {j + 1} (while a stream step runs)"))
+    mdh = np.asarray(robot.mdh, dtype=float)
+    reach = float(np.abs(mdh[:, 0]).sum() + np.abs(mdh[:, 2]).sum() + np.linalg.norm(robot.tool[:3, 3])
+                  + np.linalg.norm(robot.base[:3, 3]))
+    for k, a in enumerate("xyz"):
+        name = STREAM_PARAM_NAMES[6 + k]
+
+        def set_x(v: float, k: int = k, name: str = name) -> None:
+            p = np.array(stream.target_xyz(), dtype=float)
+            p[k] = v
+            write(name, to_xyz_m=p)
+        out.append(Param(name, "m", -reach, reach, (lambda k=k: float(stream.target_xyz()[k])), set_x,
+                         check=(lambda _v, name=name: running(name)),
+                         doc=f"streamed tool target, {a} (base frame, orientation held; while a stream step runs)"))
+    return out
 
 
 def _record_param(recorder: Recorded) -> Param:
@@ -397,6 +461,10 @@ def _record_param(recorder: Recorded) -> Param:
                  doc="signals the recording holds (globs); before the first run")
 
 
+#: the streamed motion's target parameters (registered when the bench has a streamed motion)
+STREAM_PARAM_NAMES: tuple[str, ...] = tuple([f"motion.stream.target_deg.j{j}" for j in range(1, 7)]
+                                            + [f"motion.stream.target_xyz_m.{a}" for a in "xyz"])
+
 #: the names :func:`bench_params` registers (for checking scenario files before a bench exists)
 PARAM_NAMES: tuple[str, ...] = tuple(
     [f"position_loop.kp_1_s.j{j}" for j in range(1, 7)] + ["position_loop.velocity_feedforward"]
@@ -404,4 +472,4 @@ PARAM_NAMES: tuple[str, ...] = tuple(
     + ["motion.cartesian.v_max_mps", "motion.cartesian.a_max_mps2", "motion.cartesian.j_max_mps3",
        "motion.joint.speed_scale", "motion.home.speed_scale", "shaper.hz", "shaper.zeta",
        "jog.speed_mps", "jog.speed_rad_s"]
-    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"])
+    + [f"fault.{f}.{k}" for f, k, _ in FAULT_PARAMS] + ["record.signals"] + list(STREAM_PARAM_NAMES))

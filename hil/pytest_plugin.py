@@ -18,6 +18,11 @@ collection of ``*.scenario.toml`` files as test items.
   ``tmp_path`` (or ``--hil-out``) and finalised in a ``finally``, however the test ends.
   ``hil_bench.capture("name", start={"kind": "event", "event": "FAULT*"}, pre_s=0.2,
   post_s=2.0)`` (before the first step) adds a triggered capture, its own MF4 beside it.
+  Streamed motion: ``hil_bench.retarget([...], after_s=0.4)`` then
+  ``hil_bench.stream(targets=[...])`` (marker ``hil_stream``: record the ``stream.*`` signals).
+  ``hil_bench.excite(joint=2, signal="chirp", amplitude_deg=0.3, f0_hz=3, f1_hz=45,
+  duration_s=6)`` runs the scenario's ``excite`` step (:mod:`hil.excite_step`; marker
+  ``hil_excite``: record the ``jointN.excitation_rad`` signals).
 * ``pytest scenarios/`` runs every ``*.scenario.toml`` as one item, with pytest's reporting and
   ``--junitxml``.
 """
@@ -82,6 +87,13 @@ class HilBench:
             table["stop"] = dict(stop)
         self.bench.capture(capture_spec(table, "capture", "<hil_bench>"))
 
+    def retarget(self, to_deg=None, *, to_xyz_m=None, rpy_deg=None, after_s: float = 0.0, stop: bool = False) -> None:
+        """New target of the streamed motion (:meth:`hil.bench.Bench.retarget`):
+        6 joint angles (deg) or ``to_xyz_m`` (m, orientation held or ``rpy_deg``) or a quick
+        ``stop``, due ``after_s`` from now — e.g. queued before ``hil_bench.stream(...)``, it
+        arrives while that step moves."""
+        self.bench.retarget(to_deg, to_xyz_m=to_xyz_m, rpy_deg=rpy_deg, after_s=after_s, stop=stop)
+
     @property
     def controller(self):
         return self.bench.controller
@@ -106,6 +118,8 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "hil_backend(name): run this test's hil_bench on the named backend")
+    config.addinivalue_line("markers", "hil_stream: hil_bench records the streamed motion's stream.* signals")
+    config.addinivalue_line("markers", "hil_excite: hil_bench records the excitation's jointN.excitation_rad signals")
 
 
 @pytest.fixture
@@ -122,7 +136,9 @@ def hil_bench(request: pytest.FixtureRequest, tmp_path: Path):
     out = Path(request.config.getoption("--hil-out") or tmp_path)
     runner = ScenarioRunner(Scenario(request.node.name, "<hil_bench>", cfg, [], {}), log=None)
     stem = request.node.name.replace("/", "_").replace("[", "_").strip("]")
-    with Bench(cfg) as bench:
+    stream = request.node.get_closest_marker("hil_stream") is not None  # record the stream.* signals
+    excite = request.node.get_closest_marker("hil_excite") is not None  # record jointN.excitation_rad
+    with Bench(cfg, stream=stream, excite=excite) as bench:
         bench.record_to(out, stem, metadata={"test": request.node.nodeid})
         try:
             bench.power_on()

@@ -9,7 +9,8 @@ start at (the plan is used when the setpoint at their start is that one).
 
 Each class is its own schema: its dataclass fields are its keys (those a file may set:
 :attr:`Step.table_keys`; ``label`` is always allowed), their type hints the types and its
-``__post_init__`` the values (ranges, which keys go together). A scenario table becomes a step
+``__post_init__`` the values (ranges, which keys go together); :meth:`Step.preflight` what only the
+robot can tell (a goal outside its joint limits), before a bench starts. A scenario table becomes a step
 through :meth:`Step.from_table` (:func:`controller.checks.checked_dataclass`: one line naming the
 file and key); Python code builds the same classes directly (a bad value: :class:`StepError`).
 
@@ -140,6 +141,18 @@ class Step:
                 raise error(f"{source}: key '{where}.{k}': required for {cls.action}")
         return checked_dataclass(cls, table, where, source, error, keys=cls.keys())
 
+    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> tuple[str, str] | None:
+        """What makes the step impossible on a bench of ``robot`` and ``period_s`` (s), found
+        before any bench starts (the scenario runner refuses the file there): ``(key, reason)``,
+        or None. ``q_from``: the setpoint (rad) it will start at where the steps before fix it
+        (None: not known)."""
+        return None
+
+    def setpoint_after(self, robot: Any, q_from: np.ndarray | None) -> np.ndarray | None:
+        """The setpoint (rad) the step ends at, started at ``q_from``, where that is known
+        without running it (None: not known)."""
+        return q_from if self.keeps_setpoint else None
+
     def start(self, bench: "Bench") -> None:
         """Begin the step (the tick it starts, before that tick runs)."""
 
@@ -263,6 +276,9 @@ class Home(Step, _Settling):
             positive(self.speed_scale, "speed_scale", 1.0, error=StepError)
         _check_settle(self)
 
+    def setpoint_after(self, robot: Any, q_from: np.ndarray | None) -> np.ndarray:
+        return robot.home.copy()
+
     def _scale(self, bench: "Bench") -> float:
         return bench.defaults.home_speed_scale if self.speed_scale is None else self.speed_scale
 
@@ -340,6 +356,11 @@ class MoveJoint(Step, _Settling):
         if self.to_deg is not None:
             return np.radians(self.to_deg)
         return q_from + np.radians(self.by_deg)
+
+    def setpoint_after(self, robot: Any, q_from: np.ndarray | None) -> np.ndarray | None:
+        if q_from is None and self.to_deg is None and self.q_goal is None:
+            return None  # by_deg from an unknown setpoint
+        return np.asarray(self.goal_q(q_from), dtype=float)
 
     def _values(self, bench: "Bench", q_from: np.ndarray) -> tuple[Any, float, float | None, float]:
         d = bench.defaults

@@ -161,6 +161,12 @@ def test_event_stream_gives_every_event_once_to_each_consumer_across_threads():
         assert len(texts) == len(want) and set(texts) == want
     assert [t for _, t in heard] == [t for _, t in taken]  # the same order to both
     assert s.subscribe().take() == []  # a new reader starts at the end
+    assert s._log == []  # every reader took everything: nothing is kept
+    quiet = EventStream()  # no subscription: the listeners hear it, nothing is kept
+    quiet.listen(lambda tick, text: None)
+    for i in range(100):
+        quiet.put(i, "x")
+    assert len(quiet) == 100 and quiet._log == []
 
 
 # ------------------------------------------------------------------ parameters own their state
@@ -204,6 +210,7 @@ def test_the_row_is_bound_by_name(bench):
     reg = bench.registry
     cols = _row_columns(reg, bench.backend.monitor_signals)
     assert reg.names[cols[0]] == "loop.t_s" and reg.names[cols[-1]] == "loop.work_s"
+    assert "joint1.excitation_rad" not in reg.names  # only a bench made with excite=True records it
     assert reg.names[cols[2]] == tuple(f"joint{i}.q_set_rad" for i in range(1, 7))
     assert reg.names[cols[10]] == tuple(n for n in reg.names if n.startswith("plant."))
     shuffled = Registry(tuple(reversed(bench_registry(extras=True).signals)))

@@ -40,6 +40,12 @@ class FmuBackend(BackendABC):
         except PlantOptionsError as exc:
             raise BackendError(f"backend {exc}") from None
 
+    @classmethod
+    def start_pose_rad(cls, options, robot: Robot) -> np.ndarray:
+        """The plant starts at ``q0_deg`` (the robot's home when not given)."""
+        q0 = dict(options).get("q0_deg")
+        return robot.home.copy() if q0 is None else np.radians(np.asarray(q0, dtype=float))
+
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
         try:

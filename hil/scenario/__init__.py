@@ -34,6 +34,12 @@ compare      ``metric``, ``baseline`` and ``candidate`` (labels of earlier moves
              ``min_reduction_pct``
 capture      ``name``, ``pre_s``, ``post_s``, ``signals``, ``decimation``: a capture triggered
              where the step runs
+stream       ``space`` ("joint"/"cartesian"), ``targets`` (tables ``at_s`` + ``to_deg``, or
+             ``to_xyz_m`` [+ ``rpy_deg``], or ``stop = true``: a quick stop), ``speed_scale``,
+             ``hold_s``, ``settle_s``: online (Ruckig) motion, its target changed while it moves
+             (:mod:`hil.stream_step`)
+excite       ``joint``, ``signal``, ``amplitude_deg``, ``f0_hz``, ``f1_hz``, ``duration_s``, ...
+             (:mod:`hil.excite_step`): a signal on one joint's setpoint, the others holding
 ============ ===================================================================================
 
 Motion steps (home, move_joint, move_linear) take ``settle_s`` (time recorded after the motion

@@ -16,7 +16,9 @@ from hil.bench_config import BenchConfig, override
 from hil.scenario.expect import ScenarioResult, StepResult, compare, evaluate, fault_in_bounds, run_checks
 from hil.scenario.junit import write_summary
 from hil.scenario.schema import Scenario, ScenarioError, ScenarioStep, build_step, load_scenario, validate_step
-from hil.steps import Inject, Step
+from hil.steps import ACTIONS, Inject, Step
+from hil.excite_step import Excite
+from hil.stream_step import Stream
 
 __all__ = ["ScenarioRunner", "run_file"]
 
@@ -34,13 +36,14 @@ class ScenarioRunner:
         self.log = log or (lambda s: None)
         self.results: list[StepResult] = []
         self._by_label: dict[str, StepResult] = {}
-        self._labels: dict[str, int] = {}  # label -> index of the steps validated so far
         self.bench: Bench | None = None
         self.loop: dict[str, Any] = {}
 
     def _preflight(self) -> None:
         """Impossible steps refused before the bench starts (no hub, no cabinet, no drives
-        touched): absolute goals must be reachable, faults producible by this backend."""
+        touched): absolute goals must be reachable, faults producible by this backend, and each
+        step's own :meth:`~hil.steps.Step.preflight` against this robot and period, given the
+        setpoint it starts at where the steps before fix it."""
         from hil.backends import UnknownBackend, backend_class
 
         try:
@@ -48,6 +51,7 @@ class ScenarioRunner:
             backend = backend_class(self.cfg.backend)
         except UnknownBackend as exc:
             raise ScenarioError(f"{self.sc.path}: {exc}") from None
+        q = backend.start_pose_rad(self.cfg.backend_options, robot)
         for i, sp in enumerate(self.sc.steps):
             where = f"{self.sc.path}: key 'steps[{i}]"
             if sp["do"] == "move_joint" and "to_deg" in sp:
@@ -59,6 +63,11 @@ class ScenarioRunner:
                 res = ik(robot, pose, robot.home)
                 if res.status.value in ("unreachable", "out of limits"):
                     raise ScenarioError(f"{where}.to_xyz_m': goal is {res.status.value} for {robot.name}")
+            step = build_step(sp, i, self.sc.path).step
+            bad = step.preflight(robot, self.cfg.period_s, q)
+            if bad is not None:
+                raise ScenarioError(f"{where}.{bad[0]}': {bad[1]}")
+            q = step.setpoint_after(robot, q)
             if sp["do"] == "inject":
                 from hil.faults import FaultError, make_fault
 
@@ -71,7 +80,9 @@ class ScenarioRunner:
         t0 = time.perf_counter()
         self.log(f"scenario '{self.sc.name}' on backend '{self.cfg.backend}' ({self.sc.path})")
         self._preflight()
-        with Bench(self.cfg, ring_s=self.ring_s) as bench:
+        streams = any(issubclass(ACTIONS[sp["do"]], Stream) for sp in self.sc.steps)  # record its signals
+        excites = any(issubclass(ACTIONS[sp["do"]], Excite) for sp in self.sc.steps)  # jointN.excitation_rad
+        with Bench(self.cfg, ring_s=self.ring_s, stream=streams, excite=excites) as bench:
             self.bench = bench
             if self.out_dir is not None:  # streamed there from the first tick (crash safe)
                 bench.record_to(self.out_dir, "recording", metadata={"scenario": self.sc.name},
@@ -80,7 +91,6 @@ class ScenarioRunner:
                 for c in self.sc.captures:
                     bench.capture(c)
             pending = [build_step(sp, i, self.sc.path) for i, sp in enumerate(self.sc.steps)]
-            self._labels = {st.label: st.index for st in pending}
             # faults at power-on (corrupted RS232 bytes) are armed before the absolute read
             while pending and isinstance(pending[0].step, Inject) and pending[0].step.fault == "serial_checksum":
                 st = pending.pop(0)
@@ -117,10 +127,11 @@ class ScenarioRunner:
         returns their results (a compare step included)."""
         self.bench = bench
         first = len(self.results)
+        labels = {r.label: r.index for r in self.results}  # a label names one step of the runner's
         steps = []
         for spec in specs:
             idx = len(self.results) + len(steps)
-            validate_step(dict(spec), idx, "<hil_bench>", self._labels)
+            validate_step(dict(spec), idx, "<hil_bench>", labels)
             steps.append(build_step(dict(spec), idx, "<hil_bench>"))
         self._run_steps(bench, steps)
         return self.results[first:]

@@ -25,6 +25,8 @@ from hil.steps import ACTIONS, Capture, Inject, Step, capture_event
 
 # Step classes defined outside hil.steps register their action when their module is imported:
 # import each such module here (one line each), so that scenario files know its action.
+import hil.stream_step  # noqa: E402,F401  (stream)
+import hil.excite_step  # noqa: E402,F401  - excite (issue 21)
 
 __all__ = ["METRICS", "Scenario", "ScenarioError", "ScenarioStep", "build_step", "capture_spec", "load_scenario",
            "safe_name", "scenario_from_dict", "validate_step"]
@@ -120,7 +122,7 @@ class _StepExpect:
                 raise ScenarioError(f"signal_max_abs.{k}: a bound >= 0")
             if not k.startswith("plant."):
                 try:
-                    bench_registry(extras=True).match(k)
+                    bench_registry(extras=True, stream=True, excite=True).match(k)
                 except SignalError as exc:
                     raise ScenarioError(f"signal_max_abs: {exc}") from None
 
@@ -214,7 +216,7 @@ def capture_spec(table: Any, where: str, src: str) -> CaptureSpec:
     sigs = spec.get("signals", ["*"])
     try:
         if isinstance(sigs, list) and all(isinstance(x, str) for x in sigs):
-            bench_registry(extras=True).select([x for x in sigs if not x.startswith("plant.")] or "*")
+            bench_registry(extras=True, stream=True, excite=True).select([x for x in sigs if not x.startswith("plant.")] or "*")
     except SignalError as exc:
         raise ScenarioError(f"{src}: key '{where}.signals': {exc}") from None
     return checked_dataclass(CaptureSpec, spec, where, src, ScenarioError)
