@@ -3,11 +3,11 @@
 ``number(x, name, lo, hi, unit)`` and ``integer(x, name, lo, hi, unit)`` return the value when
 it has the right type, is finite and lies in its range, and raise ``error`` (default
 :class:`~controller.errors.UserError`) with one line naming the key, the range, the unit and
-the value otherwise. The config dataclasses call them in ``__post_init__``; the file readers
+the value otherwise; ``one_of(x, name, options)`` likewise for a choice of strings. The config dataclasses call them in ``__post_init__``; the file readers
 prefix the file and table. Every bound is listed in docs/INPUTS.md.
 
 :func:`checked_dataclass` is the one table → dataclass checker of the project's files (bench,
-scenario steps, ...): unknown keys, types (from the dataclass's type hints) and the
+scenario steps, the cabinet's table, the bus file's tables): unknown keys, types (from the dataclass's type hints) and the
 dataclass's own ``__post_init__`` checks, each refused with one line naming the file and key.
 """
 
@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import math
 import typing
-from dataclasses import fields
+from dataclasses import MISSING, fields
 from typing import Any, Collection, Mapping
 
 from controller.config_file import did_you_mean, type_problem
 from controller.errors import UserError
 
-__all__ = ["number", "integer", "positive", "numbers", "checked_dataclass"]
+__all__ = ["number", "integer", "positive", "numbers", "one_of", "key_name", "checked_dataclass"]
 
 
 def _range(lo: float, hi: float, unit: str, lo_open: bool) -> str:
@@ -68,6 +68,21 @@ def numbers(xs: Any, name: str, n: int, lo: float = -math.inf, hi: float = math.
     return tuple(number(x, f"{name}[{i}]", lo, hi, unit, lo_open=lo_open, error=error) for i, x in enumerate(xs))
 
 
+def one_of(x: Any, name: str, options: Collection[str], *, error: type[Exception] = UserError) -> str:
+    """``x`` when it is one of the strings ``options``; otherwise ``error`` naming ``name``, the
+    options and the closest one."""
+    if not isinstance(x, str) or x not in options:
+        close = did_you_mean(x, options) if isinstance(x, str) else ""
+        raise error(f"{name} must be one of {', '.join(repr(o) for o in options)}, got {x!r}{close}")
+    return x
+
+
+def key_name(source: str, key: str) -> str:
+    """``"{source}: key '{key}':"``: how a message names a file's key (``key`` "": the file), and
+    the ``name`` to give the checks above for a key checked on its own."""
+    return f"{source}: key '{key}':"
+
+
 def checked_dataclass(cls: type, table: Any, where: str, source: str, error: type[Exception] = UserError, *,
                       keys: Collection[str] | None = None) -> Any:
     """``cls(**table)`` for a dataclass ``cls`` and a table read from a file, or ``error`` with one
@@ -76,28 +91,31 @@ def checked_dataclass(cls: type, table: Any, where: str, source: str, error: typ
     Checks, in order: ``table`` is a table; every key is a field (or in ``keys``, the fields a
     file may set; default all) — an unknown one is named with a did-you-mean and the known keys;
     every value fits its field's type hint (:func:`~controller.config_file.type_problem`; TOML
-    arrays become tuples); then the dataclass's own ``__post_init__`` checks: a ``TypeError`` /
-    ``ValueError`` whose message starts with a field name (``"kp_1_s[2] must be ..."``, the
-    form of :func:`number`, or ``"field: ..."``) is reported at that key, any other at the
-    table."""
-    def at(key: str) -> str:
-        return f"{where}.{key}" if where else key
+    arrays become tuples); every field without a default is given ("required"); then the
+    dataclass's own ``__post_init__`` checks: a ``TypeError`` / ``ValueError`` whose message
+    starts with a field name (``"kp_1_s[2] must be ..."``, the form of :func:`number`, or
+    ``"field: ..."``) is reported at that key, any other at the table."""
+    def fail(key: str, problem: str) -> Exception:
+        return error(f"{key_name(source, f'{where}.{key}' if where and key else where or key)} {problem}")
 
     if not isinstance(table, Mapping):
-        raise error(f"{source}: key '{where}': must be a table, got {table!r}")
+        raise fail("", f"must be a table, got {table!r}")
     names = [f.name for f in fields(cls) if f.init]
     known = list(keys) if keys is not None else names
     for key in table:
         if key not in known:
-            raise error(f"{source}: key '{at(key)}': unknown key{did_you_mean(key, known)} "
-                        f"(known: {', '.join(sorted(known))})")
+            raise fail(key, f"unknown key{did_you_mean(key, known)} (known: {', '.join(sorted(known))})")
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for key, v in table.items():
         must = type_problem(v, hints.get(key, Any))
         if must is not None:
-            raise error(f"{source}: key '{at(key)}': must be {must}, got {v!r}")
+            raise fail(key, f"must be {must}, got {v!r}")
         kwargs[key] = tuple(v) if isinstance(v, list) else v
+    for f in fields(cls):
+        if f.init and f.name in known and f.name not in kwargs and f.default is MISSING \
+                and f.default_factory is MISSING:
+            raise fail(f.name, "required")
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
@@ -105,5 +123,5 @@ def checked_dataclass(cls: type, table: Any, where: str, source: str, error: typ
         head, _, rest = msg.partition(" ")
         head = head.removesuffix(":")
         if head.split("[")[0] in names:  # "<field>[i] must be ..." (checks.py), "<field>: ..."
-            raise error(f"{source}: key '{at(head)}': {rest}") from None
+            raise fail(head, rest) from None
         raise error(f"{source}: {'table ' + repr(where) if where else 'the file'}: {msg}") from None

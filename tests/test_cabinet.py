@@ -288,6 +288,23 @@ def test_cabinet_reads_its_own_keys_of_a_bench_file(tmp_path):
         cabinet_from_bench(str(bench))
 
 
+def test_cabinet_table_errors_are_one_line_naming_file_and_key():
+    from hil.emulator.cabinet_config import CabinetConfig, CabinetConfigError
+
+    assert CabinetConfig.from_table({"node_ids": [11, 12, 13, 14, 15, 16], "baud": 9600}, "c.json").node_ids == \
+        (11, 12, 13, 14, 15, 16)
+    cases = [({"bauds": 9600}, r"^c.json: key 'cabinet.bauds': unknown key \(did you mean 'baud'\?\) \(known: .*\)$"),
+             ({"baud": 9600.0}, r"^c.json: key 'cabinet.baud': must be an integer, got 9600.0$"),
+             ({"baud": 0}, r"^c.json: key 'cabinet.baud': must be >= 1, got 0$"),
+             ({"quick_stop_cycles": 0}, r"^c.json: key 'cabinet.quick_stop_cycles': must be >= 1, got 0$"),
+             ({"node_ids": [1, 2, 3, 4, 5, 5]}, r"^c.json: key 'cabinet.node_ids': the cabinet hosts exactly six drives"),
+             ({"accel_node_id": 3}, r"^c.json: key 'cabinet.accel_node_id': must be a node ID in 1..127 that no drive has$"),
+             ({"can": {"channel": "x"}}, r"^c.json: key 'cabinet.can': must be a table with at least 'interface'")]
+    for table, message in cases:
+        with pytest.raises(CabinetConfigError, match=message):
+            CabinetConfig.from_table(table, "c.json")
+
+
 def test_cabinet_without_its_bus_is_one_clear_error(capsys):
     from hil.emulator.virtual_cabinet import main as cabinet_main
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from controller.checks import checked_dataclass, number
+from controller.checks import checked_dataclass, number, one_of
 from controller.errors import UserError
 from controller.position_loop import PositionLoop, PositionLoopConfig
 from hil.events import EventStream
@@ -33,6 +33,15 @@ class _Table:
             raise ValueError("needs names for mode 'both'")
 
 
+@dataclass(frozen=True)
+class _Needs:
+    kind: str
+    size: int = 1
+
+    def __post_init__(self):
+        one_of(self.kind, "kind", ("small", "large"), error=ValueError)
+
+
 # ------------------------------------------------------------------ checked_dataclass
 def test_checked_dataclass_builds_and_names_the_key_in_one_line():
     assert checked_dataclass(_Table, {"gain": 2, "names": ["a", "b"]}, "t", "f.toml", _FileError) == \
@@ -52,6 +61,14 @@ def test_checked_dataclass_builds_and_names_the_key_in_one_line():
         checked_dataclass(_Table, [1], "t", "f.toml", _FileError)
     with pytest.raises(_FileError, match=r"key 't.names': unknown key .*\(known: gain\)"):  # only these keys
         checked_dataclass(_Table, {"names": []}, "t", "f.toml", _FileError, keys=("gain",))
+    # a field without a default must be given; one_of names the options and the closest one
+    with pytest.raises(_FileError) as ei:
+        checked_dataclass(_Needs, {"size": 2}, "t", "f.toml", _FileError)
+    assert str(ei.value) == "f.toml: key 't.kind': required"
+    with pytest.raises(_FileError) as ei:
+        checked_dataclass(_Needs, {"kind": "smal"}, "t", "f.toml", _FileError)
+    assert str(ei.value) == "f.toml: key 't.kind': must be one of 'small', 'large', got 'smal' (did you mean 'small'?)"
+    assert checked_dataclass(_Needs, {"kind": "large"}, "", "f.toml", _FileError) == _Needs("large")
 
 
 # ------------------------------------------------------------------ the step classes are the schema

@@ -30,13 +30,13 @@ sizes from the node's EDS, at most 64 bits in all. PDOs of the EDS not listed ar
 
 from __future__ import annotations
 
-import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from controller.config_file import did_you_mean, read_toml, type_problem
+from controller.checks import checked_dataclass, integer, key_name, number, one_of
+from controller.config_file import read_toml
 from controller.errors import UserError
 from hil.canopen_master.units import VELOCITY_UNITS, Units
 
@@ -59,6 +59,7 @@ TARGET = {"csv": TARGET_VELOCITY, "csp": TARGET_POSITION, "analog": DA_COMMAND}
 FEEDBACK = {"csv": POSITION_ACTUAL, "csp": POSITION_ACTUAL, "analog": POSITION_COUNTER}
 MAX_BOOT_TIMEOUT_S = 600.0
 MAX_SDO_TIMEOUT_S = 30.0
+IDENTITY_KEYS = ("device_type", "vendor_id", "product_code", "revision_number", "serial_number")
 
 
 @dataclass(frozen=True)
@@ -124,6 +125,14 @@ class Identity:
     revision_number: int | None = None
     serial_number: int | None = None
 
+    def __post_init__(self) -> None:
+        for name in IDENTITY_KEYS:
+            if getattr(self, name) is not None:
+                integer(getattr(self, name), name, 0, 0xFFFFFFFF, error=ValueError)
+        if self.device_type is not None and self.device_type & 0xFFFF != 402:
+            raise ValueError(f"device_type: 0x{self.device_type:08X} is not a CiA 402 device type "
+                             "(402 in the low 16 bits)")
+
     def expected(self) -> list[tuple[str, int, int, int]]:
         """(name, index, sub, value) of every value to check."""
         rows = [("device_type", 0x1000, 0, self.device_type), ("vendor_id", 0x1018, 1, self.vendor_id),
@@ -179,6 +188,14 @@ class MasterConfig:
     sdo_timeout_s: float = 1.0
     enable_timeout_ticks: int = 5000
 
+    def __post_init__(self) -> None:
+        integer(self.node_id, "node_id", 1, 127, error=ValueError)
+        integer(self.heartbeat_ms, "heartbeat_ms", 1, 0xFFFF, "ms", error=ValueError)
+        integer(self.sync_period_ticks, "sync_period_ticks", 1, 1000, "control periods", error=ValueError)
+        integer(self.sync_cob_id, "sync_cob_id", 0x001, 0x7FF, error=ValueError)
+        number(self.sdo_timeout_s, "sdo_timeout_s", 0.0, MAX_SDO_TIMEOUT_S, "s", lo_open=True, error=ValueError)
+        integer(self.enable_timeout_ticks, "enable_timeout_ticks", 1, 10**7, "ticks", error=ValueError)
+
 
 @dataclass(frozen=True)
 class BusFile:
@@ -195,288 +212,300 @@ class BusFile:
         return tuple(n.node_id for n in self.nodes)
 
 
-# ---------------------------------------------------------------------------- checking helpers
-class _Check:
-    def __init__(self, path: Path) -> None:
-        self.path = path
+# ------------------------------------------------------------------ the file's tables as written
+# Keys, types and ranges go through controller.checks.checked_dataclass (one line naming the file
+# and key); what depends on the EDS (objects, PDO mappings, COB-IDs) is checked below.
+@dataclass(frozen=True)
+class _BusTable:
+    """The file's top level."""
 
-    def fail(self, key: str, problem: str) -> BusFileError:
-        return BusFileError(f"{self.path}: key '{key}': {problem}")
-
-    def keys(self, table: Mapping[str, Any], known: set[str], where: str) -> None:
-        for k in table:
-            if k not in known:
-                raise self.fail(f"{where}.{k}" if where else k, "unknown key" + did_you_mean(k, known))
-
-    def typed(self, value: Any, hint: Any, key: str) -> Any:
-        problem = type_problem(value, hint)
-        if problem is not None:
-            raise self.fail(key, f"must be {problem}, got {value!r}")
-        return value
-
-    def integer(self, value: Any, key: str, lo: int, hi: int, what: str = "") -> int:
-        self.typed(value, int, key)
-        if not lo <= value <= hi:
-            raise self.fail(key, f"{value} is out of range {lo}..{hi}{' (' + what + ')' if what else ''}")
-        return value
-
-    def time(self, value: Any, key: str, hi: float, unit: str) -> float:
-        self.typed(value, float, key)
-        if not math.isfinite(value):
-            raise self.fail(key, f"must be a finite time in {unit}, got {value!r}")
-        if not 0 < value <= hi:
-            raise self.fail(key, f"must be > 0 and <= {hi:g} {unit}, got {value!r}")
-        return float(value)
-
-    def ms(self, value: Any, key: str, hi: int = 0xFFFF) -> int:
-        t = self.time(value, key, hi, "ms")
-        if t != int(t):
-            raise self.fail(key, f"must be a whole number of ms (the object counts ms), got {value!r}")
-        return int(t)
-
-    def choice(self, value: Any, key: str, options) -> str:
-        self.typed(value, str, key)
-        if value not in options:
-            raise self.fail(key, f"must be one of {', '.join(repr(o) for o in options)}, got {value!r}"
-                            + did_you_mean(value, options))
-        return value
+    master: Mapping[str, Any] = field(default_factory=dict)
+    can: Mapping[str, Any] = field(default_factory=lambda: {"interface": "socketcan", "channel": "can0"})
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    nodes: tuple = ()
 
 
-def _parse_cob_id(ck: _Check, value: Any, key: str, node_id: int) -> int:
+def _ms(value: float, name: str) -> None:
+    number(value, name, 0.0, 0xFFFF, "ms", lo_open=True, error=ValueError)
+    if value != int(value):
+        raise ValueError(f"{name}: must be a whole number of ms (the object counts ms), got {value!r}")
+
+
+@dataclass(frozen=True)
+class _NodeTable:
+    """A ``[[nodes]]`` table or ``[defaults]`` as written (None: not given there)."""
+
+    id: int | None = None
+    name: str | None = None
+    eds: str | None = None
+    mode: str | None = None
+    rpdo: tuple | None = None
+    tpdo: tuple | None = None
+    sdo: tuple | None = None
+    heartbeat_producer_ms: float | None = None
+    heartbeat_consumer_ms: float | None = None
+    identity: Mapping[str, Any] | None = None
+    increments_per_rev: int | None = None
+    velocity_unit: str | None = None
+    gear_ratio: float | None = None
+    polarity: int | None = None
+    absolute_source: str | None = None
+    boot_timeout_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.id is not None:
+            integer(self.id, "id", 1, 127, error=ValueError)
+        for name in ("heartbeat_producer_ms", "heartbeat_consumer_ms"):
+            if getattr(self, name) is not None:
+                _ms(getattr(self, name), name)
+        for name, options in (("mode", MODES), ("velocity_unit", VELOCITY_UNITS),
+                              ("absolute_source", ABSOLUTE_SOURCES)):
+            if getattr(self, name) is not None:
+                one_of(getattr(self, name), name, tuple(options), error=ValueError)
+        if self.increments_per_rev is not None:
+            integer(self.increments_per_rev, "increments_per_rev", 1, 1 << 31, "increments per motor revolution",
+                    error=ValueError)
+        if self.gear_ratio is not None:
+            if self.gear_ratio < 0:
+                raise ValueError(f"gear_ratio: {self.gear_ratio!r} < 0: set the direction with polarity = -1")
+            number(self.gear_ratio, "gear_ratio", 0.0, 1e6, "motor revolutions per joint revolution",
+                   lo_open=True, error=ValueError)
+        if self.polarity is not None and self.polarity not in (1, -1):
+            raise ValueError(f"polarity must be 1 or -1, got {self.polarity!r}")
+        if self.boot_timeout_s is not None:
+            number(self.boot_timeout_s, "boot_timeout_s", 0.0, MAX_BOOT_TIMEOUT_S, "s", lo_open=True,
+                   error=ValueError)
+
+
+@dataclass(frozen=True)
+class _PdoTable:
+    """One ``rpdo`` / ``tpdo`` entry as written."""
+
+    number: int
+    cob_id: int | str
+    map: tuple[str, ...]
+    transmission_type: int = 255
+
+    def __post_init__(self) -> None:
+        integer(self.number, "number", 1, 512, "(PDO number)", error=ValueError)
+        tt = self.transmission_type
+        if not (1 <= tt <= 240 or tt in (254, 255)):
+            raise ValueError(f"transmission_type: {tt}: 1..240 (synchronous, every n-th SYNC) "
+                             "or 254/255 (event-driven)")
+
+
+@dataclass(frozen=True)
+class _SdoTable:
+    """One ``sdo`` entry as written (the value's range is the object's data type's)."""
+
+    object: str
+    value: bool | int | float
+
+
+def _fail(src: str, key: str, problem: str) -> BusFileError:
+    return BusFileError(f"{key_name(src, key)} {problem}")
+
+
+def _parse_cob_id(src: str, value: Any, key: str, node_id: int) -> int:
     if isinstance(value, str):
         text = value.replace(" ", "").upper().replace("$NODEID", str(node_id))
         try:
             cob = sum(int(part, 0) for part in text.split("+"))
         except ValueError:
-            raise ck.fail(key, f"must be an integer or like \"$NODEID+0x200\", got {value!r}") from None
+            cob = None
     else:
-        cob = ck.typed(value, int, key)
+        cob = value if isinstance(value, int) and not isinstance(value, bool) else None
+    if cob is None:
+        raise _fail(src, key, f"must be an integer or like \"$NODEID+0x200\", got {value!r}")
     if not 0x001 <= cob <= 0x7FF:
-        raise ck.fail(key, f"0x{cob:X} is not an 11-bit CAN identifier (0x001..0x7FF)")
+        raise _fail(src, key, f"0x{cob:X} is not an 11-bit CAN identifier (0x001..0x7FF)")
     return cob
 
 
-def _lookup(ck: _Check, od, spec: Any, key: str):
+def _lookup(src: str, od, spec: str, key: str):
     """The OD variable named by ``spec`` ("0x60FF:00", "0x60FF" or an EDS name)."""
     from canopen.objectdictionary import ODVariable
 
-    ck.typed(spec, str, key)
     if spec.lower().startswith("0x"):
         idx_s, _, sub_s = spec.partition(":")
         try:
             index, sub = int(idx_s, 16), int(sub_s or "0", 16)
         except ValueError:
-            raise ck.fail(key, f"{spec!r} is not like \"0x60FF:00\" (hex index:sub-index)") from None
+            raise _fail(src, key, f"{spec!r} is not like \"0x60FF:00\" (hex index:sub-index)") from None
         if not 0 <= index <= 0xFFFF or not 0 <= sub <= 0xFF:
-            raise ck.fail(key, f"{spec!r}: index 0..0xFFFF, sub-index 0..0xFF")
+            raise _fail(src, key, f"{spec!r}: index 0..0xFFFF, sub-index 0..0xFF")
         var = od.get_variable(index, sub)
         if var is None:
-            raise ck.fail(key, f"object 0x{index:04X}:{sub:02X} is not in the EDS")
+            raise _fail(src, key, f"object 0x{index:04X}:{sub:02X} is not in the EDS")
         return var
     try:
         var = od[spec]
     except KeyError:
-        raise ck.fail(key, f"no object named {spec!r} in the EDS") from None
+        raise _fail(src, key, f"no object named {spec!r} in the EDS") from None
     if not isinstance(var, ODVariable):
-        raise ck.fail(key, f"{spec!r} has sub-indices: name one as \"0x{var.index:04X}:SS\"")
+        raise _fail(src, key, f"{spec!r} has sub-indices: name one as \"0x{var.index:04X}:SS\"")
     return var
 
 
-def _pdo(ck: _Check, raw: Any, key: str, node_id: int, od, receive: bool) -> PdoConfig:
-    ck.typed(raw, dict, key)
-    ck.keys(raw, {"number", "cob_id", "transmission_type", "map"}, key)
-    for k in ("number", "cob_id", "map"):
-        if k not in raw:
-            raise ck.fail(f"{key}.{k}", "required")
+def _pdo(src: str, raw: Any, key: str, node_id: int, od, receive: bool) -> PdoConfig:
+    t = checked_dataclass(_PdoTable, raw, key, src, BusFileError)
     comm_base, map_base = (0x1400, 0x1600) if receive else (0x1800, 0x1A00)
-    number = ck.integer(raw["number"], f"{key}.number", 1, 512, "PDO number")
+    number = t.number
     if comm_base + number - 1 not in od or map_base + number - 1 not in od:
-        raise ck.fail(f"{key}.number", f"the EDS has no {'R' if receive else 'T'}PDO{number} "
-                      f"(0x{comm_base + number - 1:04X} / 0x{map_base + number - 1:04X})")
-    cob = _parse_cob_id(ck, raw["cob_id"], f"{key}.cob_id", node_id)
-    tt = ck.integer(raw.get("transmission_type", 255), f"{key}.transmission_type", 0, 255)
-    if not (1 <= tt <= 240 or tt in (254, 255)):
-        raise ck.fail(f"{key}.transmission_type", f"{tt}: 1..240 (synchronous, every n-th SYNC) or 254/255 (event-driven)")
-    entries = ck.typed(raw["map"], list, f"{key}.map")
+        raise _fail(src, f"{key}.number", f"the EDS has no {'R' if receive else 'T'}PDO{number} "
+                    f"(0x{comm_base + number - 1:04X} / 0x{map_base + number - 1:04X})")
+    cob = _parse_cob_id(src, t.cob_id, f"{key}.cob_id", node_id)
     mapping = od[map_base + number - 1]
     slots = max((s for s in mapping.subindices if s > 0), default=0)
-    if not 1 <= len(entries) <= slots:
-        raise ck.fail(f"{key}.map", f"{len(entries)} objects: this PDO's mapping takes 1..{slots} (sub-indices 1..{slots} of 0x{mapping.index:04X})")
+    if not 1 <= len(t.map) <= slots:
+        raise _fail(src, f"{key}.map", f"{len(t.map)} objects: this PDO's mapping takes 1..{slots} "
+                    f"(sub-indices 1..{slots} of 0x{mapping.index:04X})")
     objects = []
-    for j, spec in enumerate(entries):
+    for j, spec in enumerate(t.map):
         k = f"{key}.map[{j}]"
-        var = _lookup(ck, od, spec, k)
+        var = _lookup(src, od, spec, k)
         code = STRUCT_CODES.get(var.data_type)
         if code is None or struct.calcsize("<" + code) * 8 != len(var):
-            raise ck.fail(k, f"0x{var.index:04X}:{var.subindex:02X} has data type 0x{var.data_type:04X}, which cannot be mapped here")
+            raise _fail(src, k, f"0x{var.index:04X}:{var.subindex:02X} has data type 0x{var.data_type:04X}, which cannot be mapped here")
         if not var.pdo_mappable:
-            raise ck.fail(k, f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is not PDO-mappable in the EDS")
+            raise _fail(src, k, f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is not PDO-mappable in the EDS")
         if receive and not var.writable:
-            raise ck.fail(k, f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is read-only: it cannot be in an RPDO")
+            raise _fail(src, k, f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is read-only: it cannot be in an RPDO")
         if not receive and not var.readable:
-            raise ck.fail(k, f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is write-only: it cannot be in a TPDO")
+            raise _fail(src, k, f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is write-only: it cannot be in a TPDO")
         objects.append(MappedObject(var.index, var.subindex, len(var), code, var.name))
     if len({o.key for o in objects}) != len(objects):
-        raise ck.fail(f"{key}.map", "an object is mapped twice")
-    pdo = PdoConfig(number, cob, tt, tuple(objects))
+        raise _fail(src, f"{key}.map", "an object is mapped twice")
+    pdo = PdoConfig(number, cob, t.transmission_type, tuple(objects))
     if pdo.bits > 64:
-        raise ck.fail(f"{key}.map", f"{pdo.bits} bits mapped: a CAN PDO holds at most 64 bits (8 bytes)")
+        raise _fail(src, f"{key}.map", f"{pdo.bits} bits mapped: a CAN PDO holds at most 64 bits (8 bytes)")
     return pdo
 
 
-_NODE_KEYS = {"id", "name", "eds", "mode", "rpdo", "tpdo", "sdo", "heartbeat_producer_ms",
-              "heartbeat_consumer_ms", "identity", "increments_per_rev", "velocity_unit",
-              "gear_ratio", "polarity", "absolute_source", "boot_timeout_s"}
-_MASTER_KEYS = {"node_id", "heartbeat_ms", "sync_period_ticks", "sync_cob_id", "sdo_timeout_s",
-                "enable_timeout_ticks"}
-_IDENTITY_KEYS = ("device_type", "vendor_id", "product_code", "revision_number", "serial_number")
+def _master(src: str, raw: Mapping[str, Any]) -> MasterConfig:
+    if "sync_cob_id" in raw:  # the file may write it as "$NODEID+0x80" (node ID 0)
+        raw = {**raw, "sync_cob_id": _parse_cob_id(src, raw["sync_cob_id"], "master.sync_cob_id", 0)}
+    return checked_dataclass(MasterConfig, raw, "master", src, BusFileError)
 
 
-def _master(ck: _Check, raw: Any) -> MasterConfig:
-    ck.typed(raw, dict, "master")
-    ck.keys(raw, _MASTER_KEYS, "master")
-    d = MasterConfig()
-    return MasterConfig(
-        node_id=ck.integer(raw.get("node_id", d.node_id), "master.node_id", 1, 127, "CANopen node ID"),
-        heartbeat_ms=ck.ms(raw.get("heartbeat_ms", d.heartbeat_ms), "master.heartbeat_ms"),
-        sync_period_ticks=ck.integer(raw.get("sync_period_ticks", d.sync_period_ticks), "master.sync_period_ticks", 1, 1000, "control periods"),
-        sync_cob_id=_parse_cob_id(ck, raw.get("sync_cob_id", d.sync_cob_id), "master.sync_cob_id", 0),
-        sdo_timeout_s=ck.time(raw.get("sdo_timeout_s", d.sdo_timeout_s), "master.sdo_timeout_s", MAX_SDO_TIMEOUT_S, "s"),
-        enable_timeout_ticks=ck.integer(raw.get("enable_timeout_ticks", d.enable_timeout_ticks), "master.enable_timeout_ticks", 1, 10**7, "ticks"),
-    )
-
-
-def _value_for(ck: _Check, var, value: Any, key: str) -> int | float:
+def _value_for(src: str, var, value: Any, key: str) -> int | float:
+    """An SDO write's value, checked against the object's data type."""
+    name = key_name(src, key)
     if var.data_type in (0x08, 0x11):
-        ck.typed(value, float, key)
-        if not math.isfinite(value):
-            raise ck.fail(key, f"must be finite, got {value!r}")
-        return float(value)
+        return number(value, name, error=BusFileError)
     code = STRUCT_CODES.get(var.data_type)
-    if code is None or code == "?":
-        if code == "?":
-            return 1 if ck.typed(value, bool, key) else 0
-        raise ck.fail(key, f"0x{var.index:04X}:{var.subindex:02X} has data type 0x{var.data_type:04X}: only numbers can be written here")
+    if code == "?":
+        if not isinstance(value, bool):
+            raise _fail(src, key, f"must be true or false (0x{var.index:04X}:{var.subindex:02X} is a BOOLEAN), got {value!r}")
+        return int(value)
+    if code is None:
+        raise _fail(src, key, f"0x{var.index:04X}:{var.subindex:02X} has data type 0x{var.data_type:04X}: only numbers can be written here")
     bits = struct.calcsize(code) * 8
     lo, hi = (-(1 << bits - 1), (1 << bits - 1) - 1) if code.islower() else (0, (1 << bits) - 1)
-    return ck.integer(value, key, lo, hi, f"0x{var.index:04X}:{var.subindex:02X} is {bits}-bit {'signed' if code.islower() else 'unsigned'}")
+    return integer(value, name, lo, hi, f"(0x{var.index:04X}:{var.subindex:02X} is {bits}-bit "
+                   f"{'signed' if code.islower() else 'unsigned'})", error=BusFileError)
 
 
-def _node(ck: _Check, raw: dict, defaults: dict, i: int, master: MasterConfig) -> tuple[NodeConfig, Any]:
+def _node(src: str, path: Path, own: _NodeTable, defaults: _NodeTable, i: int,
+          master: MasterConfig) -> tuple[NodeConfig, Any]:
+    """A node from its checked table ``own`` and ``[defaults]``; the EDS-dependent checks."""
     import canopen
 
     where = f"nodes[{i}]"
-    ck.keys(raw, _NODE_KEYS, where)
-    merged = {**defaults, **raw}
+
+    def get(name: str, default: Any = None) -> Any:  # the node's value, else the default's
+        for table in (own, defaults):
+            if getattr(table, name) is not None:
+                return getattr(table, name)
+        return default
 
     def k(name: str) -> str:  # the key as the user wrote it: in the node or in [defaults]
-        return f"{where}.{name}" if name in raw else f"defaults.{name}"
+        return f"{where}.{name}" if getattr(own, name) is not None else f"defaults.{name}"
 
-    for req in ("id", "eds", "mode", "rpdo", "tpdo"):
-        if req not in merged:
-            raise ck.fail(f"{where}.{req}", "required (in the node or in [defaults])")
-    if "id" in defaults:
-        raise ck.fail("defaults.id", "a node ID cannot be a default")
-    nid = ck.integer(raw["id"], f"{where}.id", 1, 127, "CANopen node ID")
+    if own.id is None:
+        raise _fail(src, f"{where}.id", "required")
+    for req in ("eds", "mode", "rpdo", "tpdo"):
+        if get(req) is None:
+            raise _fail(src, f"{where}.{req}", "required (in the node or in [defaults])")
+    nid = own.id
     if nid == master.node_id:
-        raise ck.fail(f"{where}.id", f"{nid} is the master's own node ID (master.node_id)")
-    name = ck.typed(merged.get("name", f"axis{i + 1}"), str, k("name"))
-    eds_rel = ck.typed(merged["eds"], str, k("eds"))
-    eds = (ck.path.parent / eds_rel).resolve()
+        raise _fail(src, f"{where}.id", f"{nid} is the master's own node ID (master.node_id)")
+    name = get("name", f"axis{i + 1}")
+    eds = (path.parent / get("eds")).resolve()
     try:
         od = canopen.import_od(str(eds), node_id=nid)
     except Exception as exc:
-        raise ck.fail(k("eds"), f"cannot read the EDS {eds}: {exc}") from None
-    mode = ck.choice(merged["mode"], k("mode"), tuple(MODES))
+        raise _fail(src, k("eds"), f"cannot read the EDS {eds}: {exc}") from None
+    mode = get("mode")
     pdos = {}
     for kind, receive in (("rpdo", True), ("tpdo", False)):
-        lst = ck.typed(merged[kind], list, k(kind))
-        items = tuple(_pdo(ck, p, f"{k(kind)}[{j}]", nid, od, receive) for j, p in enumerate(lst))
+        items = tuple(_pdo(src, p, f"{k(kind)}[{j}]", nid, od, receive) for j, p in enumerate(get(kind)))
         numbers = [p.number for p in items]
         if len(set(numbers)) != len(numbers):
-            raise ck.fail(k(kind), f"PDO number listed twice: {numbers}")
+            raise _fail(src, k(kind), f"PDO number listed twice: {numbers}")
         pdos[kind] = items
     mapped_r = {o.key for p in pdos["rpdo"] for o in p.objects}
     mapped_t = {o.key for p in pdos["tpdo"] for o in p.objects}
     for obj in (CONTROLWORD, TARGET[mode]):
         if obj not in mapped_r:
-            raise ck.fail(k("rpdo"), f"mode {mode!r} needs 0x{obj[0]:04X}:{obj[1]:02X} in an RPDO")
+            raise _fail(src, k("rpdo"), f"mode {mode!r} needs 0x{obj[0]:04X}:{obj[1]:02X} in an RPDO")
     for obj in (STATUSWORD, FEEDBACK[mode]):
         if obj not in mapped_t:
-            raise ck.fail(k("tpdo"), f"mode {mode!r} needs 0x{obj[0]:04X}:{obj[1]:02X} in a TPDO")
+            raise _fail(src, k("tpdo"), f"mode {mode!r} needs 0x{obj[0]:04X}:{obj[1]:02X} in a TPDO")
     sdo = []
-    for j, w in enumerate(ck.typed(merged.get("sdo", []), list, k("sdo"))):
+    for j, raw in enumerate(get("sdo", ())):
         kk = f"{k('sdo')}[{j}]"
-        ck.typed(w, dict, kk)
-        ck.keys(w, {"object", "value"}, kk)
-        if "object" not in w or "value" not in w:
-            raise ck.fail(kk, "needs 'object' and 'value'")
-        var = _lookup(ck, od, w["object"], f"{kk}.object")
+        w = checked_dataclass(_SdoTable, raw, kk, src, BusFileError)
+        var = _lookup(src, od, w.object, f"{kk}.object")
         if not var.writable:
-            raise ck.fail(f"{kk}.object", f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is read-only")
-        sdo.append(SdoWrite(var.index, var.subindex, _value_for(ck, var, w["value"], f"{kk}.value"), var.name))
-    hb_p = ck.ms(merged.get("heartbeat_producer_ms", 100), k("heartbeat_producer_ms"))
-    hb_c = merged.get("heartbeat_consumer_ms")
+            raise _fail(src, f"{kk}.object", f"0x{var.index:04X}:{var.subindex:02X} ({var.name}) is read-only")
+        sdo.append(SdoWrite(var.index, var.subindex, _value_for(src, var, w.value, f"{kk}.value"), var.name))
+    hb_c = get("heartbeat_consumer_ms")
     if hb_c is not None:
-        hb_c = ck.ms(hb_c, k("heartbeat_consumer_ms"))
+        hb_c = int(hb_c)
         if hb_c <= master.heartbeat_ms:
-            raise ck.fail(k("heartbeat_consumer_ms"), f"{hb_c} ms: must be longer than the master's heartbeat period "
-                          f"(master.heartbeat_ms = {master.heartbeat_ms} ms), or the drive faults on time")
+            raise _fail(src, k("heartbeat_consumer_ms"), f"{hb_c} ms: must be longer than the master's heartbeat "
+                        f"period (master.heartbeat_ms = {master.heartbeat_ms} ms), or the drive faults on time")
         if 0x1016 not in od:
-            raise ck.fail(k("heartbeat_consumer_ms"), "the EDS has no consumer heartbeat object 0x1016")
-    ident_raw = ck.typed(merged.get("identity", {}), dict, k("identity"))
-    ck.keys(ident_raw, set(_IDENTITY_KEYS), k("identity"))
-    ident = Identity(**{n: ck.integer(ident_raw[n], f"{k('identity')}.{n}", 0, 0xFFFFFFFF)
-                        for n in _IDENTITY_KEYS if n in ident_raw})
-    if ident.device_type is not None and ident.device_type & 0xFFFF != 402:
-        raise ck.fail(f"{k('identity')}.device_type", f"0x{ident.device_type:08X} is not a CiA 402 device type (402 in the low 16 bits)")
-    ipr = ck.integer(merged.get("increments_per_rev", Units.increments_per_rev), k("increments_per_rev"), 1, 1 << 31, "increments per motor revolution")
-    gear = ck.typed(merged.get("gear_ratio", 1.0), float, k("gear_ratio"))
-    if not math.isfinite(gear) or not 0 < abs(gear) <= 1e6:
-        raise ck.fail(k("gear_ratio"), f"motor revolutions per joint revolution: finite, > 0 and <= 1e6, got {gear!r}")
-    if gear < 0:
-        raise ck.fail(k("gear_ratio"), f"{gear!r} < 0: set the direction with polarity = -1")
-    polarity = ck.typed(merged.get("polarity", 1), int, k("polarity"))
-    if polarity not in (1, -1):
-        raise ck.fail(k("polarity"), f"must be 1 or -1, got {polarity!r}")
-    unit = ck.choice(merged.get("velocity_unit", "inc/s"), k("velocity_unit"), tuple(VELOCITY_UNITS))
-    absolute = ck.choice(merged.get("absolute_source", "rs232"), k("absolute_source"), ABSOLUTE_SOURCES)
-    boot = ck.time(merged.get("boot_timeout_s", 5.0), k("boot_timeout_s"), MAX_BOOT_TIMEOUT_S, "s")
+            raise _fail(src, k("heartbeat_consumer_ms"), "the EDS has no consumer heartbeat object 0x1016")
+    ident = checked_dataclass(Identity, get("identity", {}), k("identity"), src, BusFileError)
+    units = Units(get("increments_per_rev", Units.increments_per_rev), float(get("gear_ratio", 1.0)),
+                  get("polarity", 1), get("velocity_unit", "inc/s"))
     node = NodeConfig(node_id=nid, name=name, eds=eds, mode=mode, rpdo=pdos["rpdo"], tpdo=pdos["tpdo"],
-                      sdo=tuple(sdo), heartbeat_producer_ms=hb_p, heartbeat_consumer_ms=hb_c, identity=ident,
-                      units=Units(ipr, float(gear), polarity, unit), absolute_source=absolute, boot_timeout_s=boot)
+                      sdo=tuple(sdo), heartbeat_producer_ms=int(get("heartbeat_producer_ms", 100)),
+                      heartbeat_consumer_ms=hb_c, identity=ident, units=units,
+                      absolute_source=get("absolute_source", "rs232"),
+                      boot_timeout_s=float(get("boot_timeout_s", 5.0)))
     return node, od
 
 
 def load_bus_file(path: str | Path) -> BusFile:
     """Read and check a bus file; :class:`BusFileError` names the file and key of a bad value."""
     path = Path(path)
-    data = read_toml(path, BusFileError, "bus file")
-    ck = _Check(path)
-    ck.keys(data, {"master", "can", "defaults", "nodes"}, "")
-    master = _master(ck, data.get("master", {}))
-    can_cfg = ck.typed(data.get("can", {"interface": "socketcan", "channel": "can0"}), dict, "can")
-    if "interface" not in can_cfg:
-        raise ck.fail("can.interface", "required (the python-can interface: socketcan, virtual, ...)")
-    defaults = ck.typed(data.get("defaults", {}), dict, "defaults")
-    ck.keys(defaults, _NODE_KEYS, "defaults")
-    raw_nodes = ck.typed(data.get("nodes"), list, "nodes") if "nodes" in data else None
-    if not raw_nodes:
-        raise ck.fail("nodes", "at least one [[nodes]] table required")
+    src = str(path)
+    top = checked_dataclass(_BusTable, read_toml(path, BusFileError, "bus file"), "", src, BusFileError)
+    master = _master(src, top.master)
+    if "interface" not in top.can:
+        raise _fail(src, "can.interface", "required (the python-can interface: socketcan, virtual, ...)")
+    defaults = checked_dataclass(_NodeTable, top.defaults, "defaults", src, BusFileError)
+    if defaults.id is not None:
+        raise _fail(src, "defaults.id", "a node ID cannot be a default")
+    if not top.nodes:
+        raise _fail(src, "nodes", "at least one [[nodes]] table required")
     nodes, ods, seen = [], {}, {}
-    for i, raw in enumerate(raw_nodes):
-        ck.typed(raw, dict, f"nodes[{i}]")
-        if "id" in raw and raw["id"] in seen and type_problem(raw["id"], int) is None:
-            raise ck.fail(f"nodes[{i}].id", f"node ID {raw['id']} is already nodes[{seen[raw['id']]}]'s")
-        node, od = _node(ck, raw, defaults, i, master)
+    for i, raw in enumerate(top.nodes):
+        own = checked_dataclass(_NodeTable, raw, f"nodes[{i}]", src, BusFileError)
+        if own.id in seen:
+            raise _fail(src, f"nodes[{i}].id", f"node ID {own.id} is already nodes[{seen[own.id]}]'s")
+        node, od = _node(src, path, own, defaults, i, master)
         seen[node.node_id] = i
         nodes.append(node)
         ods[node.node_id] = od
-    _check_cob_ids(ck, master, nodes)
-    return BusFile(path=path, master=master, can=dict(can_cfg), nodes=tuple(nodes), od=ods)
+    _check_cob_ids(src, master, nodes)
+    return BusFile(path=path, master=master, can=dict(top.can), nodes=tuple(nodes), od=ods)
 
 
-def _check_cob_ids(ck: _Check, master: MasterConfig, nodes: list[NodeConfig]) -> None:
+def _check_cob_ids(src: str, master: MasterConfig, nodes: list[NodeConfig]) -> None:
     """No PDO on a COB-ID another PDO or a service (NMT, SYNC, EMCY, SDO, heartbeat) uses."""
     taken = {0x000: "NMT", master.sync_cob_id: "SYNC", 0x700 + master.node_id: "the master's heartbeat"}
     for n in nodes:
@@ -486,5 +515,5 @@ def _check_cob_ids(ck: _Check, master: MasterConfig, nodes: list[NodeConfig]) ->
         for kind in ("rpdo", "tpdo"):
             for j, p in enumerate(getattr(n, kind)):
                 if p.cob_id in taken:
-                    raise ck.fail(f"nodes[{i}].{kind}[{j}].cob_id", f"0x{p.cob_id:03X} is already {taken[p.cob_id]}")
+                    raise _fail(src, f"nodes[{i}].{kind}[{j}].cob_id", f"0x{p.cob_id:03X} is already {taken[p.cob_id]}")
                 taken[p.cob_id] = f"node {n.node_id}'s {kind.upper()}{p.number}"

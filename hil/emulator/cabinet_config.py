@@ -13,13 +13,12 @@ node from ``accel_node``, and passes over the keys of the controller-side client
 
 from __future__ import annotations
 
-import typing
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from controller.checks import integer, number
-from controller.config_file import did_you_mean, read_toml, type_problem
+from controller.checks import checked_dataclass, integer, number
+from controller.config_file import did_you_mean, read_toml
 from controller.errors import UserError
 from hil.bench_file_keys import BENCH_KEYS as BENCH_FILE_KEYS
 from hil.emulator.plant_host import PlantOptions
@@ -66,14 +65,15 @@ class CabinetConfig:
         if not isinstance(self.can, Mapping) or "interface" not in self.can:
             raise ValueError("can must be a table with at least 'interface' (python-can kwargs)")
         if len(self.node_ids) != 6 or len(set(self.node_ids)) != 6 or not all(1 <= n <= 127 for n in self.node_ids):
-            raise ValueError("the cabinet hosts exactly six drives (node_ids: six different "
+            raise ValueError("node_ids: the cabinet hosts exactly six drives (six different "
                              "CANopen node IDs in 1..127)")
         if not 1 <= self.accel_node_id <= 127 or self.accel_node_id in self.node_ids:
             raise ValueError("accel_node_id must be a node ID in 1..127 that no drive has")
         if not self.bus_cycle_s > 0:
             raise ValueError(f"bus_cycle_s must be > 0, got {self.bus_cycle_s!r}")
-        if self.baud <= 0 or self.heartbeat_ms <= 0 or self.quick_stop_cycles < 1:
-            raise ValueError("baud and heartbeat_ms must be > 0, quick_stop_cycles >= 1")
+        for name, least in (("baud", 1), ("heartbeat_ms", 1), ("quick_stop_cycles", 1)):
+            if getattr(self, name) < least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)!r}")
 
     def plant_options(self) -> PlantOptions:
         """The options of the plant the cabinet steps."""
@@ -82,24 +82,9 @@ class CabinetConfig:
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], source: str = "<dict>", where: str = "cabinet") -> "CabinetConfig":
-        """A config from a table of its field names (lists become tuples); errors name ``source``
-        and the key."""
-        known = {f.name for f in fields(cls)}
-        for key in table:
-            if key not in known:
-                raise CabinetConfigError(f"{source}: key '{where}.{key}': unknown key{did_you_mean(key, known)} "
-                                         f"(known: {', '.join(sorted(known))})")
-        hints = typing.get_type_hints(cls)
-        kwargs = {}
-        for key, value in table.items():
-            must = type_problem(value, hints[key])
-            if must is not None:
-                raise CabinetConfigError(f"{source}: key '{where}.{key}': must be {must}, got {value!r}")
-            kwargs[key] = tuple(value) if isinstance(value, list) else value
-        try:
-            return cls(**kwargs)
-        except (TypeError, ValueError) as exc:
-            raise CabinetConfigError(f"{source}: table '{where}': {exc}") from None
+        """A config from a table of its field names (lists become tuples); errors
+        (:class:`CabinetConfigError`) name ``source`` and the key (:func:`checked_dataclass`)."""
+        return checked_dataclass(cls, table, where, source, CabinetConfigError)
 
 
 #: keys of a ``cabinet`` backend's bench table that the cabinet takes as they are
