@@ -12,8 +12,10 @@ import pytest
 from asammdf import MDF
 
 from controller.errors import RunError
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Step, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
 from hil.recorder import RecordingError, load_recording
+from hil.steps import Enable, MoveJoint, Step, Wait
 
 
 def _moves(b):

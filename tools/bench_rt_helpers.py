@@ -18,7 +18,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from hil.bench import Bench, BenchConfig, Enable, MoveJoint, Wait
+from hil.bench import Bench
+from hil.bench_config import BenchConfig
+from hil.steps import Enable, MoveJoint, Wait
 
 CASES = ("no recording", "writer thread", "writer process")
 
