@@ -134,7 +134,7 @@ def test_encoder_fault_reset_relatches_from_the_absolute_encoder(bench):
     bench.inject("encoder_glitch", axis=2, counts=20000)
     res = bench.run([Wait(0.1)])
     assert not res.ok and "encoder of axis 2" in res.message
-    q_plant = np.array([bench.backend._y[i] for i in range(6)]) / np.asarray(bench.robot.reducer_ratio)
+    q_plant = np.array([bench.backend.plant.outputs()[i] for i in range(6)]) / np.asarray(bench.robot.reducer_ratio)
     assert abs(bench.controller.q[1] - q_plant[1]) > 1e-3  # the incremental reading is off
     # the controller alone refuses to enable until the joints are re-latched
     bench.controller.reset_fault()

@@ -85,7 +85,7 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
                     assert bench.controller.fault is None and bench.controller.state.value != "fault"
                     assert np.isfinite(bench.controller.q).all()
                     # the re-latch: the joints are the plant's (within the absolute encoder's step)
-                    q_plant = np.array(bench.backend._y[:6]) / np.asarray(bench.robot.reducer_ratio)
+                    q_plant = np.array(bench.backend.plant.outputs()[:6]) / np.asarray(bench.robot.reducer_ratio)
                     assert np.abs(bench.controller.q - q_plant).max() < 1e-3
                 except Exception:
                     print(f"\nsoak reproducer: SOAK_SEED={SEED} SOAK_ROUNDS={k + 1}; failing round {k}: {steps}\n"
@@ -94,6 +94,7 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
                 done += steps
                 runner.results.clear()  # the runner's result list is the test's, not the bench's
                 runner._by_label.clear()
+                runner._labels.clear()
                 if k == 4:  # after warm-up (caches, first plans)
                     fds0, mem0 = _open_fds(), tracemalloc.get_traced_memory()[0]
             fds1, mem1 = _open_fds(), tracemalloc.get_traced_memory()[0]
@@ -160,6 +161,8 @@ def test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub(hub_config):
                     done += steps
                     runner.results.clear()
                     runner._by_label.clear()
+                    runner._labels.clear()
+                runner._labels.clear()
                 del runner
             del bench
             gc.collect()
