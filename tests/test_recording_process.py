@@ -190,3 +190,22 @@ def test_the_file_is_valid_from_the_start_even_if_the_helper_dies_before_it_atta
     with open(tmp_path / "run.mf4", "rb") as f:
         assert f.read(8) == b"UnFinMF "
     assert load_recording(tmp_path / "run.mf4").ticks == 0
+
+
+def test_more_events_than_the_mark_ring_holds_are_each_recorded_once(tmp_path):
+    """Class: marks that found the shared-memory ring full (a helper still starting, or behind)
+    waited in the bench process and were dropped at close ("events_lost"). Truth: every label
+    put is in the file once, in order."""
+    from hil.recording.process import _MARKS
+
+    with Bench(BenchConfig()) as b:
+        b.recorder.chunk_s = 60.0   # the helper drains only when told: the ring fills
+        b.record_to(tmp_path, "run")
+        b.power_on()
+        labels = [f"event {k}" for k in range(3 * _MARKS)]
+        for label in labels:
+            b.mark(label)
+        assert b.run([Wait(0.01)]).ok
+        files = b.write_recording(tmp_path, "run")
+    recorded = [e.label for e in load_recording(files[0]).events if e.label.startswith("event ")]
+    assert recorded == labels

@@ -394,12 +394,22 @@ class WriterProcess:
         runs, and by a lossless loop whose ring is full)."""
         if self.error is not None:
             return 0
-        self._flush_marks()
+        self._drain_marks()
         if self.can is not None:
             self._forward_frames()
         self._send(("sync",))
         rows = self._wait("synced")
         return int(rows) if rows is not None else 0
+
+    def _drain_marks(self) -> None:
+        """Every mark waiting here into the ring, the helper told to drain it as often as it
+        is full (a helper still starting, or behind, leaves the ring full; outside the loop)."""
+        self._flush_marks()
+        while self._pending and self.error is None:
+            self._send(("sync",))
+            if self._wait("synced") is None:
+                return
+            self._flush_marks()
 
     def close(self, *, metadata: Mapping[str, object] | None = None) -> StreamReport:
         """Stop the feeder, have the helper write the rest and finalise the file; the helper
@@ -413,7 +423,7 @@ class WriterProcess:
         if self.error is None:
             if self.can is not None:
                 self._forward_frames()
-            self._flush_marks()
+            self._drain_marks()
             meta = dict(metadata or {})
             meta["writer"] = f"process, {self.pinning}"
             if self._pending:
