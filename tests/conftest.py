@@ -16,6 +16,41 @@ from hil.bench_config import BenchConfig
 from hil.transport.canhub import CanHub
 
 
+#: tests that run the loop on the wall clock (or pin the process to a core): under
+#: ``pytest -n 2 --dist loadgroup`` (the README's command) they all go to one worker, one at a
+#: time, so two real-time loops never compete with each other for the two cores
+REAL_TIME_TESTS = frozenset({
+    "test_loop_timing_of_every_tick_in_the_recording",
+    "test_full_ring_in_real_time_drops_counted_and_marked_never_stalls",
+    "test_lost_rows_fail_a_scenario_unless_allowed",
+    "test_hil_bench_capture_in_python",
+    "test_sigkill_of_a_real_time_run_keeps_all_but_the_last_second",
+    "test_a_crashing_plant_process_keeps_all_but_the_last_second",
+    "test_realtime_run_refused_when_bus_would_overload",
+    "test_silent_drives_are_stale_feedback_in_real_time",
+    "test_overrun_burst_is_skipped_not_caught_up",
+    "test_realtime_counts_and_alignment",
+    "test_realtime_skips_missed_slots_without_burst",
+    "test_realtime_stops_on_false",
+    "test_realtime_settings_active_then_restored",
+    "test_realtime_exception_restores_and_attaches_report",
+    "test_realtime_keyboard_interrupt_restores_and_attaches_report",
+    "test_realtime_without_privileged_settings",
+    "test_realtime_report_lists_every_setting_applied_refused_or_skipped",
+    "test_real_time_frames_are_on_the_run_time_axis",
+    "test_fmu_realtime_overrun_skips_setpoints_and_the_plant_keeps_the_loops_time",
+    "test_a_scenario_wait_is_the_bench_wait_and_counts_slots_over_skipped_ones",
+    "test_every_event_reaches_the_live_log_and_the_recording_exactly_once",
+    "test_the_helper_runs_on_every_cpu_but_the_loops",
+})
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if getattr(item, "originalname", item.name) in REAL_TIME_TESTS:
+            item.add_marker(pytest.mark.xdist_group("real_time"))
+
+
 @pytest.fixture(scope="session")
 def robot():
     return default_robot()
