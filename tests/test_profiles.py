@@ -154,10 +154,13 @@ def ruckig_solver():
 
 
 # ------------------------------------------------------------------ S-curve: random bulk
-N_BULK = 200_000
+# 100 000 seeded cases: the same 13 of the 17 S-curve cases as 200 000 (each >= 800 times), the
+# dips (~1 500) and the refusals (~19 000) above the bounds asserted below; the other four cases
+# and each case from chosen inputs: test_each_scurve_case (CASE_INPUTS)
+N_BULK = 100_000
 
 
-@pytest.mark.slow  # 200 000 seeded cases
+@pytest.mark.slow  # N_BULK seeded cases
 @needs_ruckig
 def test_scurve_random_bulk_against_ruckig():
     solve = ruckig_solver()

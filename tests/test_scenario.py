@@ -21,8 +21,15 @@ def test_examples_pass_on_fmu_backend(name, tmp_path):
     assert (tmp_path / "recording.mf4").is_file() and (tmp_path / "summary.md").is_file()
 
 
+# On the CAN benches the faults example: the scenario runner through each CAN backend. The paper
+# experiment adds no path there: its steps are the bench's step classes (hil.steps: enable,
+# home, Cartesian T and S lines), which the demo runs over the hub on the master, CSV and CSP,
+# its T/S numbers checked against the FMU backend (tests/test_cabinet.py::test_demo_over_hub_on_the_master); the cabinet in a thread
+# (analog bus file) is the FMU backend bit for bit in lockstep
+# (test_cabinet.py::test_lockstep_bit_identical_to_fmu_backend); schema, expectations and
+# compare steps are backend-independent (test_examples_pass_on_fmu_backend[paper_experiment]).
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["paper_experiment", "faults"])
+@pytest.mark.parametrize("name", ["faults"])
 def test_examples_pass_on_cabinet_backend(name, tmp_path):
     res = run_file(EXAMPLES / f"{name}.scenario.toml", out_dir=tmp_path, backend="cabinet", log=None)
     assert res.ok, [s.failure_text() for s in res.steps if not s.ok]
@@ -171,7 +178,7 @@ def test_pytest_plugin_fixture_and_scenario_items(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["paper_experiment", "faults"])
+@pytest.mark.parametrize("name", ["faults"])   # why not paper_experiment: see above
 def test_examples_pass_on_cabinet_over_the_hub(name, tmp_path, hub_config):
     """As the shipped hub bench runs them: the drives booted as CiA 402 (CSV) from the bus file
     (cabinet_analog.bus.toml in a thread: test_examples_pass_on_cabinet_backend)."""
