@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import pytest
@@ -54,6 +55,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 @pytest.fixture(scope="session")
 def robot():
     return default_robot()
+
+
+@pytest.fixture(scope="session")
+def massspring_fmu(tmp_path_factory: pytest.TempPathFactory):
+    """The mass-spring test FMU (tests/data/massspring), built once per session; tests only read it."""
+    from plant_fmu.build import build_fmu
+
+    return build_fmu(tmp_path_factory.mktemp("massspring"), src_dir=Path(__file__).parent / "data" / "massspring")
 
 
 @pytest.fixture

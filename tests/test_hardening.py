@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import tracemalloc
 from dataclasses import fields, replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -314,13 +313,12 @@ def test_plant_error_is_an_expected_fault_with_a_safe_stop(tmp_path):
 
 
 # ------------------------------------------------------------------ an autonomous FMU
-def test_an_empty_inputs_table_means_no_inputs(tmp_path):
+def test_an_empty_inputs_table_means_no_inputs(tmp_path, massspring_fmu):
     """Class: FmuPlant refused an FMU with no inputs unless inputs=[] was passed: an empty
     [inputs] table means none. Truth: the free mass-spring, x0 cos(w t)."""
-    from plant_fmu.build import build_fmu
     from plant_fmu.plant import FmuPlant, PlantError
 
-    fmu = build_fmu(tmp_path, src_dir=Path(__file__).parent / "data" / "massspring")
+    fmu = massspring_fmu
     ports = tmp_path / "ports.toml"
     ports.write_text("[inputs]\n[outputs]\nposition = 'x'\n")
     k, m, x0 = 400.0, 2.0, 0.05

@@ -511,9 +511,7 @@ def test_fmu_state_get_set_and_serialize(robot_fmu: Path) -> None:
 # ------------------------------------------------------------------------------ FmuPlant with another FMU
 
 
-@pytest.fixture(scope="module")
-def massspring_fmu(fmu_dir: Path) -> Path:
-    return build_fmu(fmu_dir, src_dir=DATA / "massspring")
+# massspring_fmu: tests/conftest.py (one build per session)
 
 
 MS_PORTS = {"inputs": {"force": "F"}, "outputs": {"position": "x", "velocity": "v", "steps": "counter"}}
