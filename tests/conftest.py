@@ -43,6 +43,12 @@ REAL_TIME_TESTS = frozenset({
     "test_a_scenario_wait_is_the_bench_wait_and_counts_slots_over_skipped_ones",
     "test_every_event_reaches_the_live_log_and_the_recording_exactly_once",
     "test_the_helper_runs_on_every_cpu_but_the_loops",
+    "test_cpu_off_leaves_affinity_alone",
+    "test_gc_state_restored_when_disabled_before",
+    "test_loop_on_one_cpu_helpers_and_children_on_the_others",
+    "test_missing_privilege_is_noted_not_fatal",
+    "test_sched_fifo_refused_is_listed_and_the_loop_runs",
+    "test_switch_interval_set_for_the_run_and_restored",
 })
 
 
