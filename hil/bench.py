@@ -187,6 +187,8 @@ class Bench:
         self._row = np.zeros(len(self.registry))
         self._mon = np.zeros(len(self.backend.monitor_signals))
         self._cols = _row_columns(self.registry, self.backend.monitor_signals)
+        # the row's blocks as views, bound once (a slice assignment per tick, no view made per tick)
+        self._views = tuple(self._row[c] for c in self._cols[2:12])
         #: the excitation block of a bench that excites (bound by name), else None
         self._excite_cols = self.registry.span([f"joint{i}.excitation_rad" for i in range(1, 7)]) if excite else None
         self._late_col = self.registry.index("loop.lateness_s")
@@ -328,23 +330,23 @@ class Bench:
             self.faults = [f for f in self.faults if not f.done]
         act = ctl.step(t, self.period_s, s)
         row = self._row
-        c_t, c_src, q_set, qd_set, q, da, enable, status, counts, accel, mon, ferr, c_late, c_work = self._cols
+        c_t, c_src, c_late, c_work = self._cols[0], self._cols[1], self._cols[12], self._cols[13]
+        v_qset, v_qdset, v_q, v_da, v_enable, v_status, v_counts, v_accel, v_mon, v_ferr = self._views
         row[c_t] = t
         row[c_src] = self._source_code[ctl.modes.source]
-        row[q_set] = ctl.q_set
-        row[qd_set] = ctl.qd_set
-        row[q] = ctl.q
-        row[da] = act.da_code
-        row[enable] = act.enable
-        row[status] = s.status
-        row[counts] = s.counts
-        row[accel] = s.accel_mps2
+        v_qset[:] = ctl.q_set
+        v_qdset[:] = ctl.qd_set
+        v_q[:] = ctl.q
+        v_da[:] = act.da_code
+        v_enable[:] = act.enable
+        v_status[:] = s.status
+        v_counts[:] = s.counts
+        v_accel[:] = s.accel_mps2
         if self._stream_fill is not None:  # a bench that streams: the stream.* columns
             self._stream_fill(row)
         if self._mon.size:
-            be.monitor(self._mon)
-            row[mon] = self._mon
-        np.subtract(row[q_set], row[q], out=row[ferr])  # following error
+            be.monitor(v_mon)  # straight into the row
+        np.subtract(v_qset, v_q, out=v_ferr)  # following error
         be.write(act)
         if self._excite_cols is not None:  # a bench that excites: jointN.excitation_rad
             ex = ctl.modes.active if ctl.modes.source is Source.EXCITE else None

@@ -107,6 +107,7 @@ class PlantHost:
                                for w in robot.motor_max_speed_rad_s]
         self._counter_mod = 1 << robot.incremental_counter_bits
         self.inputs = np.zeros(len(INPUTS))
+        self._volts, self._enables = self.inputs[:N], self.inputs[N:]  # views, bound once
         self._y: np.ndarray | None = None
         self.fmu = None
         #: the plant's error message once a step failed, else None
@@ -183,16 +184,14 @@ class PlantHost:
 
     def counts(self, out: np.ndarray) -> None:
         """The incremental encoder counters into ``out`` (six)."""
-        y, count = self.outputs(), self.incremental_encoder.count
-        for i in range(N):
-            out[i] = count(y[i])
+        count = self.incremental_encoder.count
+        out[:] = [count(v) for v in self.outputs()[:N].tolist()]  # plain floats: cheaper than numpy scalars
 
     def read(self, sensors: Sensors) -> None:
         """Counters, drive statuses and the tool acceleration into ``sensors`` (not the link)."""
         y = self.outputs()
         self.counts(sensors.counts)
-        for i in range(N):
-            sensors.status[i] = int(round(y[N + i]))
+        sensors.status[:] = [round(v) for v in y[N:2 * N].tolist()]
         sensors.accel_mps2[:] = y[2 * N:2 * N + 3]
 
     def monitor(self, out: np.ndarray) -> None:
@@ -206,8 +205,8 @@ class PlantHost:
     # ------------------------------------------------------------------ inputs, steps, faults
     def apply(self, da_code: np.ndarray, enable: np.ndarray) -> None:
         """The DA codes (fractional codes allowed) and enables for the next steps."""
-        np.multiply(da_code, self.volts_per_code, out=self.inputs[:N])  # = code_to_volts
-        self.inputs[N:] = enable
+        np.multiply(da_code, self.volts_per_code, out=self._volts)  # = code_to_volts
+        self._enables[:] = enable
         self.fmu.set_inputs(self.inputs)
 
     def step(self, n: int = 1) -> bool:
