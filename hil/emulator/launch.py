@@ -69,10 +69,6 @@ class CabinetProcess:
                 ["hil.emulator.virtual_cabinet", "--config-json", str(cfg), "--ready-file", str(ready)],
                 remove=self.tmp, stdout=log_file, stderr=subprocess.STDOUT)
         atexit.register(self._at_exit)
-        if self.realtime:
-            from hil.transport.rt_priority import raise_to_fifo
-
-            self.priority_note = raise_to_fifo([self.proc.pid], "cabinet process")
         deadline = time.monotonic() + self.bringup_timeout_s
         while not ready.exists():
             if self.proc.poll() is not None:
@@ -82,6 +78,10 @@ class CabinetProcess:
                 self._terminate()
                 raise CabinetError(f"the cabinet process did not come up within {self.bringup_timeout_s} s")
             time.sleep(0.02)
+        if self.realtime:  # once it is up: its start-up (imports, the FMU) never runs at a real-time priority
+            from hil.transport.rt_priority import raise_to_fifo
+
+            self.priority_note = raise_to_fifo([self.proc.pid], "cabinet process")
         self.serial_port = ready.read_text()
         return self.serial_port
 
