@@ -81,7 +81,11 @@ class CabinetProcess:
         if self.realtime:  # once it is up: its start-up (imports, the FMU) never runs at a real-time priority
             from hil.transport.rt_priority import raise_to_fifo
 
-            self.priority_note = raise_to_fifo([self.proc.pid], "cabinet process")
+            try:  # every thread it has by now (a thread made later inherits the main thread's policy)
+                tids = [int(t) for t in os.listdir(f"/proc/{self.proc.pid}/task")]
+            except OSError:
+                tids = [self.proc.pid]
+            self.priority_note = raise_to_fifo(tids, "cabinet process")
         self.serial_port = ready.read_text()
         return self.serial_port
 
