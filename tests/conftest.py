@@ -49,6 +49,9 @@ REAL_TIME_TESTS = frozenset({
     "test_missing_privilege_is_noted_not_fatal",
     "test_sched_fifo_refused_is_listed_and_the_loop_runs",
     "test_switch_interval_set_for_the_run_and_restored",
+    "test_in_real_time_the_cabinet_steps_its_plant_on_the_wall_clock",
+    "test_the_drives_bus_load_uses_the_bus_files_sync_period_and_runs_in_real_time",
+    "test_real_time_bench_on_vcan0_runs_the_demo_to_the_end",
 })
 
 
