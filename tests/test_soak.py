@@ -94,7 +94,6 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
                 done += steps
                 runner.results.clear()  # the runner's result list is the test's, not the bench's
                 runner._by_label.clear()
-                runner._labels.clear()
                 if k == 4:  # after warm-up (caches, first plans)
                     fds0, mem0 = _open_fds(), tracemalloc.get_traced_memory()[0]
             fds1, mem1 = _open_fds(), tracemalloc.get_traced_memory()[0]
@@ -161,8 +160,6 @@ def test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub(hub_config):
                     done += steps
                     runner.results.clear()
                     runner._by_label.clear()
-                    runner._labels.clear()
-                runner._labels.clear()
                 del runner
             del bench
             gc.collect()
