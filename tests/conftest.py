@@ -17,10 +17,12 @@ from hil.bench_config import BenchConfig
 from hil.transport.canhub import CanHub
 
 
-#: tests that run the loop on the wall clock (or pin the process to a core): under
-#: ``pytest -n 2 --dist loadgroup`` (the README's command) they all go to one worker, one at a
-#: time, so two real-time loops never compete with each other for the two cores
-REAL_TIME_TESTS = frozenset({
+#: tests whose outcome depends on having a core to themselves: loops on the wall clock (or
+#: pinning the process to a core), and CAN runs with deadlines counted in wall-clock time
+#: (heartbeats, SDO and lockstep timeouts). They are marked ``serial``: the README's test
+#: command runs everything else on two pytest-xdist workers (``-n 2 -m "not serial"``), then
+#: these one at a time (``-m serial``), so no other test competes with them for the two cores.
+SERIAL_TESTS = frozenset({
     "test_loop_timing_of_every_tick_in_the_recording",
     "test_full_ring_in_real_time_drops_counted_and_marked_never_stalls",
     "test_lost_rows_fail_a_scenario_unless_allowed",
@@ -52,13 +54,21 @@ REAL_TIME_TESTS = frozenset({
     "test_in_real_time_the_cabinet_steps_its_plant_on_the_wall_clock",
     "test_the_drives_bus_load_uses_the_bus_files_sync_period_and_runs_in_real_time",
     "test_real_time_bench_on_vcan0_runs_the_demo_to_the_end",
+    # CAN runs with wall-clock deadlines, seen failing under load from the other worker
+    "test_short_can_delay_is_waited_for_in_lockstep",
+    "test_can_frames_in_the_file_equal_a_plain_listener_on_the_same_bus",
+    "test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub",
+    "test_base_node_402_takes_every_drive_through_every_state",
+    "test_base_node_402_moves_the_axis_in_csv_and_csp",
+    "test_lost_master_heartbeat_faults_the_drive",
+    "test_demo_over_hub_on_the_master",
 })
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        if getattr(item, "originalname", item.name) in REAL_TIME_TESTS:
-            item.add_marker(pytest.mark.xdist_group("real_time"))
+        if getattr(item, "originalname", item.name) in SERIAL_TESTS:
+            item.add_marker(pytest.mark.serial)
 
 
 @pytest.fixture(scope="session")

@@ -76,13 +76,20 @@ def test_can_frames_in_the_file_equal_a_plain_listener_on_the_same_bus(cabinet_c
         t = mdf.get("CAN_DataFrame.ID", group=gi).timestamps
     # the monitor stops before the backend's close frames: the file is a prefix of what the
     # listener saw, holding at least every frame of the run
+    # (python-can's virtual bus delivers the frames of two sending threads to two receivers in
+    # either order: each identifier's own sequence is what both must agree on)
     assert at_end[0] <= ids.size <= len(frames)
-    ref = frames[:ids.size]
-    assert ids.tolist() == [m.arbitration_id for m in ref]
-    assert dlc.tolist() == [m.dlc for m in ref]
-    assert ide.tolist() == [int(m.is_extended_id) for m in ref]
-    assert [bytes(d[:k]) for d, k in zip(data, n)] == [bytes(m.data) for m in ref]
-    assert dirs.tolist() == [0 if m.is_rx else 1 for m in ref]
+    got: dict[int, list] = {}
+    for i, d, k, e, r in zip(ids.tolist(), dlc.tolist(), (bytes(d[:k]) for d, k in zip(data, n)), ide.tolist(),
+                             dirs.tolist()):
+        got.setdefault(i, []).append((d, k, e, r))
+    seen: dict[int, list] = {}
+    for m in frames:
+        seen.setdefault(m.arbitration_id, []).append((m.dlc, bytes(m.data), int(m.is_extended_id),
+                                                      0 if m.is_rx else 1))
+    assert set(got) <= set(seen)
+    for i, seq in got.items():
+        assert seq == seen[i][:len(seq)], hex(i)   # the file: a prefix of each identifier's frames
     # virtual time: a frame's time is the bench slot current at receipt
     assert np.all(np.diff(t) >= 0) and t[-1] <= b.slot * b.period_s + 1e-12
     np.testing.assert_allclose(t / b.period_s, np.rint(t / b.period_s), atol=1e-9)
@@ -90,8 +97,7 @@ def test_can_frames_in_the_file_equal_a_plain_listener_on_the_same_bus(cabinet_c
     own = read_can_frames(path)
     assert own["ID"].tolist() == ids.tolist() and own["time"].tolist() == t.tolist()
     # asammdf's bus-logging decoder (a DBC) decodes the frames of one identifier
-    cob = max({m.arbitration_id for m in ref if m.dlc == 8},
-              key=lambda i: sum(m.arbitration_id == i for m in ref))
+    cob = max((i for i, seq in got.items() if seq[0][0] == 8), key=lambda i: len(got[i]))
     dbc = tmp_path / "one.dbc"
     dbc.write_text(f'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: N\n\nBO_ {cob} F: 8 N\n'
                    ' SG_ lo : 0|32@1+ (1,0) [0|0] "" Vector__XXX\n'
@@ -99,7 +105,7 @@ def test_can_frames_in_the_file_equal_a_plain_listener_on_the_same_bus(cabinet_c
     with MDF(str(path)) as mdf:
         out = mdf.extract_bus_logging({"CAN": [(str(dbc), 0)]})
         lo, hi = out.get("lo").samples, out.get("hi").samples
-    want = [bytes(m.data) for m in ref if m.arbitration_id == cob]
+    want = [d for _, d, _, _ in got[cob]]
     assert lo.tolist() == [int.from_bytes(d[:4], "little") for d in want]
     assert hi.tolist() == [int.from_bytes(d[4:], "little") for d in want]
 
