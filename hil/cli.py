@@ -317,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="the paper's T- vs S-curve experiment (virtual time, no hardware)")
     demo.add_argument("--out", default="hil-out/demo", metavar="DIR", help="output folder (default: %(default)s)")
-    demo.add_argument("--realtime", action="store_true", help="pace the loop at its period (default: virtual time)")
+    demo.add_argument("--realtime", action="store_true", help="pace the loop at its period (default: the bench file's realtime key, virtual time unless it says true)")
     demo.add_argument("--backend", metavar="NAME", help="backend name (default: fmu, or the bench file's)")
     demo.add_argument("--bench", metavar="FILE", help="bench TOML file (robot, backend, period, gains)")
     demo.add_argument("--robot", metavar="FILE", help="robot TOML file (default: ER3A-C60)")
