@@ -204,6 +204,9 @@ def test_socketcand_hub_a_second_client_logs_the_traffic(hub_config, tmp_path):
     assert starts, "the logged frames are not a contiguous run of the listener's"
 
 
+@pytest.mark.xfail(strict=False, reason="open (issue 20): in real time the thread cabinet's threads get too little "
+                   "time beside the pinned loop on two cores and the link may be lost; then the monitor's frames "
+                   "arrive after the run and are stamped with its end")
 def test_real_time_frames_are_on_the_run_time_axis(cabinet_config, tmp_path):
     cfg = replace(cabinet_config(), realtime=True, period_s=4e-3)   # a bus that fits
     with Bench(cfg) as b:   # the run's result is not the point (a loaded machine may fault it)
