@@ -116,12 +116,14 @@ def test_param_server_and_cli_against_a_running_bench(capsys):
 
             done = threading.Event()
 
-            class RunUntil(Wait):
+            th = threading.Thread(target=lambda: (remote(), done.set()))
+
+            class RunUntil(Wait):  # the remote side starts once the run is under way (tick > 0)
                 def poll(self, b):
+                    if th.ident is None:
+                        th.start()
                     return done.is_set() and not b.params.pending
 
-            th = threading.Thread(target=lambda: (remote(), done.set()))
-            th.start()
             res = bench.run([Enable(), RunUntil(seconds=30)])
             th.join()
         finally:
