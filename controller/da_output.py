@@ -30,11 +30,13 @@ class DaOutput:
         self._scale = (self.code_max / np.asarray(robot.motor_max_speed_rad_s, dtype=float)).tolist()
         self.saturated_ticks = np.zeros(len(self._scale), dtype=np.int64)
         self.max_quantisation_error = np.zeros(len(self._scale))  # in codes (<= 0.5 unsaturated)
+        self._worst = [0.0] * len(self._scale)  # the same, as plain floats (read every tick)
 
-    def step(self, speed_cmd_rad_s: np.ndarray, code_out: np.ndarray) -> np.ndarray:
-        """Write the DA codes for a motor speed command into ``code_out`` (int array)."""
+    def step(self, speed_cmd_rad_s, code_out: np.ndarray) -> np.ndarray:
+        """Write the DA codes for a motor speed command (rad/s: an array or a list of floats)
+        into ``code_out`` (int array)."""
         hi, lo = self.code_max, self.code_min
-        worst = self.max_quantisation_error.tolist()
+        worst = self._worst
         codes = []
         for i, (w, scale) in enumerate(zip(as_list(speed_cmd_rad_s), self._scale)):
             x = w * scale
@@ -48,6 +50,7 @@ class DaOutput:
             else:
                 e = abs(r - x)
                 if e > worst[i]:
+                    worst[i] = e
                     self.max_quantisation_error[i] = e
             codes.append(r)
         code_out[:] = codes

@@ -42,6 +42,7 @@ class Feedback:
         self._delta = [0] * n
         self.ready = False
         self.q = np.zeros(n)  # updated in place by step()
+        self.q_list = [0.0] * n
         src = getattr(robot, "source", "robot")  # named in a power-on range error
         self._bits = (f"{src}: drives.abs_single_turn_bits = {robot.abs_single_turn_bits}, "
                       f"abs_multi_turn_bits = {robot.abs_multi_turn_bits}")
@@ -96,7 +97,9 @@ class Feedback:
     def _update(self) -> None:
         # motor_angle(i) / ratio[i] for every axis, one write into the array
         k = self._rad_per_count
-        self.q[:] = [(a + d * k) / r for a, d, r in zip(self._abs_motor_rad, self._delta, self.ratio)]
+        #: the joint angles as plain floats (the same values as :attr:`q`)
+        self.q_list = [(a + d * k) / r for a, d, r in zip(self._abs_motor_rad, self._delta, self.ratio)]
+        self.q[:] = self.q_list
 
 
 def encode_absolute(motor_angle_rad: float, single_turn_bits: int) -> AbsolutePosition:

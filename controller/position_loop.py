@@ -56,6 +56,7 @@ class PositionLoop:
         self._wmax = [float(x) for x in self.robot.motor_max_speed_rad_s]
         #: False when the last :meth:`step` gave a non-finite command (a NaN setpoint or feedback)
         self.finite = True
+        self.speed_list = [0.0] * len(self.speed_cmd)
 
     def reconfigure(self, config: PositionLoopConfig) -> None:
         """Use ``config`` (gains, feed-forward, following-error limits) from the next
@@ -90,6 +91,8 @@ class PositionLoop:
             speed.append(x)
         self.error[:] = err
         self.speed_cmd[:] = speed
+        #: the last command as plain floats (the same values as :attr:`speed_cmd`)
+        self.speed_list = speed
         self.finite = finite
         if over >= 0 and not self.following_fault:
             self.following_fault = True
@@ -99,4 +102,5 @@ class PositionLoop:
     def zero(self) -> np.ndarray:
         """Command zero speed (quick stop / disabled)."""
         self.speed_cmd[:] = 0.0
+        self.speed_list = [0.0] * len(self.speed_cmd)
         return self.speed_cmd

@@ -299,7 +299,7 @@ class Controller:
             self._raise_fault(reason)
         if servo.all_enabled and self.fault is None:
             modes.step(t)
-            speed = loop.step(modes.q_set, modes.qd_set, q)
+            speed = loop.step(modes.q_set, modes.qd_set, fb.q_list)
             if not loop.finite:  # never drive on bad numbers
                 self._raise_fault("non-finite speed command (setpoint or feedback is NaN/inf)")
                 speed = loop.zero()
@@ -318,7 +318,7 @@ class Controller:
             if not servo.all_enabled:
                 modes.abort()  # a motion cannot go on with a drive off
             speed = loop.zero()
-        self.da.step(speed, act.da_code)
+        self.da.step(loop.speed_list, act.da_code)
         np.divide(speed, self._reducer, out=act.qd_cmd_rad_s)
         act.q_set_rad[:] = modes.q_set
         self.tick += 1

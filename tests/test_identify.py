@@ -14,6 +14,7 @@ from scipy.linalg import expm
 
 from controller.robot import default_robot_path
 from hil.cli import main
+from hil.analysis.modal import fit_modes
 from hil.identify import identify
 from hil.recorder import load_recording
 from plant_fmu.parameters import fmu_start_values
@@ -23,11 +24,11 @@ ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "hil" / "scenarios" / "identify.scenario.toml"
 
 
-def closed_loop_modes(robot, kp_pos: float = 40.0, dt: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
-    """(f Hz, zeta) of the linearised closed loop at home: links M(q) with gravity stiffness,
-    springs K/D to the motors (J_m N^2, viscous friction), each motor in its drive's PI speed loop
-    (gains as the plant computes them), the P position loop on the motor encoder sampled every
-    ``dt`` with a zero-order hold (discrete eigenvalues, mapped back by ln z / dt)."""
+def closed_loop_discrete(robot, kp_pos: float = 40.0, dt: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """``(A_cl, B)`` of the linearised closed loop at home sampled every ``dt``: links M(q) with
+    gravity stiffness, springs K/D to the motors (J_m N^2, viscous friction), each motor in its
+    drive's PI speed loop (gains as the plant computes them), the P position loop on the motor
+    encoder with a zero-order hold; ``x+ = A_cl x + B q_set``, the link angles are ``x[:6]``."""
     sv = fmu_start_values(robot)
     q = robot.home
     M, Kg = mass_matrix(robot, sv, q), gravity_stiffness(robot, sv, q)
@@ -45,11 +46,38 @@ def closed_loop_modes(robot, kp_pos: float = 40.0, dt: float = 1e-3) -> tuple[np
     B = np.vstack([Z, Z, Z, Ji @ kp, One])
     C = np.hstack([Z, Z, One, Z, Z])
     E = expm(np.block([[A, B], [np.zeros((6, 36))]]) * dt)
-    z = np.linalg.eigvals(E[:30, :30] - E[:30, 30:] @ (kp_pos * C))
-    lam = np.log(z.astype(complex)) / dt
+    phi, gam = E[:30, :30], E[:30, 30:]
+    return phi - gam @ (kp_pos * C), gam * kp_pos
+
+
+def closed_loop_modes(robot, kp_pos: float = 40.0, dt: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """(f Hz, zeta) of :func:`closed_loop_discrete`'s eigenvalues, mapped back by ln z / dt."""
+    a_cl, _ = closed_loop_discrete(robot, kp_pos, dt)
+    lam = np.log(np.linalg.eigvals(a_cl).astype(complex)) / dt
     lam = lam[lam.imag > 1e-6]
     o = np.argsort(np.abs(lam))
     return np.abs(lam[o]) / (2 * np.pi), -lam[o].real / np.abs(lam[o])
+
+
+def test_modal_fit_recovers_the_closed_loop_modes_from_its_exact_frf(robot):
+    """The estimator alone, on the exact (noise-free, sampled) FRF of the closed-loop model from
+    one joint's setpoint to the link accelerations: every mode of the band within 0.1 % in
+    frequency and 1 % in damping (the bench recording's remaining error is the plant's, not the fit's)."""
+    dt = 1e-3
+    f_true, z_true = closed_loop_modes(robot, dt=dt)
+    a_cl, b = closed_loop_discrete(robot, dt=dt)
+    f = np.arange(3.0, 76.0, 1 / 9.0)
+    for joint in (2, 4):
+        h = np.empty((6, f.size), dtype=complex)
+        for i, fi in enumerate(f):
+            z = np.exp(2j * np.pi * fi * dt)
+            x = np.linalg.solve(z * np.eye(30) - a_cl, b[:, joint - 1])
+            h[:, i] = x[:6] * (z - 1) ** 2 / (z * dt * dt)   # link angle -> acceleration (central difference)
+        modes = fit_modes(f, h, 3.0, 76.0)
+        for ft, zt in zip(f_true, z_true):
+            if 3.0 * 1.03 < ft < 76.0 * 0.97:
+                near = min(modes, key=lambda m: abs(m.f_hz - ft))
+                assert near.f_hz == pytest.approx(ft, rel=1e-3) and near.zeta == pytest.approx(zt, rel=0.01), (joint, ft, zt, modes)
 
 
 def _linear_plant_scenario(tmp_path: Path) -> Path:
