@@ -34,7 +34,7 @@ import numpy as np
 from controller.checks import checked_dataclass
 from controller.excitation import ExcitationError, ExcitationSource, ExcitationSpec, check_excitation
 from controller.modes import Source
-from hil.steps import Step, StepError, _check_settle, _Settling
+from hil.steps import Step, StepError, check_settle, Settling
 
 START = "excite start"
 END = "excite end"
@@ -62,7 +62,7 @@ def read_table(path: Path) -> tuple[tuple[float, ...], tuple[float, ...]]:
 
 
 @dataclass
-class Excite(Step, _Settling):
+class Excite(Step, Settling):
     """Excite joint ``spec.joint`` about the pose the setpoint holds; done ``settle_s`` (s) after
     the excitation ended. Python: ``Excite(ExcitationSpec(joint=2, ...))``; a file's table:
     ``file`` (read by :meth:`from_table`, relative to the scenario's folder)."""
@@ -81,7 +81,7 @@ class Excite(Step, _Settling):
         super().__post_init__()
         if not isinstance(self.spec, ExcitationSpec):
             raise StepError(f"joint: an excite step needs its ExcitationSpec, got {self.spec!r}")
-        _check_settle(self)
+        check_settle(self)
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], where: str, source: str,

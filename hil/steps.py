@@ -39,7 +39,7 @@ from controller.motion import CartesianLimits
 
 __all__ = ["ACTIONS", "STEP_TIMEOUT_MAX_S", "Capture", "Compare", "Disable", "Enable", "Home", "Inject", "Jog",
            "Mark", "MoveJoint", "MoveLinear", "ResetFault", "SetParam", "Step", "StepError", "Stop", "Wait",
-           "capture_event", "step_deadline_slots"]
+           "DEG_SPAN", "M_SPAN", "SETTLE_MAX_S", "Settling", "capture_event", "check_settle", "step_deadline_slots"]
 
 
 class StepError(UserError):
@@ -161,11 +161,12 @@ class Step:
         return True
 
 
-def _check_settle(step: Any) -> None:
+def check_settle(step: Any) -> None:
+    """A moving step's ``settle_s`` (s) in its range (a step class of another module calls it too)."""
     number(step.settle_s, "settle_s", 0.0, SETTLE_MAX_S, "s", error=StepError)
 
 
-class _Settling:
+class Settling:
     """A motion's end: the controller idle, then ``settle_s`` more (slots)."""
 
     settle_s: float
@@ -256,7 +257,7 @@ class ResetFault(Step):
 
 # ---------------------------------------------------------------------------- motion
 @dataclass
-class Home(Step, _Settling):
+class Home(Step, Settling):
     """Synchronised joint move to the robot's home pose; ``speed_scale`` (fraction of the joint
     speed limits; None: the bench's ``motion.home.speed_scale``); ``settle_s`` (s) recorded
     after the motion ends, part of the step."""
@@ -274,7 +275,7 @@ class Home(Step, _Settling):
         _check_profile(self.profile)
         if self.speed_scale is not None:
             positive(self.speed_scale, "speed_scale", 1.0, error=StepError)
-        _check_settle(self)
+        check_settle(self)
 
     def setpoint_after(self, robot: Any, q_from: np.ndarray | None) -> np.ndarray:
         return robot.home.copy()
@@ -308,13 +309,13 @@ class Home(Step, _Settling):
 
 
 #: the largest joint angle a file may name (deg): beyond any joint range
-_DEG_SPAN = 720.0
+DEG_SPAN = 720.0
 #: the largest Cartesian coordinate a file may name (m): beyond any reach
-_M_SPAN = 10.0
+M_SPAN = 10.0
 
 
 @dataclass
-class MoveJoint(Step, _Settling):
+class MoveJoint(Step, Settling):
     """Synchronised joint move to ``q_goal`` (rad), or (files) to ``to_deg`` / by ``by_deg``
     from the setpoint at its start (6 joint angles, deg); ``speed_scale`` None: the bench's
     ``motion.joint.speed_scale``; optional input shaper as :class:`MoveLinear`."""
@@ -342,12 +343,17 @@ class MoveJoint(Step, _Settling):
                             + (" (or q_goal)" if "q_goal" in given else ""))
         for k in ("to_deg", "by_deg"):
             if getattr(self, k) is not None:
-                numbers(getattr(self, k), k, 6, -_DEG_SPAN, _DEG_SPAN, "deg", error=StepError)
+                numbers(getattr(self, k), k, 6, -DEG_SPAN, DEG_SPAN, "deg", error=StepError)
         _check_profile(self.profile)
         if self.speed_scale is not None:
             positive(self.speed_scale, "speed_scale", 1.0, error=StepError)
         _check_shaper(self.shaper, self.shaper_hz, self.shaper_zeta)
-        _check_settle(self)
+        check_settle(self)
+
+    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> tuple[str, str] | None:
+        if self.to_deg is not None and not robot.within_limits(np.radians(self.to_deg)):
+            return "to_deg", f"outside the joint limits of {robot.name}"
+        return None
 
     def goal_q(self, q_from: np.ndarray) -> Any:
         """The goal (rad) of the move started at the setpoint ``q_from`` (rad)."""
@@ -392,7 +398,7 @@ class MoveJoint(Step, _Settling):
 
 
 @dataclass
-class MoveLinear(Step, _Settling):
+class MoveLinear(Step, Settling):
     """Cartesian line to ``goal_pose`` (4x4, m), or (files) to ``to_xyz_m`` / by ``by_xyz_m``
     from the tool's pose at its start with the tool orientation ``rpy_deg`` (default:
     unchanged). Limits: ``limits``, or ``v_max``/``a_max``/``j_max`` (m/s, m/s², m/s³) with
@@ -427,7 +433,7 @@ class MoveLinear(Step, _Settling):
         if len(given) != 1:
             raise StepError(f"{given[-1] if given else 'to_xyz_m'}: give exactly one of 'to_xyz_m' or 'by_xyz_m'"
                             + (" (or goal_pose)" if "goal_pose" in given else ""))
-        for k, unit, span in (("to_xyz_m", "m", _M_SPAN), ("by_xyz_m", "m", _M_SPAN), ("rpy_deg", "deg", _DEG_SPAN)):
+        for k, unit, span in (("to_xyz_m", "m", M_SPAN), ("by_xyz_m", "m", M_SPAN), ("rpy_deg", "deg", DEG_SPAN)):
             if getattr(self, k) is not None:
                 numbers(getattr(self, k), k, 3, -span, span, unit, error=StepError)
         for k, unit in (("v_max", "m/s"), ("a_max", "m/s^2"), ("j_max", "m/s^3")):
@@ -435,7 +441,17 @@ class MoveLinear(Step, _Settling):
                 positive(getattr(self, k), k, CARTESIAN_LIMIT_MAX[k], unit, error=StepError)
         _check_profile(self.profile)
         _check_shaper(self.shaper, self.shaper_hz, self.shaper_zeta)
-        _check_settle(self)
+        check_settle(self)
+
+    def preflight(self, robot: Any, period_s: float, q_from: np.ndarray | None) -> tuple[str, str] | None:
+        if self.to_xyz_m is None or self.rpy_deg is None:
+            return None  # the goal depends on the pose the line starts at
+        from controller.kinematics import ik, pose_from_xyz_rpy
+
+        res = ik(robot, pose_from_xyz_rpy(self.to_xyz_m, np.radians(self.rpy_deg)), robot.home)
+        if res.status.value in ("unreachable", "out of limits"):
+            return "to_xyz_m", f"goal is {res.status.value} for {robot.name}"
+        return None
 
     def goal_of(self, robot: Any, q_from: np.ndarray) -> np.ndarray:
         """The goal pose (4x4) of the line started at the setpoint ``q_from`` (rad)."""
@@ -533,7 +549,7 @@ class Jog(Step):
 
 
 @dataclass
-class Stop(Step, _Settling):
+class Stop(Step, Settling):
     """Stop the motion (a ramp to standstill); done when the controller is idle + ``settle_s``."""
 
     settle_s: float = 0.0
@@ -543,7 +559,7 @@ class Stop(Step, _Settling):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _check_settle(self)
+        check_settle(self)
 
     def start(self, bench: "Bench") -> None:
         self._begin_settle()

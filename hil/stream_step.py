@@ -41,7 +41,7 @@ from controller.errors import UserError
 from controller.kinematics import fk
 from controller.modes import Source
 from controller.online import OnlineSource, joint_target, outside_limits
-from hil.steps import _DEG_SPAN, _M_SPAN, SETTLE_MAX_S, STEP_TIMEOUT_MAX_S, Step, StepError
+from hil.steps import DEG_SPAN, M_SPAN, SETTLE_MAX_S, STEP_TIMEOUT_MAX_S, Step, StepError
 from hil.steps import Bench as StepBench
 
 __all__ = ["Stream", "StreamState", "StreamError", "Target", "TARGET_KEYS", "check_targets"]
@@ -55,7 +55,7 @@ class StreamError(UserError):
 TARGET_KEYS: tuple[str, ...] = ("at_s", "to_deg", "to_xyz_m", "rpy_deg", "stop")
 AT_S_MAX = 86400.0
 #: a target's vectors: length, bound (beyond any joint range / reach, as the other steps') and unit
-_VECTORS = {"to_deg": (6, _DEG_SPAN, "deg"), "to_xyz_m": (3, _M_SPAN, "m"), "rpy_deg": (3, _DEG_SPAN, "deg")}
+_VECTORS = {"to_deg": (6, DEG_SPAN, "deg"), "to_xyz_m": (3, M_SPAN, "m"), "rpy_deg": (3, DEG_SPAN, "deg")}
 #: a step's own timeout beyond its last target, hold and settling (s)
 _TIMEOUT_MARGIN_S = 30.0
 
@@ -193,15 +193,15 @@ class StreamState:
             raise StreamError("retarget: give exactly one of to_deg (6 joint angles) or to_xyz_m (3 coordinates)")
         try:
             if to_deg is not None:
-                q = np.radians(numbers(to_deg, "retarget: to_deg", 6, -_DEG_SPAN, _DEG_SPAN, "deg", error=StreamError))
+                q = np.radians(numbers(to_deg, "retarget: to_deg", 6, -DEG_SPAN, DEG_SPAN, "deg", error=StreamError))
                 why = outside_limits(bench.robot, q)
                 if why:
                     raise StreamError(f"retarget: {why}")
                 target = Target(due, q_rad=tuple(q))
             else:
-                xyz = numbers(to_xyz_m, "retarget: to_xyz_m", 3, -_M_SPAN, _M_SPAN, "m", error=StreamError)
+                xyz = numbers(to_xyz_m, "retarget: to_xyz_m", 3, -M_SPAN, M_SPAN, "m", error=StreamError)
                 rpy = None if rpy_deg is None else tuple(np.radians(
-                    numbers(rpy_deg, "retarget: rpy_deg", 3, -_DEG_SPAN, _DEG_SPAN, "deg", error=StreamError)))
+                    numbers(rpy_deg, "retarget: rpy_deg", 3, -DEG_SPAN, DEG_SPAN, "deg", error=StreamError)))
                 near = self.requested if self.requested is not None else bench.controller.q_set.copy()
                 q, why = joint_target(bench.robot, xyz, near, rpy)
                 if q is None:

@@ -8,9 +8,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-import numpy as np
-
-from controller.kinematics import ik, pose_from_xyz_rpy
 from hil.bench import Bench
 from hil.bench_config import BenchConfig, override
 from hil.scenario.expect import ScenarioResult, StepResult, compare, evaluate, fault_in_bounds, run_checks
@@ -54,15 +51,6 @@ class ScenarioRunner:
         q = backend.start_pose_rad(self.cfg.backend_options, robot)
         for i, sp in enumerate(self.sc.steps):
             where = f"{self.sc.path}: key 'steps[{i}]"
-            if sp["do"] == "move_joint" and "to_deg" in sp:
-                q = np.radians(sp["to_deg"])
-                if not robot.within_limits(q):
-                    raise ScenarioError(f"{where}.to_deg': outside the joint limits of {robot.name}")
-            if sp["do"] == "move_linear" and "to_xyz_m" in sp and "rpy_deg" in sp:
-                pose = pose_from_xyz_rpy(sp["to_xyz_m"], np.radians(sp["rpy_deg"]))
-                res = ik(robot, pose, robot.home)
-                if res.status.value in ("unreachable", "out of limits"):
-                    raise ScenarioError(f"{where}.to_xyz_m': goal is {res.status.value} for {robot.name}")
             step = build_step(sp, i, self.sc.path).step
             bad = step.preflight(robot, self.cfg.period_s, q)
             if bad is not None:
