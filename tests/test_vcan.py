@@ -46,25 +46,48 @@ BUS_LINE = 'bus = "cabinet.bus.toml"'
 ANALOG = str(BENCH.parent / "cabinet_analog.bus.toml")
 
 
-def _analog(text: str) -> str:
-    """The shipped bench on the analog velocity bus file (mode -1, the DA code on the wire)."""
-    assert BUS_LINE in text
-    return text.replace(BUS_LINE, f'bus = "{ANALOG}"', 1)
+#: how long a lockstep cycle may wait for its TPDOs here (s): CI's emulated VM runs one cycle in
+#: 0.2-0.5 s (the shipped 0.5 s reads as a lost link there); a killed cabinet is still detected
+#: within ``tpdo_timeout_cycles`` cycles, i.e. the same number of ticks
+LOCKSTEP_S = 5.0
 
 
-def test_demo_over_vcan0_analog_bus_file_matches_in_process_backend(tmp_path):
-    from hil.cli import main
+def _vm_paced(text: str) -> str:
+    """A bench file's text with the lockstep wait of :data:`LOCKSTEP_S`."""
+    assert "\n[backend]\n" in text
+    return text.replace("\n[backend]\n", f"\n[backend]\nlockstep_timeout_s = {LOCKSTEP_S}\n", 1)
 
-    bench = tmp_path / "analog.toml"
-    bench.write_text(_analog(BENCH.read_text()))
-    common = ["--settle", "0.4", "--no-progress"]
-    assert main(["demo", "--out", str(tmp_path / "fmu"), *common]) == 0
-    assert main(["demo", "--bench", str(bench), "--out", str(tmp_path / "vcan"), *common]) == 0
-    a = json.loads((tmp_path / "fmu" / "report.json").read_text())
-    b = json.loads((tmp_path / "vcan" / "report.json").read_text())
-    assert b["config"]["backend"] == "cabinet"
-    for key in ("t_curve", "s_curve", "reduction_pct"):
-        assert a[key] == b[key], key  # lockstep, the DA code on the wire: the same numbers, bit for bit
+
+@pytest.fixture(scope="module")
+def fmu_demo(tmp_path_factory) -> dict:
+    """The demo's report on the in-process FMU backend (made once: the VM is slow)."""
+    from test_cabinet import _demo_report
+
+    return _demo_report(tmp_path_factory.mktemp("fmu"), "fmu", None)
+
+
+def test_lockstep_over_vcan0_analog_bus_file_bit_identical_to_in_process_backend():
+    """The analog velocity bus file (the DA code on the wire) in lockstep over a real SocketCAN
+    bus: every recorded signal of a short line move equal, bit for bit, to the FMU backend's."""
+    import numpy as np
+    from test_cabinet import _short_move
+
+    from hil.bench import Bench
+    from hil.bench_config import BenchConfig, load_bench
+
+    cfg = load_bench(BENCH)
+    cfg = replace(cfg, backend_options={**cfg.backend_options, "bus": ANALOG, "lockstep_timeout_s": LOCKSTEP_S})
+    recs = {}
+    for name, c in (("fmu", BenchConfig()), ("vcan0", cfg)):
+        with Bench(c) as b:
+            b.power_on()
+            res = b.run(_short_move(b))
+            assert res.ok, res.message
+            recs[name] = b.recorder
+    a, v = recs["fmu"], recs["vcan0"]
+    assert a.ticks == v.ticks and {"joint1.da_code", "joint6.counts", "tool.accel_z_m_s2"} <= set(v.signals)
+    for n in v.signals:
+        assert np.array_equal(a.column(n), v.column(n)), n
 
 
 def test_killed_cabinet_is_detected_and_drives_stopped():
@@ -75,7 +98,7 @@ def test_killed_cabinet_is_detected_and_drives_stopped():
 
     cfg = load_bench(BENCH)
     cfg = replace(cfg, backend_options={**cfg.backend_options, "bus": ANALOG, "tpdo_timeout_cycles": 5,
-                                        "lockstep_timeout_s": 0.1})
+                                        "lockstep_timeout_s": LOCKSTEP_S})
     with Bench(cfg) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.1)]).ok
@@ -115,14 +138,14 @@ def test_listener_on_vcan0_sees_nmt_sync_and_pdos():
 
 
 @pytest.mark.parametrize("mode", ["csv", "csp"])
-def test_demo_over_vcan0_on_the_canopen_master(tmp_path, mode):
+def test_demo_over_vcan0_on_the_canopen_master(tmp_path, mode, fmu_demo):
     """The cabinet booted by the CiA 402 master from the shipped bus file, on vcan0: CSV gives the
     FMU backend's numbers to the DA / 0x60FF quantisation, CSP still shows the S-curve's gain."""
     from test_cabinet import BUS_CSP, BUS_CSV, _demo_report, check_demo_on_the_master
 
-    fmu = _demo_report(tmp_path, "fmu", None)
+    fmu = fmu_demo
     assert BUS_LINE in BENCH.read_text()  # the shipped bench: CSV through the bus file
-    text = BENCH.read_text().replace(BUS_LINE, f'bus = "{BUS_CSV if mode == "csv" else BUS_CSP}"', 1)
+    text = _vm_paced(BENCH.read_text().replace(BUS_LINE, f'bus = "{BUS_CSV if mode == "csv" else BUS_CSP}"', 1))
     check_demo_on_the_master(fmu, _demo_report(tmp_path, mode, text), mode)
 
 
@@ -135,7 +158,7 @@ def test_killed_cabinet_on_the_canopen_master_is_detected(mode):
     from hil.steps import Enable, Wait
 
     cfg = load_bench(BENCH)
-    cfg = replace(cfg, backend_options={**cfg.backend_options, "tpdo_timeout_cycles": 5, "lockstep_timeout_s": 0.1,
+    cfg = replace(cfg, backend_options={**cfg.backend_options, "tpdo_timeout_cycles": 5, "lockstep_timeout_s": LOCKSTEP_S,
                                         "bus": BUS_CSV if mode == "csv" else BUS_CSP})
     with Bench(cfg) as b:
         b.power_on()
