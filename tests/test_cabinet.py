@@ -86,21 +86,27 @@ def _short_move(b):
     return [Enable(), MoveLinear(goal, "S", CartesianLimits(v_max=0.3, a_max=3.0, j_max=100.0)), Wait(0.2)]
 
 
-def test_lockstep_bit_identical_to_fmu_backend(cabinet_config):
-    recs = {}
-    for name, cfg in (("fmu", BenchConfig()), ("cabinet", cabinet_config())):
-        with Bench(cfg) as b:
+def check_bit_identical_to_fmu_backend(cfg):
+    """A short line move on the bench ``cfg`` and on the FMU backend: every signal the bench
+    records equal, bit for bit (lockstep); returns both recorders (FMU first)."""
+    recs = []
+    for c in (BenchConfig(), cfg):
+        with Bench(c) as b:
             b.power_on()
             res = b.run(_short_move(b))
             assert res.ok, res.message
-            recs[name] = b.recorder
-    a, c = recs["fmu"], recs["cabinet"]
+            recs.append(b.recorder)
+    a, c = recs
     assert a.ticks == c.ticks
-    common = list(c.signals)
     assert {"joint1.q_rad", "joint1.da_code", "joint6.counts", "tool.accel_z_m_s2",
-            "drive3.status"} <= set(common)
-    for n in common:
+            "drive3.status"} <= set(c.signals)
+    for n in c.signals:
         assert np.array_equal(a.column(n), c.column(n)), n
+    return a, c
+
+
+def test_lockstep_bit_identical_to_fmu_backend(cabinet_config):
+    check_bit_identical_to_fmu_backend(cabinet_config())
 
 
 def test_drive_fault_over_can_stops_safely(cabinet_config):
@@ -179,17 +185,7 @@ def test_realtime_run_refused_when_bus_would_overload(cabinet_config):
 # ---------------------------------------------------------------------------- two processes, hub
 @pytest.mark.slow
 def test_cabinet_process_over_hub_bit_identical(hub, hub_config):
-    recs = {}
-    for name, cfg in (("fmu", BenchConfig()), ("hub", hub_config())):
-        with Bench(cfg) as b:
-            b.power_on()
-            res = b.run(_short_move(b))
-            assert res.ok, res.message
-            recs[name] = b.recorder
-    a, c = recs["fmu"], recs["hub"]
-    assert a.ticks == c.ticks
-    for n in c.signals:
-        assert np.array_equal(a.column(n), c.column(n)), n
+    a, _ = check_bit_identical_to_fmu_backend(hub_config())
     assert hub.stats().frames_forwarded > 13 * a.ticks
 
 

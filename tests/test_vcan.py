@@ -69,25 +69,13 @@ def fmu_demo(tmp_path_factory) -> dict:
 def test_lockstep_over_vcan0_analog_bus_file_bit_identical_to_in_process_backend():
     """The analog velocity bus file (the DA code on the wire) in lockstep over a real SocketCAN
     bus: every recorded signal of a short line move equal, bit for bit, to the FMU backend's."""
-    import numpy as np
-    from test_cabinet import _short_move
+    from test_cabinet import check_bit_identical_to_fmu_backend
 
-    from hil.bench import Bench
-    from hil.bench_config import BenchConfig, load_bench
+    from hil.bench_config import load_bench
 
     cfg = load_bench(BENCH)
-    cfg = replace(cfg, backend_options={**cfg.backend_options, "bus": ANALOG, "lockstep_timeout_s": LOCKSTEP_S})
-    recs = {}
-    for name, c in (("fmu", BenchConfig()), ("vcan0", cfg)):
-        with Bench(c) as b:
-            b.power_on()
-            res = b.run(_short_move(b))
-            assert res.ok, res.message
-            recs[name] = b.recorder
-    a, v = recs["fmu"], recs["vcan0"]
-    assert a.ticks == v.ticks and {"joint1.da_code", "joint6.counts", "tool.accel_z_m_s2"} <= set(v.signals)
-    for n in v.signals:
-        assert np.array_equal(a.column(n), v.column(n)), n
+    check_bit_identical_to_fmu_backend(
+        replace(cfg, backend_options={**cfg.backend_options, "bus": ANALOG, "lockstep_timeout_s": LOCKSTEP_S}))
 
 
 def test_killed_cabinet_is_detected_and_drives_stopped():
