@@ -134,7 +134,7 @@ class Problem:
 
     def __init__(self, rec: Any, robot_file: str | None, names: Sequence[str], mode: str = "processes",
                  workers: int | None = None, dask: Any = None) -> None:
-        from hil.identify import windows_of
+        from hil.identify import column, windows_of
 
         self.robot_file = robot_file
         self.robot = Robot.load(robot_file) if robot_file else default_robot()
@@ -156,8 +156,9 @@ class Problem:
             if not w.joint:
                 raise CalibrationError(f"{rec.path}: the recording has no excite events: calibration replays "
                                        "excitation windows")
-            qset = np.array([_col(rec, f"joint{i}.q_set_rad") for i in range(1, 7)])[:, w.first:w.last]
-            acc = np.array([_col(rec, c) for c in ACCEL])[:, w.first:w.last]
+            qset = np.array([column(rec, f"joint{i}.q_set_rad", "--measured", CalibrationError)
+                             for i in range(1, 7)])[:, w.first:w.last]
+            acc = np.array([column(rec, c, "--measured", CalibrationError) for c in ACCEL])[:, w.first:w.last]
             self.windows.append({"joint": w.joint, "q0": qset[:, 0], "table": qset[w.joint - 1] - qset[w.joint - 1, 0],
                                  "accel": acc, "band": (w.f_lo, w.f_hi)})
         self.fs = fs
@@ -376,13 +377,6 @@ def _plots(p: Problem, x: np.ndarray, out_dir: Path) -> list[Path]:
         plt.close(fig)
         files.append(f)
     return files
-
-
-def _col(rec: Any, name: str) -> np.ndarray:
-    try:
-        return np.asarray(rec.column(name), dtype=float)
-    except ValueError as exc:
-        raise CalibrationError(f"--measured: {exc}") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

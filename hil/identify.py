@@ -66,11 +66,13 @@ class Window:
     input_name: str = ""
 
 
-def _column(rec: Any, name: str, what: str = "signal") -> np.ndarray:
+def column(rec: Any, name: str, what: str = "signal", error: type[UserError] = IdentifyError) -> np.ndarray:
+    """The recording's signal ``name`` as float64; a missing one raises ``error``, prefixed
+    ``what`` (the command-line option that named it)."""
     try:
         return np.asarray(rec.column(name), dtype=float)
     except ValueError as exc:  # hil.signals.SignalError: names the file and the signal
-        raise IdentifyError(f"{what}: {exc}") from None
+        raise error(f"{what}: {exc}") from None
 
 
 def windows_of(rec: Any, fs: float) -> list[Window]:
@@ -102,12 +104,12 @@ def identify(rec: Any, *, input_name: str | None = None, output_name: str | None
         if name is None:
             raise IdentifyError(f"{rec.path}: --input: the recording has no excite events; name the input signal")
         w.input_name = name
-        x = _column(rec, name, "--input")[w.first:w.last]
+        x = column(rec, name, "--input")[w.first:w.last]
         if output_name:
-            y = _column(rec, output_name, "--output")[w.first:w.last][None, :]
+            y = column(rec, output_name, "--output")[w.first:w.last][None, :]
             outs: tuple[str, ...] = (output_name,)
         else:
-            y = np.array([_column(rec, n)[w.first:w.last] for n in ACCEL])
+            y = np.array([column(rec, n)[w.first:w.last] for n in ACCEL])
             outs = ACCEL
         if f_lo is not None:
             w.f_lo = f_lo
