@@ -18,6 +18,7 @@ from cia402_reference import EDS_PATH, ReferenceDriveSet
 from hil.canopen_master import BusFileError, CanopenMaster, MasterError, describe, load_bus_file
 from hil.canopen_master.cia402 import DriveState, EnableSequencer, state_of
 from hil.canopen_master.units import Units
+from waiting import wait_for
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "hil" / "benches" / "drives_cia402.bus.toml"
 EDS_LINE = 'eds = "../../tests/cia402_reference/cia402_servo.eds"'
@@ -40,23 +41,42 @@ def channel():
     return f"h13-{uuid.uuid4().hex[:8]}"
 
 
+MARKER_ID = 0x7FF  # no CANopen service (CiA 301's predefined set ends at LSS, 0x7E5)
+
+
 class Watch:
-    """Every frame on the bus, seen by a plain python-can listener."""
+    """Every frame on the bus, seen by a plain python-can listener in its own thread.
+
+    ``since`` first sends a marker frame from a second connection and waits until the listener
+    has it: the virtual bus queues frames in the order they were sent, so every frame sent before
+    the call has then been seen too."""
 
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
+        self.marker_bus = can.Bus(interface="virtual", channel=channel)
         self.frames: list[can.Message] = []
-        self.notifier = can.Notifier(self.bus, [self.frames.append])
+        self.markers = 0
+        self.notifier = can.Notifier(self.bus, [self._on])
+
+    def _on(self, msg: can.Message) -> None:
+        if msg.arbitration_id == MARKER_ID:
+            self.markers += 1
+        else:
+            self.frames.append(msg)
 
     def mark(self) -> int:
         return len(self.frames)
 
     def since(self, mark: int) -> list[can.Message]:
+        sent = self.markers + 1
+        self.marker_bus.send(can.Message(arbitration_id=MARKER_ID, data=b"", is_extended_id=False))
+        assert wait_for(lambda: self.markers >= sent, 2.0), "the watcher did not see its own marker"
         return self.frames[mark:]
 
     def close(self) -> None:
         self.notifier.stop()
         self.bus.shutdown()
+        self.marker_bus.shutdown()
 
 
 @pytest.fixture
@@ -130,7 +150,7 @@ def test_boot_remaps_enables_and_runs_six_drives(bench):
         assert d.get(0x1402, 1) & 0x8000_0000 and d.get(0x1803, 1) & 0x8000_0000  # unused PDOs disabled
         assert d.get(0x6060) == 9 and d.get(0x1006) == 1000 and d.get(0x1017) == 50
         assert d.get(0x1016, 1) == (127 << 16) | 300 and d.get(0x6065) == 100000
-        assert d.nmt == "OPERATIONAL"
+        assert wait_for(lambda d=d: d.nmt == "OPERATIONAL", 2.0)  # the drive handles NMT in its own thread
     mark = watch.mark()
     k = enable_all(m, [0.0] * 6)
     assert k == 3  # SOD --0x06--> RTSO --0x0F--> SO --0x0F--> OE, one per SYNC (this drive does 3, then 4)
@@ -162,7 +182,7 @@ def test_boot_remaps_enables_and_runs_six_drives(bench):
     assert cws[0] == 0x06 and cws[-1] == 0x00
     stop = next(j for j, f in enumerate(out) if f.arbitration_id == 0 and bytes(f.data) == bytes((0x02, 0)))
     assert not any(f.arbitration_id == 0x80 for f in out[stop:])
-    assert all(ds[n].state == "switch on disabled" and ds[n].nmt == "STOPPED" for n in range(1, 7))
+    assert wait_for(lambda: all(ds[n].state == "switch on disabled" and ds[n].nmt == "STOPPED" for n in range(1, 7)), 2.0)
 
 
 CSP_APPEND = ""

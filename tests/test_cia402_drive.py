@@ -17,17 +17,9 @@ from hil.emulator.virtual_cabinet import Cabinet
 from hil.emulator.cabinet_config import CabinetConfig
 from hil.emulator.cia402_drive import wrap32
 from hil.wire import canopen_frames as P
+from waiting import wait_for
 
 _channels = itertools.count()
-
-
-def wait_for(pred, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 @pytest.fixture

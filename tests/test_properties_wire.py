@@ -28,21 +28,13 @@ from hil.emulator.cabinet_config import CabinetConfig
 from hil.emulator.rs232_responder import PtyResponder
 from hil.wire import canopen_frames as P
 from hil.wire import rs232 as R
+from waiting import wait_for
 
 EXAMPLES = int(os.environ.get("WIRE_EXAMPLES", "25"))
 SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 NODES = (1, 2, 3, 4, 5, 6)
 ACCEL = 7
-
-
-def wait_for(pred, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.002)
-    return True
 
 
 # ---------------------------------------------------------------------------- CAN frames
