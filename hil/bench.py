@@ -238,7 +238,7 @@ class Bench:
         from hil.recording.canbus import CanMonitor
 
         try:
-            monitor = CanMonitor(bus, self._can_time).start()
+            monitor = CanMonitor(bus, self._can_time, wire_stamps=self.config.realtime).start()
         except Exception as exc:  # python-can raises several types for a bad config
             if self._opened:
                 self.backend.close()

@@ -28,6 +28,7 @@ from hil.transport.canhub import (
     main,
     quiet_socketcand_logger,
 )
+from waiting import wait_for
 
 quiet_socketcand_logger()
 
@@ -79,14 +80,6 @@ def open_bus() -> Iterator[Callable[..., can.BusABC]]:
     for b in made:
         b.shutdown()
 
-
-def _wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 def _raw_client(h: CanHub, channel: str = "vcan0", rcvbuf: int | None = None) -> socket.socket:
@@ -282,7 +275,7 @@ def test_join_while_traffic_flows(hub, open_bus):
     bursts while python-can clients join; every join must succeed and then see traffic."""
     p = subprocess.Popen([sys.executable, "-c", FLOOD_SCRIPT, str(hub.port), "20"])
     try:
-        assert _wait_for(lambda: hub.stats().frames_received > 0, 10.0)
+        assert wait_for(lambda: hub.stats().frames_received > 0, 10.0)
         for i in range(60):
             nb = can.Bus(**bus_config(hub))  # raises CanError if the handshake is broken
             try:
@@ -367,9 +360,9 @@ def test_malformed_input_counted_and_resynchronised(hub, open_bus, caplog):
     for rx in (a, b):
         m = rx.recv(5.0)
         assert m is not None and m.arbitration_id == 0x321 and bytes(m.data) == b"\x42"
-    assert _wait_for(lambda: hub.stats().malformed == len(bad)), hub.stats()
+    assert wait_for(lambda: hub.stats().malformed == len(bad)), hub.stats()
     r.sendall(b"< fdsend 123 1 1 00 >< sendrtr 123 0 >")
-    assert _wait_for(lambda: hub.stats().unsupported == 2), hub.stats()
+    assert wait_for(lambda: hub.stats().unsupported == 2), hub.stats()
     assert "malformed input" in caplog.text
     # the offender keeps its connection and everybody keeps working
     a.send(_msg(0x111, b"\x01", False))
@@ -384,7 +377,7 @@ def test_unresynchronisable_stream_drops_only_that_client(hub, open_bus):
     a, b = open_bus(hub), open_bus(hub)
     r = _raw_client(hub)
     r.sendall(b"< send " + b"1" * 400)  # no '>' and no further '<'
-    assert _wait_for(lambda: hub.stats().dropped == 1), hub.stats()
+    assert wait_for(lambda: hub.stats().dropped == 1), hub.stats()
     r.settimeout(5.0)
     assert r.recv(100) == b""  # closed by the hub
     r.close()
@@ -398,13 +391,13 @@ def test_disconnect_mid_frame(hub, open_bus):
     r.sendall(b"< send 123 8 01 02")
     time.sleep(0.05)
     r.close()
-    assert _wait_for(lambda: hub.stats().clients == 2), hub.stats()
+    assert wait_for(lambda: hub.stats().clients == 2), hub.stats()
     # a python-can client vanishing while frames are in flight to it
     gone = can.Bus(**bus_config(hub))
     for i in range(50):
         a.send(_msg(0x10, bytes([i]), False))
     gone.shutdown()
-    assert _wait_for(lambda: hub.stats().clients == 2), hub.stats()
+    assert wait_for(lambda: hub.stats().clients == 2), hub.stats()
     for _ in range(50):
         assert b.recv(5.0) is not None
     a.send(_msg(0x333, b"\x03", False))

@@ -202,6 +202,12 @@ def test_socketcand_hub_a_second_client_logs_the_traffic(hub_config, tmp_path):
     # the monitor joins the hub after the backend started it: a contiguous part of the traffic
     starts = [k for k in range(len(theirs) - len(mine) + 1) if theirs[k:k + len(mine)] == mine]
     assert starts, "the logged frames are not a contiguous run of the listener's"
+    # virtual time: a frame has the slot of its receipt. The k-th SYNC goes out on the run's k-th
+    # tick, so its slot is that tick or a little later, never a hold's length later (the hub
+    # holds a new passive client's frames until it speaks: a frame logged at the run's end)
+    sync_t = got["time"][got["ID"] == 0x080]
+    lag = np.rint(sync_t / b.period_s) - np.arange(sync_t.size)
+    assert sync_t.size == b.tick and lag.min() >= 0 and np.percentile(lag, 90) <= 20, lag
 
 
 @pytest.mark.xfail(strict=False, reason="open (issue 20): in real time the thread cabinet's threads get too little "

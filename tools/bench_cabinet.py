@@ -126,13 +126,30 @@ def parts(n: int, repeat: int) -> list[tuple[str, tuple[float, float] | None]]:
                 for msg in msgs:
                     mon.on_message_received(msg)
 
-        def monitor_hub(k: int) -> None:
+        def monitor_python_can(k: int) -> None:
             for _ in range(k):
                 mon._tail = mon._head
                 for text in wire:  # python-can's socketcand client parses each frame, then the ring
                     mon.on_message_received(parse(text))
 
-        for name, f in (("virtual", monitor_virtual), ("hub: socketcand parse + ring", monitor_hub)):
+        # the bench's monitor on socketcand: the tap keeps the cycle's read as it came (one
+        # entry); the writer parses and packs it
+        tap = CanMonitor({"interface": "socketcand", "channel": "vcan0"}, clock=lambda t: t, capacity=1 << 20)
+        read = "".join(wire).encode("ascii")
+
+        def monitor_hub(k: int) -> None:
+            for _ in range(k):
+                tap._tail = tap._head
+                tap.on_raw_read(1700000000.0, read)
+
+        def monitor_hub_writer(k: int) -> None:
+            for _ in range(k):
+                tap.on_raw_read(1700000000.0, read)
+                tap.drain()
+
+        cases = (("virtual", monitor_virtual), ("hub: the raw read into the ring", monitor_hub),
+                 ("hub, python-can's socketcand client (parse + ring; not used)", monitor_python_can))
+        for name, f in cases:
             try:
                 lo, med = _cost(f, n, repeat)
                 rows.append((f"CAN monitor per tick on the loop's GIL, {name} ({len(frames)} frames per cycle, "
@@ -140,6 +157,8 @@ def parts(n: int, repeat: int) -> list[tuple[str, tuple[float, float] | None]]:
             except Exception as exc:  # a python-can without this parser
                 print(f"CAN monitor ({name}): {exc}")
                 rows.append((f"CAN monitor per tick, {name}", None))
+        rows.append((f"CAN monitor per tick on the writer's side, hub: parse + pack {len(frames)} frames",
+                     _cost(monitor_hub_writer, n, repeat)))
     return rows
 
 

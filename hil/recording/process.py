@@ -8,11 +8,12 @@ with a thread: ``record``, ``lossless_record``, ``mark``, ``sync``, ``close``, `
   single-producer rings (:mod:`hil.recording.ring`, each a 64-byte header of counters then its
   records): the rows (``tick`` int64 + the registry's whole row of float64, ``ring_s`` of
   ticks), the event marks (``tick``, byte length, UTF-8 label of up to 1 KiB), and, on a CAN
-  bench, the bus monitor's frames (:func:`~hil.recording.mf4.can_frame_dtype` records). The loop
-  copies its row in (no lock, no system call, never blocks: a full ring drops and counts);
-  marks that find their ring full wait in a local queue for the next mark or sync; a feeder
-  thread of the bench process packs the monitor's frames into their ring every ``chunk_s``
-  (as the writer thread did before).
+  bench, the bus monitor's frames (:func:`~hil.recording.mf4.can_frame_dtype` records; on
+  socketcand its raw reads, :data:`~hil.recording.canbus.READ_DTYPE`, parsed by the helper: no
+  frame is parsed in the bench process). The loop copies its row in (no lock, no system call,
+  never blocks: a full ring drops and counts); marks that find their ring full wait in a local
+  queue for the next mark or sync; a feeder thread of the bench process packs the monitor's
+  frames (or reads) into their ring every ``chunk_s`` (as the writer thread did before).
 * the bench writes the file's head (:func:`~hil.recording.stream.begin_file`: a valid, empty,
   unfinalised MF4 from that instant), then starts the helper,
   ``python -m hil.recording.process --fd N``, its end of a socket pair (a
@@ -67,6 +68,7 @@ from controller.errors import RunError
 from hil.helper_process import (attach_block, block_layout, closed_push, death_reason, end_process,
                                 free_block, helper_main, off_loop_cpus, spawn)
 from hil.recording.captures import Capture, CaptureSpec
+from hil.recording.canbus import READ_DTYPE, frames_of_reads, read_records
 from hil.recording.mf4 import can_frame_dtype
 from hil.recording.ring import RecordRing, RowRing, ring_bytes, row_dtype
 from hil.recording.stream import (StreamRecorder, StreamReport, begin_file, ring_capacity,
@@ -79,6 +81,7 @@ __all__ = ["WriterProcess", "WriterSpec", "RecordingError", "MARK_DTYPE", "write
 MARK_DTYPE = np.dtype([("tick", "<i8"), ("len", "<i8"), ("text", "S1008")])
 _MARKS = 512          # marks the ring holds (a full ring keeps the rest in the bench process)
 _FRAMES = 1 << 16     # CAN frames the ring holds
+_READS = 1 << 14      # raw socketcand reads the ring holds (a read: one cycle's frames, usually)
 
 
 class RecordingError(RunError):
@@ -100,30 +103,39 @@ class WriterSpec:
     shm_name: str
     width: int
     capacity: int
-    can: tuple[str, int] | None   # (bus label, data bytes) of the CAN group, or None
+    #: (bus label, data bytes, raw) of the CAN group, or None; raw: None (frames), or the
+    #: monitor's ``wire_stamps`` (socketcand reads, parsed by the helper)
+    can: tuple[str, int, bool | None] | None
     start_ns: int                 # the file's start time (its head is written by the bench)
 
 
-def _layout(width: int, capacity: int, can_bytes: int | None) -> list[tuple[int, int]]:
+def _frame_ring(can: tuple[str, int, bool | None] | None) -> tuple[np.dtype, int] | None:
+    """(record type, capacity) of the CAN ring of a spec's ``can``, or None."""
+    if can is None:
+        return None
+    return (READ_DTYPE, _READS) if can[2] is not None else (can_frame_dtype(can[1]), _FRAMES)
+
+
+def _layout(width: int, capacity: int, can: tuple[str, int, bool | None] | None) -> list[tuple[int, int]]:
     """(offset, bytes) of the row, mark and (on CAN) frame rings in the block."""
     sizes = [ring_bytes(row_dtype(width), capacity), ring_bytes(MARK_DTYPE, _MARKS)]
-    if can_bytes is not None:
-        sizes.append(ring_bytes(can_frame_dtype(can_bytes), _FRAMES))
+    if (fr := _frame_ring(can)) is not None:
+        sizes.append(ring_bytes(*fr))
     return block_layout(sizes)
 
 
-def _rings(buf: memoryview, spec_width: int, capacity: int, can_bytes: int | None, *,
+def _rings(buf: memoryview, spec_width: int, capacity: int, can: tuple[str, int, bool | None] | None, *,
            attach: bool) -> tuple[RowRing, RecordRing, RecordRing | None]:
     """The rings in the block: made (the bench) or attached (the helper)."""
-    part = [buf[o:o + n] for o, n in _layout(spec_width, capacity, can_bytes)]
+    part = [buf[o:o + n] for o, n in _layout(spec_width, capacity, can)]
 
     def ring(cls: type, buffer: memoryview, *args: Any) -> Any:
         return cls.attach(buffer, *args) if attach else cls(*args, buffer=buffer)
 
     rows = ring(RowRing, part[0], spec_width, capacity)
     marks = ring(RecordRing, part[1], MARK_DTYPE, _MARKS)
-    frames = (ring(RecordRing, part[2], can_frame_dtype(can_bytes), _FRAMES)
-              if can_bytes is not None else None)
+    fr = _frame_ring(can)
+    frames = ring(RecordRing, part[2], *fr) if fr is not None else None
     return rows, marks, frames
 
 
@@ -132,10 +144,11 @@ writer_cpus = off_loop_cpus
 
 
 class _Frames:
-    """The helper's CAN source: the frames ring (:class:`~hil.recording.stream.CanSource`)."""
+    """The helper's CAN source: the frames ring (:class:`~hil.recording.stream.CanSource`), or
+    the ring of raw socketcand reads, parsed here (``raw``: the monitor's ``wire_stamps``)."""
 
-    def __init__(self, ring: RecordRing, label: str, data_bytes: int) -> None:
-        self.ring, self.label, self.data_bytes = ring, label, data_bytes
+    def __init__(self, ring: RecordRing, label: str, data_bytes: int, raw: bool | None) -> None:
+        self.ring, self.label, self.data_bytes, self.raw = ring, label, data_bytes, raw
         self._out = np.zeros(ring.capacity, dtype=ring.dtype)
 
     @property
@@ -143,7 +156,10 @@ class _Frames:
         return self.ring.dropped
 
     def drain(self) -> np.ndarray:
-        return self._out[:self.ring.take(self._out)].copy()
+        got = self._out[:self.ring.take(self._out)]
+        if self.raw is None:
+            return got.copy()
+        return frames_of_reads(got, self.data_bytes, self.raw)
 
 
 class WriterProcess:
@@ -170,10 +186,11 @@ class WriterProcess:
         for spec in captures:   # a capture the selection cannot feed is refused here, as before
             Capture(spec, selection, float(period_s), self.path.parent, self.path.stem)
         width, cap = ring_width(selection), ring_capacity(ring_s, period_s)
-        can_bytes = can.data_bytes if can is not None else None
-        off, size = _layout(width, cap, can_bytes)[-1]
+        can_spec = None if can is None else \
+            (can.label, can.data_bytes, can.wire_stamps if getattr(can, "raw", False) else None)
+        off, size = _layout(width, cap, can_spec)[-1]
         self._shm = SharedMemory(create=True, size=off + size)
-        self.ring, self._marks, self._frames = _rings(self._shm.buf, width, cap, can_bytes,
+        self.ring, self._marks, self._frames = _rings(self._shm.buf, width, cap, can_spec,
                                                       attach=False)
         self._free = weakref.finalize(self, free_block, self._shm,
                                       (self.ring, self._marks, self._frames))
@@ -182,9 +199,7 @@ class WriterProcess:
         self._pending: collections.deque[tuple[int, str]] = collections.deque()
         self._spec = WriterSpec(self.path, selection, float(period_s), self.chunk_s,
                                 dict(metadata or {}), tuple(captures), tuple(separate),
-                                self._shm.name, width, cap,
-                                (can.label, can_bytes) if can is not None else None,
-                                time.time_ns())
+                                self._shm.name, width, cap, can_spec, time.time_ns())
         self._cpus = writer_cpus() if cpus is None else set(cpus)
         self.pinning = "not pinned"
         self.on_error = on_error
@@ -328,7 +343,8 @@ class WriterProcess:
 
     def _forward_frames(self) -> None:
         with self._feed_lock:
-            frames = self.can.drain()
+            # raw socketcand reads go as they came: the helper parses them
+            frames = read_records(self.can.drain_reads()) if self._spec.can[2] is not None else self.can.drain()
             if frames.size:
                 self._frames.push_records(frames, 0)
 
@@ -435,8 +451,7 @@ def serve(conn: Connection) -> int:
     chunk, until ``close`` (0) or the bench's end (0, file left unfinalised)."""
     spec: WriterSpec = conn.recv()
     shm = attach_block(spec.shm_name)
-    can_bytes = spec.can[1] if spec.can else None
-    rings = _rings(shm.buf, spec.width, spec.capacity, can_bytes, attach=True)
+    rings = _rings(shm.buf, spec.width, spec.capacity, spec.can, attach=True)
     try:
         return _serve(conn, spec, *rings)
     finally:
