@@ -62,6 +62,7 @@ SERIAL_TESTS = frozenset({
     "test_base_node_402_moves_the_axis_in_csv_and_csp",
     "test_lost_master_heartbeat_faults_the_drive",
     "test_demo_over_hub_on_the_master",
+    "test_sigkill_keeps_all_but_the_last_second",   # a paced child with a 1 s margin
 })
 
 

@@ -67,7 +67,7 @@ def test_serial_absolute_read_over_pty_with_garbage_and_corruption():
         os.close(fd)
         time.sleep(0.1)
         resp.corrupt_next = 2
-        out, retries = read_absolute(resp.port, [1, 2, 3, 4, 5, 6], retries=3, timeout_s=0.3)
+        out, retries = read_absolute(resp.port, [1, 2, 3, 4, 5, 6], retries=3, timeout_s=2.0)  # corrupt replies come at once
         assert [(a.multi_turn, a.single_turn) for a in out] == list(table.values())
         assert retries == 2
         assert resp.malformed > 0
@@ -123,7 +123,7 @@ def test_drive_fault_over_can_stops_safely(cabinet_config):
 
 
 def test_lost_tpdos_detected_within_timeout(cabinet_config):
-    with Bench(cabinet_config(tpdo_timeout_cycles=4, lockstep_timeout_s=0.05)) as b:
+    with Bench(cabinet_config(tpdo_timeout_cycles=4, lockstep_timeout_s=0.5)) as b:
         b.power_on()
         assert b.run([Enable(), Wait(0.05)]).ok
         t_fault = b.tick

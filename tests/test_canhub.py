@@ -217,6 +217,7 @@ def test_echo_and_bcmmode(hub, open_bus):
     r.sendall(b"< bcmmode >")
     assert _read_elements(r, 1) == [b"< ok >"]
     a.send(_msg(0x100, b"\x01", False))
+    assert wait_for(lambda: hub.stats().frames_received == 1)  # the hub has handled it
     assert _read_elements(r, 1, timeout=0.3) == []  # BCM mode: no subscriptions, nothing
     r.sendall(b"< rawmode >")
     assert _read_elements(r, 1) == [b"< ok >"]

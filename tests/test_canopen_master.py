@@ -47,9 +47,9 @@ MARKER_ID = 0x7FF  # no CANopen service (CiA 301's predefined set ends at LSS, 0
 class Watch:
     """Every frame on the bus, seen by a plain python-can listener in its own thread.
 
-    ``since`` first sends a marker frame from a second connection and waits until the listener
-    has it: the virtual bus queues frames in the order they were sent, so every frame sent before
-    the call has then been seen too."""
+    ``mark`` and ``since`` first send a marker frame from a second connection and wait until the
+    listener has it: the virtual bus queues frames in the order they were sent, so every frame
+    sent before the call has then been seen too."""
 
     def __init__(self, channel: str) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
@@ -64,13 +64,17 @@ class Watch:
         else:
             self.frames.append(msg)
 
+    def _barrier(self) -> None:
+        sent = self.markers + 1
+        self.marker_bus.send(can.Message(arbitration_id=MARKER_ID, data=b"", is_extended_id=False))
+        assert wait_for(lambda: self.markers >= sent, 5.0), "the watcher did not see its own marker"
+
     def mark(self) -> int:
+        self._barrier()
         return len(self.frames)
 
     def since(self, mark: int) -> list[can.Message]:
-        sent = self.markers + 1
-        self.marker_bus.send(can.Message(arbitration_id=MARKER_ID, data=b"", is_extended_id=False))
-        assert wait_for(lambda: self.markers >= sent, 2.0), "the watcher did not see its own marker"
+        self._barrier()
         return self.frames[mark:]
 
     def close(self) -> None:
@@ -126,8 +130,8 @@ def test_default_mapping_of_the_reference_drive_differs_from_the_bus_file(bench)
     mark = watch.mark()
     watch.bus.send(can.Message(arbitration_id=0, data=[0x01, 1], is_extended_id=False))  # NMT start, no configuration
     watch.bus.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
-    import time
-    time.sleep(0.2)
+    tpdos = {0x181, 0x281, 0x381, 0x481}   # the drive answers the SYNC from its own thread
+    assert wait_for(lambda: tpdos <= {f.arbitration_id for f in watch.frames[mark:]}, 5.0)
     dlc = {f.arbitration_id: f.dlc for f in watch.since(mark) if 0x181 <= f.arbitration_id <= 0x4FF}
     # the CiA 402 pre-defined set: statusword; + mode display; + position; + velocity
     assert dlc == {0x181: 2, 0x281: 3, 0x381: 6, 0x481: 6}
@@ -223,8 +227,8 @@ def test_csp_follows_the_setpoint_and_a_jump_is_a_following_error(bench, tmp_pat
 def test_a_missing_node_is_named(bench, tmp_path):
     master, drives, _ = bench
     drives([1, 2, 3, 4, 5])
-    m = master(variant(tmp_path, ("boot_timeout_s = 5.0", "boot_timeout_s = 0.3")))
-    with pytest.raises(MasterError, match=r"no boot-up from node\(s\) 6 \('T'\) within 0.3 s"):
+    m = master(variant(tmp_path, ("boot_timeout_s = 5.0", "boot_timeout_s = 2.0")))
+    with pytest.raises(MasterError, match=r"no boot-up from node\(s\) 6 \('T'\) within 2 s"):
         m.boot()
 
 

@@ -212,6 +212,7 @@ def test_tpdo_remap_changes_the_frames(bench):
     cab, net, channel = bench
     node = canopen.RemoteNode(2, str(P.EDS_PATH))
     net.add_node(node)
+    node.sdo.RESPONSE_TIMEOUT = 2.0   # canopen's 0.3 s is short for a loaded machine
     listen = frames_on(channel)
     try:
         net.nmt.state = "OPERATIONAL"
@@ -267,7 +268,7 @@ def test_nmt_resets_boot_up_and_sdo_refused_in_stopped(bench):
     cab, net, channel = bench
     node = canopen.RemoteNode(3, str(P.EDS_PATH))
     net.add_node(node)
-    node.sdo.RESPONSE_TIMEOUT = 0.3
+    node.sdo.RESPONSE_TIMEOUT = 2.0   # canopen's 0.3 s is short for a loaded machine
     listen = frames_on(channel)
     try:
         node.sdo[0x6060].raw = 9
@@ -286,8 +287,10 @@ def test_nmt_resets_boot_up_and_sdo_refused_in_stopped(bench):
             node.sdo[0x6060].raw = 9
         node.nmt.state = "STOPPED"
         assert wait_for(lambda: cab.nodes[2].state == "STOPPED")
+        node.sdo.RESPONSE_TIMEOUT = 0.3   # no answer is expected here
         with pytest.raises(canopen.SdoCommunicationError):
             node.sdo.upload(0x1000, 0)
+        node.sdo.RESPONSE_TIMEOUT = 2.0
         node.nmt.state = "PRE-OPERATIONAL"
         assert wait_for(lambda: cab.nodes[2].state == "PRE-OPERATIONAL")
         assert node.sdo[0x1000].raw == 0x00020192
@@ -337,8 +340,8 @@ def test_a_second_sync_producer_is_seen():
             net.send_message(0x080, bytes((n,)))
             assert wait_for(lambda n=n: cab.cycles == n)
         net.send_message(0x080, bytes((9,)))  # another producer's counter
-        assert wait_for(lambda: cab.syncs == 4)
-        assert cab.sync_conflicts == 1 and cab.cycles == 3  # that SYNC does not step the plant
+        assert wait_for(lambda: cab.syncs == 4 and cab.sync_conflicts == 1)  # counted in that order
+        assert cab.cycles == 3  # that SYNC does not step the plant
         assert wait_for(lambda: 0x8100 in seen)
         net.send_message(0x080, bytes((10,)))
         assert wait_for(lambda: cab.cycles == 4)
@@ -410,6 +413,7 @@ def test_event_driven_tpdo_is_sent_when_its_data_changes(bench):
     cab, net, cfg = bench
     node = canopen.RemoteNode(5, str(P.EDS_PATH))
     net.add_node(node)
+    node.sdo.RESPONSE_TIMEOUT = 2.0   # canopen's 0.3 s is short for a loaded machine
     listen = frames_on(cfg)
     try:
         node.sdo[0x1800][2].raw = 255  # TPDO1 (statusword): event-driven
@@ -422,7 +426,7 @@ def test_event_driven_tpdo_is_sent_when_its_data_changes(bench):
         for _ in range(5):
             net.sync.transmit()
         assert wait_for(lambda: cab.syncs >= 10)
-        time.sleep(0.05)
+        assert node.sdo[0x1000].raw  # answered after the 10th SYNC's TPDOs (one receive thread)
         frames, sync_frames = [], 0
         while (m := listen.recv(0.05)) is not None:
             if m.arbitration_id == 0x185:

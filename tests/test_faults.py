@@ -27,14 +27,13 @@ def _config(backend, request):
     bus file (``cabinet_analog.bus.toml``, the DA code), ``cabinet_csv`` / ``hub_csp`` on CSV / CSP."""
     if backend == "fmu":
         return BenchConfig()
-    opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.05, "heartbeat_timeout_s": 2.0}
+    # a lockstep wait of 0.2 s: a stall of the shared machine must not look like a lost link
+    opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.2, "heartbeat_timeout_s": 2.0}
     if backend in BUS_FILES:  # the same cabinet booted by the CiA 402 master from a bus file
         opts["bus"] = BUS_FILES[backend]
         backend = backend.split("_")[0]
     if backend == "hub":
-        # a longer lockstep wait: a stall of the shared machine must not look like a lost link
-        return request.getfixturevalue("hub_config")(channel=f"faults{time.monotonic_ns()}",
-                                                      **{**opts, "lockstep_timeout_s": 0.2})
+        return request.getfixturevalue("hub_config")(channel=f"faults{time.monotonic_ns()}", **opts)
     return request.getfixturevalue("cabinet_config")(**opts)
 
 

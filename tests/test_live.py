@@ -111,7 +111,7 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
 
         def listen() -> None:  # during the run: read, and set the gain once data flows
             def step():
-                if not sent.is_set() and len(client.messages) >= 30:
+                if not sent.is_set() and len(client.messages) >= 5:  # early: the move is 0.6 s
                     client.set_param(KP, 120.0, "set1")
                     sent.set()
                 return done.is_set() and len(client.replies) >= 2
@@ -123,6 +123,7 @@ def test_client_receives_signals_and_sets_a_gain_seen_in_the_recording():
         res = bench.run([Enable(), MoveJoint(q_goal=q_goal, speed_scale=0.3), Wait(0.2)])
         done.set()
         th.join()
+        client.pump(lambda: len(client.messages) >= bench.tick // 10, 10)  # the rest still on its way
         client.close()
     assert res.ok, res.message
     rec = bench.recorder

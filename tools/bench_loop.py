@@ -44,8 +44,8 @@ PARTS = (
     ("  plant set_inputs", "plant_fmu.plant", "FmuPlant", "set_inputs"),
     ("  plant outputs", "plant_fmu.plant", "FmuPlant", "outputs"),
     ("monitor signals", "hil.backends.fmu", "FmuBackend", "monitor"),
-    ("recorder", "hil.recorder", "BenchRecorder", "_lossless_record"),
-    ("recorder (ring)", "hil.recording.stream", "StreamRecorder", "record"),
+    ("recorder (writer process, lossless)", "hil.recording.process", "WriterProcess", "lossless_record"),
+    ("recorder (writer thread, lossless)", "hil.recording.stream", "StreamRecorder", "lossless_record"),
 )
 TICK = ("hil.bench", "Bench", "_tick")
 
