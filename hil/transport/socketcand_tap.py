@@ -23,6 +23,8 @@ import threading
 import time
 from typing import Callable
 
+from controller.errors import RunError
+
 log = logging.getLogger("robot_hil.transport")
 
 __all__ = ["SocketcandTap", "TapError", "parse_frames"]
@@ -33,7 +35,7 @@ _HANDSHAKE_S = 5.0
 _POLL_S = 0.05
 
 
-class TapError(ConnectionError):
+class TapError(ConnectionError, RunError):
     """The tap could not connect or the server refused the handshake (one line)."""
 
 
