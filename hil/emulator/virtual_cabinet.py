@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
@@ -60,6 +59,7 @@ from hil.emulator.plant_clock import WallClock
 from hil.emulator.plant_host import PlantHost, PlantOptionsError, PlantStartError
 from hil.emulator.rs232_responder import PtyResponder
 from hil.transport.batch_send import batch_sender
+from hil.transport.stop_request import StopRequest
 from hil.wire import canopen_frames as P
 
 log = logging.getLogger("robot_hil.cabinet")
@@ -445,24 +445,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CabinetError, CabinetConfigError, RobotFileError, OSError) as exc:
         print(f"robot-hil cabinet: error: {exc}", file=sys.stderr, flush=True)
         return 2
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    print(f"robot-hil cabinet: RS232 on {cab.serial.port}; CAN {dict(cab.config.can)}; "
-          f"nodes {list(cab.config.node_ids)}", flush=True)
-    if args.ready_file:
-        ready = Path(args.ready_file)  # written whole, then renamed: whoever sees it sees the path
-        tmp = ready.with_name(ready.name + ".tmp")
-        tmp.write_text(cab.serial.port)
-        tmp.replace(ready)
-    try:
-        while not stop.wait(0.2):
-            pass
-    except KeyboardInterrupt:
-        pass
-    finally:
-        print(f"robot-hil cabinet: {cab.cycles} cycles, {cab.malformed} malformed frames, "
-              f"{cab.serial.malformed if cab.serial else 0} malformed serial bytes", flush=True)
-        cab.stop()
+    with StopRequest() as stop:  # SIGINT/SIGTERM from here on end the loop below
+        try:
+            print(f"robot-hil cabinet: RS232 on {cab.serial.port}; CAN {dict(cab.config.can)}; "
+                  f"nodes {list(cab.config.node_ids)}", flush=True)
+            if args.ready_file:
+                ready = Path(args.ready_file)  # written whole, then renamed: whoever sees it sees the path
+                tmp = ready.with_name(ready.name + ".tmp")
+                tmp.write_text(cab.serial.port)
+                tmp.replace(ready)
+            while not stop.requested:
+                time.sleep(0.2)
+        finally:
+            print(f"robot-hil cabinet: {cab.cycles} cycles, {cab.malformed} malformed frames, "
+                  f"{cab.serial.malformed if cab.serial else 0} malformed serial bytes", flush=True)
+            cab.stop()
     return 0
 
 

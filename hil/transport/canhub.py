@@ -64,7 +64,6 @@ import logging
 import queue
 import re
 import selectors
-import signal
 import socket
 import sys
 import threading
@@ -72,6 +71,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Collection, Sequence
 from controller.errors import RunError
+from hil.transport.stop_request import StopRequest
 
 __all__ = [
     "DEFAULT_CHANNEL",
@@ -762,34 +762,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CanHubError as exc:
         print(f"canhub: error: {exc}", file=sys.stderr)
         return 2
-    prev_term = None
-    if threading.current_thread() is threading.main_thread():
-        def on_term(signum: int, frame: Any) -> None:
-            raise KeyboardInterrupt
-        prev_term = signal.signal(signal.SIGTERM, on_term)
     cfg = bus_config(hub, args.channel)
-    try:
-        print(f"canhub: listening on {hub.host}:{hub.port} (socketcand protocol, raw mode; "
-              "any channel name)", flush=True)
-        print("python-can: can.Bus(" + ", ".join(f"{k}={v!r}" for k, v in cfg.items()) + ")")
-        print(f"tools:      python -m can.viewer -i socketcand -c {args.channel} "
-              f"--bus-kwargs host={hub.host} port={hub.port} tcp_tune=True")
-        print("Ctrl-C to stop", flush=True)
-        while not hub.wait(0.5):
-            pass
-        if hub.error is not None:
-            print(f"canhub: error: server thread died: {hub.error}", file=sys.stderr)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        up = hub.uptime_s
-        hub.stop()
-        if prev_term is not None:
-            signal.signal(signal.SIGTERM, prev_term)
+    with StopRequest() as stop:
         try:
-            print(f"canhub: stopped after {up:.1f} s: {hub.stats().summary()}", flush=True)
-        except (BrokenPipeError, ValueError):  # stdout closed (e.g. piped into head)
-            pass
+            print(f"canhub: listening on {hub.host}:{hub.port} (socketcand protocol, raw mode; "
+                  "any channel name)", flush=True)
+            print("python-can: can.Bus(" + ", ".join(f"{k}={v!r}" for k, v in cfg.items()) + ")")
+            print(f"tools:      python -m can.viewer -i socketcand -c {args.channel} "
+                  f"--bus-kwargs host={hub.host} port={hub.port} tcp_tune=True")
+            print("Ctrl-C to stop", flush=True)
+            while not stop.requested and not hub.wait(0.2):
+                pass
+            if hub.error is not None:
+                print(f"canhub: error: server thread died: {hub.error}", file=sys.stderr)
+        finally:
+            up = hub.uptime_s
+            hub.stop()
+            try:
+                print(f"canhub: stopped after {up:.1f} s: {hub.stats().summary()}", flush=True)
+            except (BrokenPipeError, ValueError):  # stdout closed (e.g. piped into head)
+                pass
     return 0 if hub.error is None else 1
 
 
