@@ -168,3 +168,62 @@ def test_the_cycle_test_would_see_the_old_bench_cycle():
     graph["hil.params"] = graph["hil.params"] | {"hil.bench"}
     old = {"hil.bench", "hil.live.session", "hil.param_server", "hil.params"}
     assert any(old <= set(c) for c in _cycles(graph))
+
+
+# ------------------------------------------------------------------ declared dependencies
+def _third_party_imports(path: Path) -> tuple[set[str], set[str]]:
+    """(imported at module level, imported only inside a function or a TYPE_CHECKING block):
+    top-level names of the modules that are neither the standard library nor the project's."""
+    import sys
+
+    ours = set(PACKAGES) | {"tools"}
+    eager: set[str] = set()
+    lazy: set[str] = set()
+
+    def visit(node: ast.AST, deferred: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            d = deferred or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                d = True
+            names: list[str] = []
+            if isinstance(child, ast.Import):
+                names = [a.name for a in child.names]
+            elif isinstance(child, ast.ImportFrom) and child.module and child.level == 0:
+                names = [child.module]
+            for n in names:
+                top = _top(n)
+                if top not in sys.stdlib_module_names and top not in ours and top != "__future__":
+                    (lazy if d else eager).add(top)
+            visit(child, d)
+
+    visit(ast.parse(path.read_text(encoding="utf-8")), False)
+    return eager, lazy - eager
+
+
+def _requirement_names(specs: list[str]) -> set[str]:
+    import re
+
+    return {re.split(r"[\s\[<>=!~;]", s, maxsplit=1)[0].lower().replace("_", "-") for s in specs}
+
+
+def test_every_imported_library_is_a_declared_dependency():
+    """A module-level import of the installed packages is in ``project.dependencies`` (a plain
+    ``pip install .`` runs every command); one made only inside a function may come from an
+    extra (an optional feature: Dask, the Robotics Toolbox). Import names are mapped to their
+    distributions by the installed metadata (``can`` → python-can)."""
+    import importlib.metadata as md
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    main = _requirement_names(cfg["dependencies"])
+    extras = set().union(*(_requirement_names(v) for v in cfg["optional-dependencies"].values()))
+    dists = {k: {d.lower().replace("_", "-") for d in v} for k, v in md.packages_distributions().items()}
+    missing = []
+    for pkg in PACKAGES:
+        for path in _modules(pkg):
+            eager, lazy = _third_party_imports(path)
+            base = main | {"pytest"} if path.name == "pytest_plugin.py" else main  # loaded by pytest only
+            for name, allowed in [(n, base) for n in eager] + [(n, base | extras) for n in lazy]:
+                if not dists.get(name, {name}) & allowed:
+                    missing.append(f"{path.relative_to(ROOT)}: {name} ({sorted(dists.get(name, {name}))})")
+    assert not missing, missing
