@@ -21,14 +21,14 @@ BENCHES = Path(__file__).resolve().parents[1] / "hil" / "benches"
 BUS_FILES = {"cabinet_csv": str(BENCHES / "cabinet.bus.toml"), "hub_csp": str(BENCHES / "cabinet_csp.bus.toml")}
 
 
-def _config(backend, request):
+def _config(backend, request, lockstep_timeout_s=0.2):
     """``fmu``; ``cabinet``: the cabinet in a thread on a ``virtual`` bus; ``hub``: the cabinet
     in its own process, both joined through the loopback hub (socketcand); both on the default
     bus file (``cabinet_analog.bus.toml``, the DA code), ``cabinet_csv`` / ``hub_csp`` on CSV / CSP."""
     if backend == "fmu":
         return BenchConfig()
     # a lockstep wait of 0.2 s: a stall of the shared machine must not look like a lost link
-    opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": 0.2, "heartbeat_timeout_s": 2.0}
+    opts = {"tpdo_timeout_cycles": 4, "lockstep_timeout_s": lockstep_timeout_s, "heartbeat_timeout_s": 2.0}
     if backend in BUS_FILES:  # the same cabinet booted by the CiA 402 master from a bus file
         opts["bus"] = BUS_FILES[backend]
         backend = backend.split("_")[0]
@@ -128,10 +128,12 @@ def test_serial_checksum_fault_at_power_on_on_cabinet(backend, request):
 
 @pytest.mark.parametrize("backend", _backend_params("cabinet", "hub", "cabinet_csv", "hub_csp"))
 def test_short_can_delay_is_waited_for_in_lockstep(backend, request):
-    """A TPDO delay of two bus cycles: no fault, and (lockstep) the very same numbers as without it."""
+    """A TPDO delay of two bus cycles: no fault, and (lockstep) the very same numbers as without it.
+    The lockstep wait is 2 s here: no cycle may be missed, and CI once saw one 0.2 s wait run out
+    on the shared machine (an answer lost for good would still time out)."""
     recs = []
     for delay_us in (None, 2000):
-        with Bench(_config(backend, request)) as b:
+        with Bench(_config(backend, request, lockstep_timeout_s=2.0)) as b:
             b.power_on()
             assert b.run([Enable(), Wait(0.05)]).ok
             if delay_us:
