@@ -285,3 +285,20 @@ def test_the_drives_bus_load_uses_the_bus_files_sync_period_and_runs_in_real_tim
         m = b.backend.client.master
         assert m.syncs == (m.tick + 1) // 2 and m.syncs > 0
         assert ds[1].syncs > 0
+
+
+def test_real_drives_offer_only_faults_a_real_bus_can_have(rig):
+    """The emulator's own faults (its process killed, its plant failing) are refused on real
+    drives before anything is armed; the bus and drive faults are offered."""
+    from hil.faults import FaultError
+
+    config, drives = rig
+    drives(default_robot().home)
+    with Bench(config("csv")) as b:
+        b.power_on()
+        offered = set(b.backend.supported_faults)
+        assert offered == {"can_drop", "can_delay", "serial_checksum", "drive_fault"}
+        for name in ("cabinet_kill", "plant_error"):
+            with pytest.raises(FaultError, match=f"fault '{name}' needs a backend that can produce it"):
+                b.inject(name)
+        assert not b.faults
