@@ -210,11 +210,15 @@ def test_socketcand_hub_a_second_client_logs_the_traffic(hub_config, tmp_path):
     assert sync_t.size == b.tick and lag.min() >= 0 and np.percentile(lag, 90) <= 20, lag
 
 
-@pytest.mark.xfail(strict=False, reason="open (issue 20): in real time the thread cabinet's threads get too little "
-                   "time beside the pinned loop on two cores and the link may be lost; then the monitor's frames "
-                   "arrive after the run and are stamped with its end")
-def test_real_time_frames_are_on_the_run_time_axis(cabinet_config, tmp_path):
-    cfg = replace(cabinet_config(), realtime=True, period_s=4e-3)   # a bus that fits
+@pytest.mark.parametrize("cabinet", [
+    "process",  # the cabinet in its own process over the hub, the monitor the hub's tap
+    pytest.param("thread", marks=pytest.mark.xfail(strict=False, reason=(
+        "open (issue 20): in real time the thread cabinet's threads get too little time beside the "
+        "pinned loop on two cores and the link may be lost; then the monitor's frames arrive after the "
+        "run and are stamped with its end")))])
+def test_real_time_frames_are_on_the_run_time_axis(cabinet, cabinet_config, hub_config, tmp_path):
+    base = hub_config(channel=f"rt{time.monotonic_ns()}") if cabinet == "process" else cabinet_config()
+    cfg = replace(base, realtime=True, period_s=4e-3)   # a bus that fits
     with Bench(cfg) as b:   # the run's result is not the point (a loaded machine may fault it)
         b.record_to(tmp_path, "rt")
         b.power_on()
