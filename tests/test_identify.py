@@ -244,3 +244,26 @@ def test_candidate_runs_in_worker_processes_equal_serial_runs(tmp_path):
     for a, b in zip(par, ser):
         np.testing.assert_array_equal(a[0], b[0])
     assert not np.array_equal(par[0][0], par[1][0])  # the candidates differ
+
+
+@pytest.mark.slow
+def test_candidate_runs_on_a_dask_cluster_equal_serial_runs(tmp_path):
+    """``robot-hil calibrate --dask ADDRESS``: the candidate runs go to the scheduler at that
+    address (a local cluster of two worker processes here) and give the serial runs' numbers."""
+    distributed = pytest.importorskip("distributed")
+    from hil.calibrate import Problem
+
+    rec = load_recording(_recording(tmp_path, name="dask"))
+    names = ["dynamics.joint_stiffness_Nm_rad.j2", "dynamics.payload_kg"]
+    xs = [np.ones(2), np.array([1.05, 0.9])]
+    ser = Problem(rec, None, names, mode="serial").simulate(xs)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None, processes=True) as cluster:
+        p = Problem(rec, None, names, mode="dask", dask=cluster.scheduler_address)
+        got = p.simulate(xs)
+        ran = {k: dict(v.state_counts) for k, v in cluster.scheduler.task_prefixes.items()}
+    # every candidate run (candidates x windows) was processed by the cluster, once
+    assert {k: c.get("processing") for k, c in ran.items()} == {"run_one": len(xs) * len(p.windows)}, ran
+    for a, b in zip(got, ser):
+        np.testing.assert_array_equal(a[0], b[0])
+    assert not np.array_equal(got[0][0], got[1][0])  # the candidates differ
