@@ -229,8 +229,12 @@ def test_real_time_frames_are_on_the_run_time_axis(cabinet, cabinet_config, hub_
     t, ids = got["time"], got["ID"]
     end = b.slot * b.period_s
     run = t > 0
-    assert run.sum() > 5 * b.tick   # the run's traffic is stamped inside the run
-    assert np.all(t[run] <= end + 0.05)
+    assert run.sum() > 5 * b.tick
+    # the run's cyclic traffic (SYNC, PDOs) is stamped inside the run; heartbeats, EMCYs and the
+    # fault reaction's frames may follow its end until the monitor stops (real frames, real times)
+    cyclic = run & ((ids == 0x80) | ((ids >= 0x180) & (ids < 0x580)))
+    late = cyclic & (t > end + 0.05)
+    assert not late.any(), (end, [(hex(i), round(float(x), 4)) for i, x in zip(ids[late], t[late])][:10])
     # SYNC (0x80) goes out once a tick: its times advance with the loop's
     sync = t[(ids == 0x80) & run]
     assert sync.size >= 0.5 * b.tick
