@@ -81,7 +81,6 @@ def open_bus() -> Iterator[Callable[..., can.BusABC]]:
         b.shutdown()
 
 
-
 def _raw_client(h: CanHub, channel: str = "vcan0", rcvbuf: int | None = None) -> socket.socket:
     """Handshake exactly as python-can does: one recv per reply, exact comparison."""
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
