@@ -17,7 +17,15 @@ excitation and the settling after it (:mod:`hil.analysis.frf`):
 Modes (natural frequency, damping, the residue per output) are fitted per window by
 :func:`hil.analysis.modal.fit_modes` over the excitation's band; a mode seen in several
 windows is reported once, from the window (joint) that sees it most strongly (largest
-residue). Writes ``DIR/identify.json`` (``{"modes": [{"f_hz", "zeta", "joint", "axis", ...}],
+residue).
+
+The fit assumes a linear plant. Where the recording has the plant's torque use
+(``plant.driveN.torque_ratio``, the FMU backend's monitor signals), each window reports the time
+every drive spent at its torque limit (``saturated_s``) and a warning names it: a resonance
+amplifies the spring torque the motor must hold, so an amplitude the excitation's pre-check
+accepts can still saturate there, and the FRF and damping around that mode are then wrong.
+
+Writes ``DIR/identify.json`` (``{"modes": [{"f_hz", "zeta", "joint", "axis", ...}],
 "frf": {...}}``), ``DIR/frf_jointN.png`` (Bode magnitude/phase with coherence) and
 ``DIR/identify.md``.
 """
@@ -43,6 +51,8 @@ AXES = ("x", "y", "z")
 ACCEL = tuple(f"tool.accel_{a}_m_s2" for a in AXES)
 #: settling (s) taken after an excitation's end into its window (at most up to the next one)
 SETTLE_S = 5.0
+#: |motor torque / torque limit| at or above which a drive counts as saturated
+AT_LIMIT = 0.999
 
 
 class IdentifyError(UserError):
@@ -64,6 +74,7 @@ class Window:
     direction: list[float] = field(default_factory=list)
     modes: list[Mode] = field(default_factory=list)
     input_name: str = ""
+    saturated_s: dict[str, float] = field(default_factory=dict)
 
 
 def column(rec: Any, name: str, what: str = "signal", error: type[UserError] = IdentifyError) -> np.ndarray:
@@ -125,16 +136,43 @@ def identify(rec: Any, *, input_name: str | None = None, output_name: str | None
             if transient else w.frf
         w.modes = fit_modes(w.fit_frf.f_hz, w.fit_frf.h1, w.f_lo, w.f_hi, n_modes=n_modes,
                             coherence=None if transient else w.fit_frf.coherence)
+        w.saturated_s = torque_saturation(rec, w, fs)
     modes = merge_modes(wins)
     out = {"recording": str(rec.path), "fs_hz": fs,
            "modes": modes,
            "windows": [{"joint": w.joint, "first_row": w.first, "last_row": w.last, "band_hz": [w.f_lo, w.f_hi],
                         "input": w.input_name, "outputs": list(w.frf.output_names), "direction": w.direction,
+                        "saturated_s": w.saturated_s,
                         "modes": [{"f_hz": m.f_hz, "zeta": m.zeta, "residue_abs": list(m.residue_abs)}
                                   for m in w.modes]} for w in wins],
            "frf": {f"joint{w.joint}": _principal_frf(w) for w in wins}}
     out["_windows"] = wins
     return out
+
+
+def torque_saturation(rec: Any, w: Window, fs: float) -> dict[str, float]:
+    """Seconds each drive spent at its torque limit in the window (``{"drive2": 0.024}``; only
+    drives that reached it; empty where the recording has no ``plant.driveN.torque_ratio``)."""
+    names = [f"plant.drive{i}.torque_ratio" for i in range(1, 7)]
+    if not set(names) <= set(rec.signals):  # not recorded (another backend, an imported logger file)
+        return {}
+    out = {}
+    for i, name in enumerate(names, 1):
+        n = int(np.count_nonzero(np.abs(column(rec, name)[w.first:w.last]) >= AT_LIMIT))
+        if n:
+            out[f"drive{i}"] = n / fs
+    return out
+
+
+def saturation_warnings(result: dict[str, Any]) -> list[str]:
+    """One line per window whose drives reached their torque limit."""
+    lines = []
+    for w in result["windows"]:
+        if w["saturated_s"]:
+            at = ", ".join(f"{d} {1e3 * t:.0f} ms" for d, t in w["saturated_s"].items())
+            lines.append(f"joint {w['joint']} window: at the torque limit: {at}; the response is not "
+                         "linear there and the modes near it are biased (lower amplitude_deg)")
+    return lines
 
 
 def _principal_frf(w: Window) -> dict[str, Any]:
@@ -211,6 +249,9 @@ def write_outputs(result: dict[str, Any], out_dir: Path) -> list[Path]:
              "| mode | f [Hz] | zeta | seen best by | strongest axis |", "|---|---|---|---|---|"]
     for i, m in enumerate(result["modes"], 1):
         lines.append(f"| {i} | {m['f_hz']:.3f} | {m['zeta']:.4f} | joint {m['joint']} | {m['axis']} |")
+    warn = saturation_warnings(result)
+    if warn:
+        lines += ["", "**Warning.** " + " ".join(w[0].upper() + w[1:] + "." for w in warn)]
     lines += ["", "Modes: least-squares modal fit (LSCF poles, LSFD residues, nonlinear refinement) of the "
               "FRFs of each excitation window; see docs/EXPERIMENT.md.", ""]
     for w in wins:
@@ -258,8 +299,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     files = write_outputs(res, Path(a.out))
     for i, m in enumerate(res["modes"], 1):
         print(f"mode {i}: {m['f_hz']:8.3f} Hz  zeta {m['zeta']:.4f}  (joint {m['joint']}, {m['axis']})")
+    for line in saturation_warnings(res):
+        print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {', '.join(str(f) for f in files)}", file=sys.stderr)
     return 0
 
 
-__all__ = ["identify", "write_outputs", "merge_modes", "windows_of", "IdentifyError", "main"]
+__all__ = ["identify", "write_outputs", "merge_modes", "windows_of", "torque_saturation", "saturation_warnings",
+           "IdentifyError", "main"]

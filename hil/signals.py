@@ -270,4 +270,6 @@ _MONITOR_DESCRIPTIONS = {
     **{f"plant.joint{i}.link_rad": f"plant: joint {i} link angle (behind the gear elasticity)"
        for i in range(1, N_JOINTS + 1)},
     **{f"plant.tcp.{a}_m": f"plant: tool centre point, {a} (base frame)" for a in "xyz"},
+    **{f"plant.drive{i}.torque_ratio": f"plant: drive {i} motor torque over its torque limit (+-1: at the limit)"
+       for i in range(1, N_JOINTS + 1)},
 }

@@ -1,6 +1,6 @@
 """The ``drives`` backend on a bus file, run on the bench against the independent reference
 CiA 402 slaves (tests/cia402_reference: another vendor's EDS, its own default PDO set remapped
-by the bus file), on python-can's in-process ``virtual`` bus."""
+by the bus file), on python-can's in-process ``virtual`` bus; and a drives recording through ``identify``."""
 
 from __future__ import annotations
 
@@ -302,3 +302,62 @@ def test_real_drives_offer_only_faults_a_real_bus_can_have(rig):
             with pytest.raises(FaultError, match=f"fault '{name}' needs a backend that can produce it"):
                 b.inject(name)
         assert not b.faults
+
+
+class ResonatorAccelerometer(Accelerometer):
+    """A sensor node whose x axis is a known mode: on each SYNC it steps the discrete resonator
+    with poles ``exp(s·dt)``, ``s = ω(−ζ ± j√(1−ζ²))``, driven by the target velocity node 2's
+    last RPDO1 carried (y: −0.3·x, z: gravity)."""
+
+    def __init__(self, channel: str, f_hz: float, zeta: float, dt: float) -> None:
+        w = 2 * math.pi * f_hz
+        s = complex(-zeta * w, w * math.sqrt(1 - zeta * zeta))
+        z = complex(math.e ** (s.real * dt) * math.cos(s.imag * dt), math.e ** (s.real * dt) * math.sin(s.imag * dt))
+        self.a1, self.a2 = 2 * z.real, -abs(z) ** 2
+        self.v, self.y1, self.y2 = 0.0, 0.0, 0.0
+        super().__init__(channel)
+
+    def _on(self, msg: can.Message) -> None:
+        if msg.arbitration_id == 0x202 and not msg.is_extended_id:
+            self.v = struct.unpack_from("<Hi", msg.data)[1] * 1e-6
+            return
+        if msg.arbitration_id != 0x080 or msg.is_extended_id:
+            return
+        self.syncs += 1
+        y = self.a1 * self.y1 + self.a2 * self.y2 + self.v
+        self.y2, self.y1 = self.y1, y
+        for base, value in zip((0x180, 0x280, 0x380), (y, -0.3 * y, -9.81)):
+            self.bus.send(can.Message(arbitration_id=base + self.node_id, data=struct.pack("<d", value),
+                                      is_extended_id=False))
+
+
+@pytest.mark.slow
+def test_a_drives_recording_is_identified_like_a_bench_recording(rig, tmp_path):
+    """A chirp on joint 2 through the drives backend, recorded and given to identify as it is:
+    the mode of the sensor node (12 Hz, zeta 0.03, its own noise-free resonator) comes back within
+    0.1 % in frequency and 1 % in damping, and with no plant torque recorded no saturation is claimed."""
+    from controller.excitation import ExcitationSpec
+    from hil.excite_step import Excite
+    from hil.identify import identify
+
+    config, drives = rig
+    robot = default_robot()
+    drives(robot.home)
+    cfg = config("csv", accel_node=7, tpdo_timeout_cycles=3)
+    acc = ResonatorAccelerometer(cfg.backend_options["can"]["channel"], 12.0, 0.03, cfg.period_s)
+    try:
+        with Bench(cfg, excite=True) as b:
+            b.power_on()
+            spec = ExcitationSpec(joint=2, amplitude_deg=0.1, f0_hz=4.0, f1_hz=30.0, duration_s=3.0)
+            res = b.run([Enable(), Wait(0.2), Excite(spec), Wait(2.5)])
+            assert res.ok, res.message
+            mf4 = next(p for p in b.write_recording(tmp_path, "drives") if p.suffix == ".mf4")
+    finally:
+        acc.close()
+    rec = load_recording(mf4)
+    assert rec.metadata["backend"] == "drives" and "plant.drive2.torque_ratio" not in rec.signals
+    out = identify(rec)
+    (win,) = out["windows"]
+    assert win["joint"] == 2 and win["saturated_s"] == {}
+    near = min(out["modes"], key=lambda m: abs(m["f_hz"] - 12.0))
+    assert near["f_hz"] == pytest.approx(12.0, rel=1e-3) and near["zeta"] == pytest.approx(0.03, rel=0.01), out["modes"]

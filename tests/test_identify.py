@@ -80,6 +80,33 @@ def test_modal_fit_recovers_the_closed_loop_modes_from_its_exact_frf(robot):
                 assert near.f_hz == pytest.approx(ft, rel=1e-3) and near.zeta == pytest.approx(zt, rel=0.01), (joint, ft, zt, modes)
 
 
+def test_chirp_through_the_linear_closed_loop_gives_its_modes(robot):
+    """The identification path (one rectangular segment over the chirp and its ring, the modal
+    fit) on the shipped joint-2 chirp played through the closed-loop model, velocity
+    feed-forward included as the controller sends it: every mode of the band within 0.2 % in
+    frequency and 2 % in damping. So a bench recording that misses the truth is not linear (see
+    the torque-saturation test), not a weakness of the method."""
+    from controller.excitation import ExcitationSpec, excitation_samples
+    from hil.analysis.frf import frf
+
+    dt, kp_pos = 1e-3, 40.0
+    f_true, z_true = closed_loop_modes(robot, kp_pos, dt)
+    a_cl, b = closed_loop_discrete(robot, kp_pos, dt)
+    e = excitation_samples(ExcitationSpec(joint=2, amplitude_deg=0.04, f0_hz=3.0, f1_hz=80.0, duration_s=8.0), dt)
+    x = np.concatenate([e, np.zeros(5000)])
+    qd = np.gradient(x, dt)  # the central difference the excitation source sends as qd_set
+    state, links = np.zeros(30), np.empty((6, x.size))
+    for k in range(x.size):
+        links[:, k] = state[:6]
+        state = a_cl @ state + b[:, 1] * (x[k] + qd[k] / kp_pos)
+    acc = np.gradient(np.gradient(links, dt, axis=1), dt, axis=1)
+    h = frf(x, acc, 1 / dt, nperseg=x.size, window="boxcar")
+    modes = fit_modes(h.f_hz, h.h1, 3.0, 76.0)
+    for ft, zt in list(zip(f_true, z_true))[:3]:
+        near = min(modes, key=lambda m: abs(m.f_hz - ft))
+        assert near.f_hz == pytest.approx(ft, rel=2e-3) and near.zeta == pytest.approx(zt, rel=0.02), (ft, zt, modes)
+
+
 def _linear_plant_scenario(tmp_path: Path) -> Path:
     """The shipped identification scenario on the plant without Coulomb friction (a
     nonlinearity no linear eigenproblem holds; docs/EXPERIMENT.md gives its effect)."""
@@ -103,11 +130,10 @@ def test_identified_modes_match_the_closed_loop_eigenproblem(tmp_path, robot):
     for k in range(3):
         near = min(got, key=lambda m: abs(m["f_hz"] - f_true[k]))
         assert near["f_hz"] == pytest.approx(f_true[k], rel=0.01), (k, near, f_true[:3])
-        # damping: within 15 % for modes 2 and 3; mode 1 (13.6 Hz, zeta 0.009, seen weakly by both
-        # joints) reads 10-20 % high with this recording (see the report): bound 25 %, said openly
-        tol = 0.25 if k == 0 else 0.15
-        assert near["zeta"] == pytest.approx(z_true[k], rel=tol), (k, near, z_true[:3])
+        assert near["zeta"] == pytest.approx(z_true[k], rel=0.15), (k, near, z_true[:3])
     assert res["frf"]["joint2"]["input"] == "joint2.q_set_rad"
+    # the shipped amplitudes keep every drive below its torque limit, so the plant stays linear
+    assert [w["saturated_s"] for w in res["windows"]] == [{}, {}]
 
 
 def _recording(tmp_path: Path, robot_text: str | None = None, name: str = "cal") -> Path:
@@ -135,6 +161,34 @@ settle_s = 0.5
 """, encoding="utf-8")
     assert main(["run", str(sc), "--out", str(tmp_path)]) == 0
     return tmp_path / name / "recording.mf4"
+
+
+def test_torque_use_is_recorded_and_a_window_at_the_torque_limit_is_named(tmp_path, capsys, robot):
+    """plant.driveN.torque_ratio: at rest the motor torques hold gravity (N x limit x ratio
+    equals dV/dq of the independent numpy model); a 0.2 deg chirp of joint 2 through its 15 Hz
+    mode drives the motors to their clamp, never past it, and identify names those drives."""
+    from test_plant import potential
+
+    rec = _recording(tmp_path, name="sat")
+    r = load_recording(rec)
+    ratio = np.array([r.column(f"plant.drive{i}.torque_ratio") for i in range(1, 7)])
+    rest = slice(150, 200)  # the end of the 0.2 s wait after the enable, before the excitation
+    q = np.array([r.column(f"plant.joint{i}.link_rad")[rest].mean() for i in range(1, 7)])
+    sv, h = fmu_start_values(robot), 1e-6
+    g = [(potential(robot, sv, q + h * e) - potential(robot, sv, q - h * e)) / (2 * h) for e in np.eye(6)]
+    d = robot.dynamics
+    held = ratio[:, rest].mean(axis=1) * np.asarray(d.motor_torque_limit_Nm) * np.asarray(robot.reducer_ratio)
+    np.testing.assert_allclose(held, g, rtol=1e-6, atol=1e-6)
+    assert np.abs(ratio).max() <= 1.0 + 1e-12
+    at = (np.abs(ratio) >= 0.999).sum(axis=1)
+    assert at[1] > 0
+    res = identify(r)
+    (win,) = res["windows"]
+    assert win["saturated_s"] == {f"drive{i + 1}": n / 1000.0 for i, n in enumerate(at) if n}
+    assert main(["identify", str(rec), "--out", str(tmp_path / "id")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: joint 2 window: at the torque limit: drive2 " in err
+    assert "Warning." in (tmp_path / "id" / "identify.md").read_text(encoding="utf-8")
 
 
 @pytest.mark.slow

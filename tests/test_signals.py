@@ -29,7 +29,8 @@ def test_bench_registry_matches_the_bench_row_layout():
 
 def test_the_fmu_backends_monitor_signals_are_named_in_the_scheme():
     names = [n for n, _ in MONITOR_SIGNALS]
-    assert names == [f"plant.joint{i}.link_rad" for i in range(1, 7)] + [f"plant.tcp.{a}_m" for a in "xyz"]
+    assert names == ([f"plant.joint{i}.link_rad" for i in range(1, 7)] + [f"plant.tcp.{a}_m" for a in "xyz"]
+                     + [f"plant.drive{i}.torque_ratio" for i in range(1, 7)])
     with pytest.raises(SignalError, match="owner.quantity"):  # a name outside the scheme is refused
         bench_registry((("Q1", "rad"),))
 

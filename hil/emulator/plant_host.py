@@ -40,10 +40,12 @@ OUTPUTS = (tuple(f"motor{i}.angle_rad" for i in range(1, N + 1))
            + tuple(f"drive{i}.status" for i in range(1, N + 1))
            + ("accel.x_mps2", "accel.y_mps2", "accel.z_mps2")
            + tuple(f"joint{i}.angle_rad" for i in range(1, N + 1))
-           + ("tcp.x_m", "tcp.y_m", "tcp.z_m"))
+           + ("tcp.x_m", "tcp.y_m", "tcp.z_m")
+           + tuple(f"drive{i}.torque_Nm" for i in range(1, N + 1)))
 #: the plant-side signals :meth:`PlantHost.monitor` writes, ``(name in the scheme, unit)``
 MONITOR_SIGNALS = tuple((f"plant.joint{i}.link_rad", "rad") for i in range(1, N + 1)) + (
-    ("plant.tcp.x_m", "m"), ("plant.tcp.y_m", "m"), ("plant.tcp.z_m", "m"))
+    ("plant.tcp.x_m", "m"), ("plant.tcp.y_m", "m"), ("plant.tcp.z_m", "m")) + tuple(
+    (f"plant.drive{i}.torque_ratio", "") for i in range(1, N + 1))
 
 
 class PlantOptionsError(UserError):
@@ -151,6 +153,7 @@ class PlantHost:
             where = f" ({exc.filename})" if exc.filename else ""
             raise PlantStartError(f"cannot start the plant FMU {fmu_path}: {exc.strerror or exc}{where}") from None
         self._y = self.fmu.outputs()
+        self._per_limit = 1.0 / np.array([float(start[f"motor{i}.torque_limit_Nm"]) for i in range(1, N + 1)])
         self.failure = None
 
     def close(self) -> None:
@@ -195,8 +198,10 @@ class PlantHost:
         sensors.accel_mps2[:] = y[2 * N:2 * N + 3]
 
     def monitor(self, out: np.ndarray) -> None:
-        """The :data:`MONITOR_SIGNALS` into ``out``."""
-        out[:] = self.outputs()[2 * N + 3:]
+        """The :data:`MONITOR_SIGNALS` into ``out`` (link angles, tool, torque / torque limit)."""
+        y = self.outputs()
+        out[:9] = y[2 * N + 3:3 * N + 6]
+        np.multiply(y[3 * N + 6:], self._per_limit, out=out[9:])
 
     def position_increments(self, counts: int) -> int:
         """A drive's 0x6064 (increments from motor angle 0, signed 32-bit) of a counter value."""
