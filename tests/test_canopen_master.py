@@ -56,7 +56,7 @@ class Watch:
         self.marker_bus = can.Bus(interface="virtual", channel=channel)
         self.frames: list[can.Message] = []
         self.markers = 0
-        self.notifier = can.Notifier(self.bus, [self._on])
+        self.notifier = can.Notifier(self.bus, [self._on], timeout=0.05)
 
     def _on(self, msg: can.Message) -> None:
         if msg.arbitration_id == MARKER_ID:

@@ -16,6 +16,7 @@ from controller.robot import default_robot
 from hil.emulator.virtual_cabinet import Cabinet
 from hil.emulator.cabinet_config import CabinetConfig
 from hil.emulator.cia402_drive import wrap32
+from hil.transport.bus_thread import connect
 from hil.wire import canopen_frames as P
 from waiting import wait_for
 
@@ -37,7 +38,7 @@ def bench(request):
         cfg = {"interface": "virtual", "channel": f"cia402-{next(_channels)}-{time.monotonic_ns()}"}
     cab = Cabinet(default_robot(), CabinetConfig(can=cfg, pace_serial=False)).start()
     net = canopen.Network(can.Bus(**cfg))
-    net.connect()
+    connect(net)
     try:
         yield cab, net, cfg
     finally:
@@ -330,7 +331,7 @@ def test_a_second_sync_producer_is_seen():
     cab = Cabinet(default_robot(), CabinetConfig(can={"interface": "virtual", "channel": channel},
                                                  pace_serial=False, bus_cycle_s=0.1)).start()
     net = canopen.Network(can.Bus(interface="virtual", channel=channel))
-    net.connect()
+    connect(net)
     try:
         seen = []
         net.subscribe(0x081, lambda cid, data, ts: seen.append(int.from_bytes(data[:2], "little")))

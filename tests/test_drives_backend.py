@@ -206,7 +206,7 @@ class Accelerometer:
         self.node_id = node_id
         self.syncs = 0
         self.answering = True
-        self.notifier = can.Notifier(self.bus, [self._on])
+        self.notifier = can.Notifier(self.bus, [self._on], timeout=0.05)
 
     def _on(self, msg: can.Message) -> None:
         if msg.arbitration_id != 0x080 or msg.is_extended_id or not self.answering:

@@ -52,7 +52,7 @@ def test_can_frames_in_the_file_equal_a_plain_listener_on_the_same_bus(cabinet_c
         time.sleep(0.2)
         at_end.append(len(frames))
 
-    notifier = can.Notifier(listener, [frames.append])
+    notifier = can.Notifier(listener, [frames.append], timeout=0.05)
     try:
         b, path = _run(cfg, tmp_path, "run", run_ended)
         time.sleep(0.2)
@@ -188,7 +188,7 @@ def test_socketcand_hub_a_second_client_logs_the_traffic(hub_config, tmp_path):
     c = cfg.backend_options["can"]
     listener = can.Bus(interface="socketcand", host=c["host"], port=c["port"], channel=c["channel"])
     frames = []
-    notifier = can.Notifier(listener, [frames.append])
+    notifier = can.Notifier(listener, [frames.append], timeout=0.05)
     try:
         b, path = _run(cfg, tmp_path, "hub", lambda: time.sleep(0.3))
         time.sleep(0.2)

@@ -109,7 +109,7 @@ def test_listener_on_vcan0_sees_nmt_sync_and_pdos():
     listener = can.Bus(interface="socketcan", channel="vcan0")
     # read while the bench runs: the CiA 402 boot's SDO traffic alone would fill a socket queue
     # that is only read afterwards, and the later SYNC and PDO frames would be dropped
-    notifier = can.Notifier(listener, [lambda msg: seen.add(msg.arbitration_id)])
+    notifier = can.Notifier(listener, [lambda msg: seen.add(msg.arbitration_id)], timeout=0.05)
     try:
         with Bench(load_bench(BENCH)) as b:
             b.power_on()

@@ -198,10 +198,11 @@ class Cia402Client:
         import canopen
 
         from hil.wire.canopen_frames import ACCEL_EDS_PATH, OD_ACCEL
+        from hil.wire.eds import import_od
 
         if self.accel_node is None:
             return
-        node = canopen.RemoteNode(self.accel_node, canopen.import_od(str(ACCEL_EDS_PATH), node_id=self.accel_node))
+        node = canopen.RemoteNode(self.accel_node, import_od(ACCEL_EDS_PATH, node_id=self.accel_node))
         self.master.network.add_node(node)
         try:
             for j in range(3):

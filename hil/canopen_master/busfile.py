@@ -409,7 +409,7 @@ def _value_for(src: str, var, value: Any, key: str) -> int | float:
 def _node(src: str, path: Path, own: _NodeTable, defaults: _NodeTable, i: int,
           master: MasterConfig) -> tuple[NodeConfig, Any]:
     """A node from its checked table ``own`` and ``[defaults]``; the EDS-dependent checks."""
-    import canopen
+    from hil.wire.eds import import_od
 
     where = f"nodes[{i}]"
 
@@ -433,7 +433,7 @@ def _node(src: str, path: Path, own: _NodeTable, defaults: _NodeTable, i: int,
     name = get("name", f"axis{i + 1}")
     eds = (path.parent / get("eds")).resolve()
     try:
-        od = canopen.import_od(str(eds), node_id=nid)
+        od = import_od(eds, node_id=nid)
     except Exception as exc:
         raise _fail(src, k("eds"), f"cannot read the EDS {eds}: {exc}") from None
     mode = get("mode")

@@ -179,6 +179,7 @@ class CanopenMaster:
         self.network = canopen.Network(self._bus)
         self.network.listeners[0] = _CyclicListener(self.network, self._cyclic)
         from hil.transport.batch_send import batch_sender
+        from hil.transport.bus_thread import connect
 
         self._send_frames = batch_sender(self._bus, self.network.send_lock)
         for i, nd in enumerate(self.nodes):
@@ -193,7 +194,7 @@ class CanopenMaster:
             self.network.subscribe(0x700 + nd.node_id, self._heartbeat_cb(i))
             self.network.subscribe(0x080 + nd.node_id, self._emcy_cb(i))
         try:
-            self.network.connect()
+            connect(self.network)
             self._reset_and_wait()
             for i in range(len(self.nodes)):
                 self._check_identity(i)

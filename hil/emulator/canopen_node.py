@@ -37,6 +37,7 @@ from canopen.sdo.exceptions import SdoAbortedError
 from hil.emulator.pdo_engine import (ABORT_INVALID_VALUE, Layout, PdoRefused, check_mapping_entry,
                                      check_pdo_write, compile_layout)
 from hil.wire.canopen_frames import COB_INVALID
+from hil.wire.eds import import_od
 
 log = logging.getLogger("robot_hil.cabinet")
 
@@ -67,7 +68,7 @@ class EmulatedNode:
                  on_heartbeat_lost: Callable[[], None] = lambda: None) -> None:
         self.network = network
         self.node_id = node_id
-        self.node = canopen.LocalNode(node_id, canopen.import_od(str(eds), node_id=node_id))
+        self.node = canopen.LocalNode(node_id, import_od(eds, node_id=node_id))
         self.od = self.node.object_dictionary
         self.getters = dict(getters or {})
         self.getters[(0x1001, 0)] = lambda: self.error_register

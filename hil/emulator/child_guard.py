@@ -10,7 +10,10 @@ runs ``python -m MODULE ARGS...`` in this process, guarded three ways:
 * ``--remove DIR``: the parent's temp dir, removed when the child ends (the parent removes it
   too at close and at exit; a parent killed by SIGKILL cannot).
 
-The guarded module handles SIGTERM as its normal stop (the cabinet does).
+The guarded module handles SIGTERM as its normal stop (the cabinet does). When it returns, the
+guard ends the process at once (``os._exit`` with its exit code, after flushing the standard
+streams and the log): the module has closed what it opened, and the interpreter's own teardown
+(0.3-0.5 s with numpy, fmpy and an FMU loaded) would only delay every bench's close.
 """
 
 from __future__ import annotations
@@ -108,5 +111,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             shutil.rmtree(remove, ignore_errors=True)
 
 
+def _exit_now(code: int) -> None:
+    """Flush the log and the standard streams, then end the process with ``code`` (no teardown)."""
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken stream: nothing left to flush
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    _exit_now(main())

@@ -59,6 +59,7 @@ from hil.emulator.plant_clock import WallClock
 from hil.emulator.plant_host import PlantHost, PlantOptionsError, PlantStartError
 from hil.emulator.rs232_responder import PtyResponder
 from hil.transport.batch_send import batch_sender
+from hil.transport.bus_thread import connect
 from hil.transport.stop_request import StopRequest
 from hil.wire import canopen_frames as P
 
@@ -159,7 +160,7 @@ class Cabinet:
             preload={(P.OD_HEARTBEAT_TIME, 0): self.config.heartbeat_ms})
         self.network.subscribe(P.SYNC, self._on_sync)
         self._send_frames = batch_sender(bus, self.network.send_lock)
-        self.network.connect()
+        connect(self.network)
         self.serial = PtyResponder(self._absolute, link=self.config.serial_link,
                                    baud=self.config.baud, pace=self.config.pace_serial).start()
         for node in self.nodes + [self.accel]:
@@ -455,7 +456,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 tmp.write_text(cab.serial.port)
                 tmp.replace(ready)
             while not stop.requested:
-                time.sleep(0.2)
+                time.sleep(0.05)  # how long a stop request waits to be seen (s)
         finally:
             print(f"robot-hil cabinet: {cab.cycles} cycles, {cab.malformed} malformed frames, "
                   f"{cab.serial.malformed if cab.serial else 0} malformed serial bytes", flush=True)
