@@ -1,8 +1,8 @@
 """Soak tests (slow): a long seeded random sequence of valid steps and injected faults on the FMU
 backend (one bench), and on the cabinet backend with the cabinet in its own process over the
 hub (a few benches in a row, each ended by a CAN TPDO drop). Every fault must be detected
-within its bound and leave the drives stopped; memory (tracemalloc, this process) and open file
-descriptors must stay flat. On a failure the seed and the step list so far are printed, so
+within its bound and leave the drives stopped; memory (the live blocks of Python's allocator in
+this process, after a collection) and open file descriptors must stay flat. On a failure the seed and the step list so far are printed, so
 that the sequence can be replayed (``SOAK_SEED=<seed> python -m pytest tests/test_soak.py``)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import gc
 import math
 import os
 import random
-import tracemalloc
+import sys
 
 import numpy as np
 import pytest
@@ -39,6 +39,20 @@ FAULTS = {
 
 def _open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
+
+
+#: live allocator blocks a soak step may add (the bench's per-run log: a loop report per run,
+#: the step ticks, events and marks; measured 18 on the FMU backend, 9 over the hub); a leak per
+#: tick adds hundreds per step, the runner keeping its step results 8
+BLOCKS_PER_STEP = 30
+
+
+def _live_blocks() -> int:
+    """Memory blocks Python's allocator holds after a full collection: every object and small
+    buffer counts one (a large buffer, e.g. a numpy array's data, through its owner). Costs
+    nothing while the soak runs, unlike tracemalloc, which made these soaks 3-6x slower."""
+    gc.collect()
+    return sys.getallocatedblocks()
 
 
 def _random_steps(r: random.Random, robot, faults: dict = FAULTS) -> list[dict]:
@@ -74,40 +88,35 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
     with Bench(cfg) as bench:
         bench.power_on()
         runner = ScenarioRunner(Scenario("soak", "<soak>", cfg, [], {}), log=None)
-        tracemalloc.start()
-        try:
-            for k in range(ROUNDS):
-                steps = _random_steps(r, bench.robot)
-                try:
-                    results = runner.execute(bench, steps)
-                    bad = [x.failure_text() for x in results if not x.ok]
-                    assert not bad, bad
-                    assert bench.controller.fault is None and bench.controller.state.value != "fault"
-                    assert np.isfinite(bench.controller.q).all()
-                    # the re-latch: the joints are the plant's (within the absolute encoder's step)
-                    q_plant = np.array(bench.backend.plant.outputs()[:6]) / np.asarray(bench.robot.reducer_ratio)
-                    assert np.abs(bench.controller.q - q_plant).max() < 1e-3
-                except Exception:
-                    print(f"\nsoak reproducer: SOAK_SEED={SEED} SOAK_ROUNDS={k + 1}; failing round {k}: {steps}\n"
-                          f"earlier rounds: {len(done)} steps")
-                    raise
-                done += steps
-                runner.results.clear()  # the runner's result list is the test's, not the bench's
-                runner._by_label.clear()
-                if k == 4:  # after warm-up (caches, first plans)
-                    fds0, mem0 = _open_fds(), tracemalloc.get_traced_memory()[0]
-            fds1, mem1 = _open_fds(), tracemalloc.get_traced_memory()[0]
-        finally:
-            tracemalloc.stop()
+        for k in range(ROUNDS):
+            steps = _random_steps(r, bench.robot)
+            try:
+                results = runner.execute(bench, steps)
+                bad = [x.failure_text() for x in results if not x.ok]
+                assert not bad, bad
+                assert bench.controller.fault is None and bench.controller.state.value != "fault"
+                assert np.isfinite(bench.controller.q).all()
+                # the re-latch: the joints are the plant's (within the absolute encoder's step)
+                q_plant = np.array(bench.backend.plant.outputs()[:6]) / np.asarray(bench.robot.reducer_ratio)
+                assert np.abs(bench.controller.q - q_plant).max() < 1e-3
+            except Exception:
+                print(f"\nsoak reproducer: SOAK_SEED={SEED} SOAK_ROUNDS={k + 1}; failing round {k}: {steps}\n"
+                      f"earlier rounds: {len(done)} steps")
+                raise
+            done += steps
+            runner.results.clear()  # the runner's result list is the test's, not the bench's
+            runner._by_label.clear()
+            if k == 4:  # after warm-up (caches, first plans)
+                fds0, mem0, steps0 = _open_fds(), _live_blocks(), len(done)
+        fds1, mem1 = _open_fds(), _live_blocks()
     injected = sum(1 for s in done if s["do"] == "inject")
     print(f"soak: seed {SEED}, {ROUNDS} rounds, {len(done)} steps, {injected} faults, "
-          f"memory {mem0 / 1e6:.2f} -> {mem1 / 1e6:.2f} MB, fds {fds0} -> {fds1}")
+          f"live blocks {mem0} -> {mem1} ({(mem1 - mem0) / (len(done) - steps0):.1f} per step), fds {fds0} -> {fds1}")
     assert injected >= ROUNDS // 3
     assert fds1 <= fds0, (fds0, fds1)
-    # flat: the only growth is the bench's per-run log (a loop report per run, the step ticks,
-    # events and marks: about 1 kB a step, measured with tracemalloc snapshots), not the plant's,
-    # the plans' or the recording's memory (a ring of 5 s)
-    assert mem1 - mem0 < 2000 * len(done), (mem0, mem1)
+    # flat: the only growth is the bench's per-run log, not the plant's, the plans' or the
+    # recording's memory (a ring of 5 s)
+    assert mem1 - mem0 < BLOCKS_PER_STEP * (len(done) - steps0), (mem0, mem1)
 
 
 def _absolute_q(bench: Bench) -> np.ndarray:
@@ -127,52 +136,47 @@ def test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub(hub_config):
     cfg = hub_config()
     done: list[dict] = []
     fds0 = mem0 = None
-    tracemalloc.start()
-    try:
-        for b in range(HUB_BENCHES):
-            with Bench(cfg) as bench:
-                bench.power_on()
-                runner = ScenarioRunner(Scenario("soak-hub", "<soak>", cfg, [], {}), log=None)
-                bound = bench.backend.options.tpdo_timeout_cycles
-                for k in range(HUB_ROUNDS + 1):
+    for b in range(HUB_BENCHES):
+        with Bench(cfg) as bench:
+            bench.power_on()
+            runner = ScenarioRunner(Scenario("soak-hub", "<soak>", cfg, [], {}), log=None)
+            bound = bench.backend.options.tpdo_timeout_cycles
+            for k in range(HUB_ROUNDS + 1):
+                if k < HUB_ROUNDS:
+                    steps = _random_steps(r, bench.robot)
+                else:  # the bench's last round: a TPDO drop loses the link
+                    steps = [{"do": "enable"}, {"do": "move_joint", "by_deg": [r.uniform(-2, 2) for _ in range(6)]},
+                             {"do": "inject", "fault": "can_drop",
+                              "params": {"axis": r.randint(1, 6), "frames": r.randint(bound + 5, 200)},
+                              "expect": {"fault_within_ticks": bound, "fault_contains": "link"}}]
+                try:
+                    results = runner.execute(bench, steps)
+                    bad = [x.failure_text() for x in results if not x.ok]
+                    assert not bad, bad
+                    assert np.isfinite(bench.controller.q).all()
                     if k < HUB_ROUNDS:
-                        steps = _random_steps(r, bench.robot)
-                    else:  # the bench's last round: a TPDO drop loses the link
-                        steps = [{"do": "enable"}, {"do": "move_joint", "by_deg": [r.uniform(-2, 2) for _ in range(6)]},
-                                 {"do": "inject", "fault": "can_drop",
-                                  "params": {"axis": r.randint(1, 6), "frames": r.randint(bound + 5, 200)},
-                                  "expect": {"fault_within_ticks": bound, "fault_contains": "link"}}]
-                    try:
-                        results = runner.execute(bench, steps)
-                        bad = [x.failure_text() for x in results if not x.ok]
-                        assert not bad, bad
-                        assert np.isfinite(bench.controller.q).all()
-                        if k < HUB_ROUNDS:
-                            assert bench.controller.fault is None and bench.controller.state.value != "fault"
-                            # the plant is the cabinet's: its absolute encoders (a step of 2^-bits turn)
-                            assert np.abs(bench.controller.q - _absolute_q(bench)).max() < 1e-3
-                        else:
-                            assert bench.controller.fault is not None and "link" in bench.controller.fault
-                    except Exception:
-                        print(f"\nsoak reproducer: SOAK_SEED={SEED} SOAK_HUB_BENCHES={b + 1}; failing bench {b} "
-                              f"round {k}: {steps}\nearlier: {len(done)} steps")
-                        raise
-                    done += steps
-                    runner.results.clear()
-                    runner._by_label.clear()
-                del runner
-            del bench
-            gc.collect()
-            if b == 0:  # after warm-up (imports, caches, the first cabinet process)
-                fds0, mem0 = _open_fds(), tracemalloc.get_traced_memory()[0]
-                steps0 = len(done)
-        fds1, mem1 = _open_fds(), tracemalloc.get_traced_memory()[0]
-    finally:
-        tracemalloc.stop()
+                        assert bench.controller.fault is None and bench.controller.state.value != "fault"
+                        # the plant is the cabinet's: its absolute encoders (a step of 2^-bits turn)
+                        assert np.abs(bench.controller.q - _absolute_q(bench)).max() < 1e-3
+                    else:
+                        assert bench.controller.fault is not None and "link" in bench.controller.fault
+                except Exception:
+                    print(f"\nsoak reproducer: SOAK_SEED={SEED} SOAK_HUB_BENCHES={b + 1}; failing bench {b} "
+                          f"round {k}: {steps}\nearlier: {len(done)} steps")
+                    raise
+                done += steps
+                runner.results.clear()
+                runner._by_label.clear()
+            del runner
+        del bench
+        gc.collect()
+        if b == 0:  # after warm-up (imports, caches, the first cabinet process)
+            fds0, mem0, steps0 = _open_fds(), _live_blocks(), len(done)
+    fds1, mem1 = _open_fds(), _live_blocks()
     injected = sum(1 for s in done if s["do"] == "inject")
     print(f"soak over the hub: seed {SEED + 1}, {HUB_BENCHES} benches x {HUB_ROUNDS + 1} rounds, {len(done)} steps, "
-          f"{injected} faults, memory {mem0 / 1e6:.2f} -> {mem1 / 1e6:.2f} MB, fds {fds0} -> {fds1}")
+          f"{injected} faults, live blocks {mem0} -> {mem1}, fds {fds0} -> {fds1}")
     assert injected >= HUB_BENCHES
     assert fds1 <= fds0, (fds0, fds1)
     # each bench closed and gone: what stays is caches, not a bench's log or recording
-    assert mem1 - mem0 < 2000 * (len(done) - steps0), (mem0, mem1)
+    assert mem1 - mem0 < BLOCKS_PER_STEP * (len(done) - steps0), (mem0, mem1)

@@ -23,8 +23,6 @@ from pathlib import Path
 import can
 import canopen
 
-from hil.transport.bus_thread import connect
-
 EDS_PATH = Path(__file__).with_name("cia402_servo.eds")
 
 _CODES = {0x01: "?", 0x02: "b", 0x03: "h", 0x04: "i", 0x05: "B", 0x06: "H", 0x07: "I", 0x08: "f",
@@ -281,7 +279,8 @@ class ReferenceDriveSet:
     def __init__(self, can_config: dict, node_ids, positions_inc: dict[int, int] | None = None) -> None:
         self.bus = can.Bus(**can_config)
         self.network = canopen.Network(self.bus)
-        connect(self.network)  # its bus thread stops within 50 ms (canopen's default: up to 1 s)
+        self.network.NOTIFIER_CYCLE = 0.05  # its bus thread stops within 50 ms (canopen's default: 1 s)
+        self.network.connect()
         self.drives = {nid: ReferenceDrive(self.network, nid, (positions_inc or {}).get(nid, 0)) for nid in node_ids}
 
     def power_on(self) -> "ReferenceDriveSet":
