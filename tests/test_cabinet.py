@@ -209,9 +209,17 @@ def test_killed_cabinet_process_detected_then_restarted_one_brought_up(hub_confi
 def test_cli_demo_fails_cleanly_when_no_cabinet_answers(tmp_path, capsys, hub):
     from hil.cli import main
 
+    # the shipped bus file with a boot timeout of 0.5 s (the EDS path made absolute): the same
+    # refusal, without waiting the shipped 10 s for drives that are not there
+    shipped = Path(__file__).resolve().parents[1] / "hil" / "benches" / "cabinet_analog.bus.toml"
+    text = shipped.read_text(encoding="utf-8")
+    assert text.count("boot_timeout_s = 10.0") == 1 and text.count('eds = "../wire/drive.eds"') == 1
+    bus = tmp_path / "analog.bus.toml"
+    bus.write_text(text.replace("boot_timeout_s = 10.0", "boot_timeout_s = 0.5").replace(
+        'eds = "../wire/drive.eds"', f'eds = "{(shipped.parent.parent / "wire" / "drive.eds").as_posix()}"'), encoding="utf-8")
     bench = tmp_path / "b.toml"
     bench.write_text(f"[backend]\nname = 'cabinet'\ncabinet = 'external'\nserial_port = '/dev/null'\n"
-                     f"bringup_timeout_s = 0.5\n"
+                     f"bringup_timeout_s = 0.5\nbus = '{bus.as_posix()}'\n"
                      f"can = {{ interface = 'socketcand', host = '127.0.0.1', port = {hub.port}, channel = 'vcan0' }}\n")
     rc = main(["demo", "--bench", str(bench), "--out", str(tmp_path / "o"), "--no-progress"])
     assert rc == 2
