@@ -5,6 +5,7 @@ import os
 import shutil
 import threading
 import tracemalloc
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -46,8 +47,8 @@ def test_round_trip_through_asammdf_is_bit_exact(tmp_path):
     reg = bench_registry(MONITOR_SIGNALS, extras=True)
     rows = _rows(reg, 3000)
     sel = reg.select("*")
-    rec = _record(tmp_path / "r.mf4", sel, rows, metadata={"robot": "r6", "seed": 7},
-                  comment="a test run")
+    rec = _record(tmp_path / "r.mf4", sel, rows, metadata={"robot": "r6", "seed": 7, 'a "<key>" & more': "<R&D>"},
+                  comment="a test run <1 & 2>")
     rec.mark(17, "FAULT INJECTED: can_drop")
     rep = rec.close()
     assert rep.rows == 3000 and rep.dropped == 0 and rep.inexact == 0
@@ -61,8 +62,9 @@ def test_round_trip_through_asammdf_is_bit_exact(tmp_path):
             assert got.samples.tobytes() == want.tobytes(), s.name   # bit-exact, -0 and nan too
             assert np.array_equal(got.timestamps, np.arange(3000) * PERIOD)
         assert [(e.name, e.value) for e in mdf.events] == [("FAULT INJECTED: can_drop", 17 * PERIOD)]
-        assert mdf.header._common_properties == {"robot": "r6", "seed": "7"}
-        assert "a test run" in mdf.header.comment
+        # XML in the header: markup characters escaped, read back as written
+        assert mdf.header._common_properties == {"robot": "r6", "seed": "7", 'a "<key>" & more': "<R&D>"}
+        assert ElementTree.fromstring(mdf.header.comment).findtext("TX") == "a test run <1 & 2>"
 
 
 def test_convert_csv_and_npz_are_exact(tmp_path):

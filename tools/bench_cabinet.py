@@ -5,7 +5,10 @@ velocity mode −1 (``cabinet_analog.bus.toml``, the default) and CSV (``cabinet
 real-time rows (skipped slots, lateness) on the real-time bus file (CSV, a SYNC every 3 ms); per
 case the cycle's latency (SYNC sent → the last answer received, median and p99).
 
-    python tools/bench_cabinet.py [--seconds 3] [--repeat 7] [--only parts|lockstep|realtime]
+    python tools/bench_cabinet.py [--seconds 3] [--repeat 7] [--only parts|lockstep|realtime] [--hub-process]
+
+(``--hub-process``: the hub of the "over the hub" rows in a process of its own, as a real-time
+bench starts it, instead of a thread of this process, as a lockstep bench does.)
 
 Per-part costs are thread CPU time (``time.thread_time_ns``), min and median of ``--repeat``
 batches, on the cabinet's six CiA 402 drives (CSV, hil/benches/cabinet.bus.toml) plus its
@@ -182,15 +185,18 @@ def _run(cfg: BenchConfig, seconds: float) -> dict[str, Any]:
                 "missed": be.missed_cycles, "latency_us": summary(lat[lat > 0])}
 
 
-def end_to_end(seconds: float, realtime: bool) -> list[tuple[str, dict[str, Any] | str]]:
+def end_to_end(seconds: float, realtime: bool, hub_process: bool = False) -> list[tuple[str, dict[str, Any] | str]]:
     """Lockstep: the analog velocity set (the default bus file) and CSV, SYNC every tick; real
-    time: CSV with a SYNC every 3 ms; each in-process and over the hub (cabinet process)."""
+    time: CSV with a SYNC every 3 ms; each in-process and over the hub (cabinet process; the hub
+    a thread of this process, or with ``hub_process`` a process of its own)."""
+    from hil.emulator.hub_process import HubProcess
     from hil.transport.canhub import CanHub
 
     rows: list[tuple[str, dict[str, Any] | str]] = []
     buses = [("csv", BUS_RT)] if realtime else [("analog", None), ("csv", BUS_CSV)]
     hub_file = load_bench(HUB_RT)
-    with CanHub("127.0.0.1", 0) as hub:
+    hub = (HubProcess if hub_process else CanHub)("127.0.0.1", 0).start()
+    try:
         for set_name, bus in buses:
             extra = {} if bus is None else {"bus": bus}
             virtual = override(BenchConfig(), backend="cabinet", realtime=realtime, backend_options={
@@ -205,6 +211,8 @@ def end_to_end(seconds: float, realtime: bool) -> list[tuple[str, dict[str, Any]
                     rows.append((name, _run(cfg, seconds)))
                 except Exception as exc:  # a case that cannot start is a row, not the end of the run
                     rows.append((name, f"{type(exc).__name__}: {str(exc).splitlines()[0]}"))
+    finally:
+        hub.stop()
     return rows
 
 
@@ -214,6 +222,7 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=500, help="cycles per batch of the per-part costs")
     ap.add_argument("--repeat", type=int, default=7, help="batches per per-part cost (min, median)")
     ap.add_argument("--only", choices=("parts", "lockstep", "realtime"))
+    ap.add_argument("--hub-process", action="store_true", help="the hub in a process of its own (default: a thread)")
     args = ap.parse_args()
     if args.only in (None, "parts"):
         print(f"{'per-part cost, thread CPU':96s} {'min µs':>8s} {'median µs':>10s}")
@@ -228,7 +237,7 @@ def main() -> None:
         print(f"\n{title}")
         print(f"{'case':56s} {'ok':>3s} {'ticks':>6s} {'cycles':>7s} {'missed':>7s} {'cyc p50':>8s} {'cyc p99':>8s} "
               f"{'RT factor':>9s} {'skipped':>8s} {'late p50':>9s} {'late p99':>9s} {'work p50':>9s}")
-        for name, r in end_to_end(args.seconds, rt):
+        for name, r in end_to_end(args.seconds, rt, args.hub_process):
             if isinstance(r, str):
                 print(f"{name:56s} n/a: {r}")
                 continue

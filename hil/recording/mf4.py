@@ -49,7 +49,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Mapping, Sequence
-from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -136,11 +135,17 @@ class _Out:
         return self.put(_text(kind, s)) if s else 0
 
 
+def _escape(s: str) -> str:
+    """XML character data: ``&``, ``<`` and ``>`` escaped (as ``xml.sax.saxutils.escape``, whose
+    import pulls in urllib and http.client: 25 ms of every writer process's start)."""
+    return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
 def _xml_comment(tag: str, text: str, props: Mapping[str, str] | None = None) -> str:
-    xml = f"<{tag}><TX>{escape(text)}</TX>"
+    xml = f"<{tag}><TX>{_escape(text)}</TX>"
     if props:
         xml += "<common_properties>" + "".join(
-            f'<e name="{escape(str(k), {chr(34): "&quot;"})}">{escape(str(v))}</e>'
+            f'<e name="{_escape(str(k)).replace(chr(34), "&quot;")}">{_escape(str(v))}</e>'
             for k, v in props.items()) + "</common_properties>"
     return xml + f"</{tag}>"
 
