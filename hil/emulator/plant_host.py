@@ -46,6 +46,9 @@ OUTPUTS = (tuple(f"motor{i}.angle_rad" for i in range(1, N + 1))
 MONITOR_SIGNALS = tuple((f"plant.joint{i}.link_rad", "rad") for i in range(1, N + 1)) + (
     ("plant.tcp.x_m", "m"), ("plant.tcp.y_m", "m"), ("plant.tcp.z_m", "m")) + tuple(
     (f"plant.drive{i}.torque_ratio", "") for i in range(1, N + 1))
+#: where the monitor's two blocks sit in :data:`OUTPUTS`: link angles and tool, drive torques
+_LINK_TOOL = slice(OUTPUTS.index("joint1.angle_rad"), OUTPUTS.index("tcp.z_m") + 1)
+_TORQUE = slice(OUTPUTS.index("drive1.torque_Nm"), OUTPUTS.index(f"drive{N}.torque_Nm") + 1)
 
 
 class PlantOptionsError(UserError):
@@ -200,8 +203,9 @@ class PlantHost:
     def monitor(self, out: np.ndarray) -> None:
         """The :data:`MONITOR_SIGNALS` into ``out`` (link angles, tool, torque / torque limit)."""
         y = self.outputs()
-        out[:9] = y[2 * N + 3:3 * N + 6]
-        np.multiply(y[3 * N + 6:], self._per_limit, out=out[9:])
+        k = _LINK_TOOL.stop - _LINK_TOOL.start
+        out[:k] = y[_LINK_TOOL]
+        np.multiply(y[_TORQUE], self._per_limit, out=out[k:])
 
     def position_increments(self, counts: int) -> int:
         """A drive's 0x6064 (increments from motor angle 0, signed 32-bit) of a counter value."""
