@@ -2,8 +2,9 @@
 backend (one bench), and on the cabinet backend with the cabinet in its own process over the
 hub (a few benches in a row, each ended by a CAN TPDO drop). Every fault must be detected
 within its bound and leave the drives stopped; memory (the live blocks of Python's allocator in
-this process, after a collection) and open file descriptors must stay flat. On a failure the seed and the step list so far are printed, so
-that the sequence can be replayed (``SOAK_SEED=<seed> python -m pytest tests/test_soak.py``)."""
+this process, after a collection) and open file descriptors must stay flat. On a failure the
+seed and the step list so far are printed, so that the sequence can be replayed
+(``SOAK_SEED=<seed> python -m pytest tests/test_soak.py``)."""
 
 from __future__ import annotations
 
