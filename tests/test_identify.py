@@ -102,7 +102,9 @@ def test_chirp_through_the_linear_closed_loop_gives_its_modes(robot):
     acc = np.gradient(np.gradient(links, dt, axis=1), dt, axis=1)
     h = frf(x, acc, 1 / dt, nperseg=x.size, window="boxcar")
     modes = fit_modes(h.f_hz, h.h1, 3.0, 76.0)
-    for ft, zt in list(zip(f_true, z_true))[:3]:
+    for ft, zt in zip(f_true, z_true):
+        if not 3.0 * 1.03 < ft < 76.0 * 0.97:
+            continue
         near = min(modes, key=lambda m: abs(m.f_hz - ft))
         assert near.f_hz == pytest.approx(ft, rel=2e-3) and near.zeta == pytest.approx(zt, rel=0.02), (ft, zt, modes)
 

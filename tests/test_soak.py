@@ -48,6 +48,21 @@ def _open_fds() -> int:
 BLOCKS_PER_STEP = 30
 
 
+#: resident memory (bytes) the whole soak may add after its warm-up: the live-block count sees
+#: objects, not their size (a numpy buffer grown in place adds no block), so the bytes are
+#: bounded too (measured +12 MB on the FMU backend over 177 steps, +2 MB over the hub); a leak
+#: of 1 kB a tick (~0.5 MB a step) exceeds it within 100 steps
+RSS_GROWTH_BYTES = 48 << 20
+
+
+def _rss_bytes() -> int:
+    """This process's resident memory (VmRSS of /proc/self/status, bytes)."""
+    for line in open("/proc/self/status", encoding="ascii"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
 def _live_blocks() -> int:
     """Memory blocks Python's allocator holds after a full collection: every object and small
     buffer counts one (a large buffer, e.g. a numpy array's data, through its owner). Costs
@@ -108,16 +123,19 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
             runner.results.clear()  # the runner's result list is the test's, not the bench's
             runner._by_label.clear()
             if k == 4:  # after warm-up (caches, first plans)
-                fds0, mem0, steps0 = _open_fds(), _live_blocks(), len(done)
-        fds1, mem1 = _open_fds(), _live_blocks()
+                fds0, mem0, rss0, steps0 = _open_fds(), _live_blocks(), _rss_bytes(), len(done)
+        fds1, mem1, rss1 = _open_fds(), _live_blocks(), _rss_bytes()
+    assert fds0 is not None, f"SOAK_ROUNDS={ROUNDS}: the soak needs more than 5 rounds (5 are its warm-up)"
     injected = sum(1 for s in done if s["do"] == "inject")
     print(f"soak: seed {SEED}, {ROUNDS} rounds, {len(done)} steps, {injected} faults, "
-          f"live blocks {mem0} -> {mem1} ({(mem1 - mem0) / (len(done) - steps0):.1f} per step), fds {fds0} -> {fds1}")
+          f"live blocks {mem0} -> {mem1} ({(mem1 - mem0) / max(len(done) - steps0, 1):.1f} per step), "
+          f"RSS {rss0 / 1e6:.1f} -> {rss1 / 1e6:.1f} MB, fds {fds0} -> {fds1}")
     assert injected >= ROUNDS // 3
     assert fds1 <= fds0, (fds0, fds1)
     # flat: the only growth is the bench's per-run log, not the plant's, the plans' or the
-    # recording's memory (a ring of 5 s)
+    # recording's memory (a ring of 5 s): in objects and in bytes
     assert mem1 - mem0 < BLOCKS_PER_STEP * (len(done) - steps0), (mem0, mem1)
+    assert rss1 - rss0 < RSS_GROWTH_BYTES, (rss0, rss1)
 
 
 def _absolute_q(bench: Bench) -> np.ndarray:
@@ -172,12 +190,14 @@ def test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub(hub_config):
         del bench
         gc.collect()
         if b == 0:  # after warm-up (imports, caches, the first cabinet process)
-            fds0, mem0, steps0 = _open_fds(), _live_blocks(), len(done)
-    fds1, mem1 = _open_fds(), _live_blocks()
+            fds0, mem0, rss0, steps0 = _open_fds(), _live_blocks(), _rss_bytes(), len(done)
+    fds1, mem1, rss1 = _open_fds(), _live_blocks(), _rss_bytes()
     injected = sum(1 for s in done if s["do"] == "inject")
     print(f"soak over the hub: seed {SEED + 1}, {HUB_BENCHES} benches x {HUB_ROUNDS + 1} rounds, {len(done)} steps, "
-          f"{injected} faults, live blocks {mem0} -> {mem1}, fds {fds0} -> {fds1}")
+          f"{injected} faults, live blocks {mem0} -> {mem1}, RSS {rss0 / 1e6:.1f} -> {rss1 / 1e6:.1f} MB, "
+          f"fds {fds0} -> {fds1}")
     assert injected >= HUB_BENCHES
     assert fds1 <= fds0, (fds0, fds1)
     # each bench closed and gone: what stays is caches, not a bench's log or recording
     assert mem1 - mem0 < BLOCKS_PER_STEP * (len(done) - steps0), (mem0, mem1)
+    assert rss1 - rss0 < RSS_GROWTH_BYTES, (rss0, rss1)
