@@ -4,6 +4,7 @@ by the bus file), on python-can's in-process ``virtual`` bus; and a drives recor
 
 from __future__ import annotations
 
+import cmath
 import math
 import struct
 import uuid
@@ -311,8 +312,7 @@ class ResonatorAccelerometer(Accelerometer):
 
     def __init__(self, channel: str, f_hz: float, zeta: float, dt: float) -> None:
         w = 2 * math.pi * f_hz
-        s = complex(-zeta * w, w * math.sqrt(1 - zeta * zeta))
-        z = complex(math.e ** (s.real * dt) * math.cos(s.imag * dt), math.e ** (s.real * dt) * math.sin(s.imag * dt))
+        z = cmath.exp(complex(-zeta * w, w * math.sqrt(1 - zeta * zeta)) * dt)
         self.a1, self.a2 = 2 * z.real, -abs(z) ** 2
         self.v, self.y1, self.y2 = 0.0, 0.0, 0.0
         super().__init__(channel)

@@ -59,6 +59,16 @@ def closed_loop_modes(robot, kp_pos: float = 40.0, dt: float = 1e-3) -> tuple[np
     return np.abs(lam[o]) / (2 * np.pi), -lam[o].real / np.abs(lam[o])
 
 
+def _check_band_modes(modes, f_true, z_true, f_rel: float, z_rel: float, what: object = None) -> None:
+    """Every true mode inside the fit band 3 ... 76 Hz (3 % off its edges) has a fitted mode
+    within ``f_rel`` in frequency and ``z_rel`` in damping."""
+    for ft, zt in zip(f_true, z_true):
+        if 3.0 * 1.03 < ft < 76.0 * 0.97:
+            near = min(modes, key=lambda m: abs(m.f_hz - ft))
+            assert near.f_hz == pytest.approx(ft, rel=f_rel) and near.zeta == pytest.approx(zt, rel=z_rel), \
+                (what, ft, zt, modes)
+
+
 def test_modal_fit_recovers_the_closed_loop_modes_from_its_exact_frf(robot):
     """The estimator alone, on the exact (noise-free, sampled) FRF of the closed-loop model from
     one joint's setpoint to the link accelerations: every mode of the band within 0.1 % in
@@ -73,11 +83,7 @@ def test_modal_fit_recovers_the_closed_loop_modes_from_its_exact_frf(robot):
             z = np.exp(2j * np.pi * fi * dt)
             x = np.linalg.solve(z * np.eye(30) - a_cl, b[:, joint - 1])
             h[:, i] = x[:6] * (z - 1) ** 2 / (z * dt * dt)   # link angle -> acceleration (central difference)
-        modes = fit_modes(f, h, 3.0, 76.0)
-        for ft, zt in zip(f_true, z_true):
-            if 3.0 * 1.03 < ft < 76.0 * 0.97:
-                near = min(modes, key=lambda m: abs(m.f_hz - ft))
-                assert near.f_hz == pytest.approx(ft, rel=1e-3) and near.zeta == pytest.approx(zt, rel=0.01), (joint, ft, zt, modes)
+        _check_band_modes(fit_modes(f, h, 3.0, 76.0), f_true, z_true, 1e-3, 0.01, joint)
 
 
 def test_chirp_through_the_linear_closed_loop_gives_its_modes(robot):
@@ -101,12 +107,7 @@ def test_chirp_through_the_linear_closed_loop_gives_its_modes(robot):
         state = a_cl @ state + b[:, 1] * (x[k] + qd[k] / kp_pos)
     acc = np.gradient(np.gradient(links, dt, axis=1), dt, axis=1)
     h = frf(x, acc, 1 / dt, nperseg=x.size, window="boxcar")
-    modes = fit_modes(h.f_hz, h.h1, 3.0, 76.0)
-    for ft, zt in zip(f_true, z_true):
-        if not 3.0 * 1.03 < ft < 76.0 * 0.97:
-            continue
-        near = min(modes, key=lambda m: abs(m.f_hz - ft))
-        assert near.f_hz == pytest.approx(ft, rel=2e-3) and near.zeta == pytest.approx(zt, rel=0.02), (ft, zt, modes)
+    _check_band_modes(fit_modes(h.f_hz, h.h1, 3.0, 76.0), f_true, z_true, 2e-3, 0.02)
 
 
 def _linear_plant_scenario(tmp_path: Path) -> Path:

@@ -49,6 +49,7 @@ MONITOR_SIGNALS = tuple((f"plant.joint{i}.link_rad", "rad") for i in range(1, N 
 #: where the monitor's two blocks sit in :data:`OUTPUTS`: link angles and tool, drive torques
 _LINK_TOOL = slice(OUTPUTS.index("joint1.angle_rad"), OUTPUTS.index("tcp.z_m") + 1)
 _TORQUE = slice(OUTPUTS.index("drive1.torque_Nm"), OUTPUTS.index(f"drive{N}.torque_Nm") + 1)
+_N_LINK_TOOL = _LINK_TOOL.stop - _LINK_TOOL.start
 
 
 class PlantOptionsError(UserError):
@@ -203,9 +204,8 @@ class PlantHost:
     def monitor(self, out: np.ndarray) -> None:
         """The :data:`MONITOR_SIGNALS` into ``out`` (link angles, tool, torque / torque limit)."""
         y = self.outputs()
-        k = _LINK_TOOL.stop - _LINK_TOOL.start
-        out[:k] = y[_LINK_TOOL]
-        np.multiply(y[_TORQUE], self._per_limit, out=out[k:])
+        out[:_N_LINK_TOOL] = y[_LINK_TOOL]
+        np.multiply(y[_TORQUE], self._per_limit, out=out[_N_LINK_TOOL:])
 
     def position_increments(self, counts: int) -> int:
         """A drive's 0x6064 (increments from motor angle 0, signed 32-bit) of a counter value."""
