@@ -4,17 +4,29 @@ over the hub)."""
 
 from __future__ import annotations
 
-import time
-from dataclasses import replace
-from pathlib import Path
-from typing import Any, Callable, Iterator
+import os
+import sys
 
-import pytest
+# Bytecode caches on for the test session, whatever PYTHONDONTWRITEBYTECODE says (some CI images
+# set it): the suite starts several hundred Python processes (cabinets, hubs, MF4 writers, live
+# views, sweep workers) and each would compile the package from source again (0.2 s a cabinet),
+# and pytest would rewrite every test module's asserts again in each run (6 s per run on these
+# machines). The caches are __pycache__ folders beside the sources (ignored by git); the
+# children inherit the setting from here.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
-from controller.robot import default_robot
-from hil.bench import Bench
-from hil.bench_config import BenchConfig
-from hil.transport.canhub import CanHub
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any, Callable, Iterator  # noqa: E402
+
+import pytest  # noqa: E402
+
+from controller.robot import default_robot  # noqa: E402
+from hil.bench import Bench  # noqa: E402
+from hil.bench_config import BenchConfig  # noqa: E402
+from hil.transport.canhub import CanHub  # noqa: E402
 
 
 #: tests whose outcome depends on having a core to themselves: loops on the wall clock (or

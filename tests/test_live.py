@@ -39,7 +39,9 @@ class FoxgloveClient:
     get/set parameters."""
 
     def __init__(self, url: str) -> None:
-        self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5).__enter__()
+        # close_timeout: a client that stopped reading (its receive queue full) never sees the
+        # server's closing frame; the default waits 10 s for it before dropping the connection
+        self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5, close_timeout=0.5).__enter__()
         self.channels: dict[str, int] = {}
         self.messages: list[tuple[int, int, bytes]] = []  # (subscription, log time ns, payload)
         self.replies: list[dict] = []
@@ -178,7 +180,7 @@ def _run(live: LiveConfig | None, stalled_client: bool = False):
                 _wait_for_sink(bench, g)
         res = bench.run([Enable(), MoveJoint(q_goal=q_goal), Wait(0.1)])
         if client is not None:
-            client.ws.close()
+            client.close()
         return res, bench.recorder, None
 
 

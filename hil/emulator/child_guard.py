@@ -10,6 +10,10 @@ runs ``python -m MODULE ARGS...`` in this process, guarded three ways:
 * ``--remove DIR``: the parent's temp dir, removed when the child ends (the parent removes it
   too at close and at exit; a parent killed by SIGKILL cannot).
 
+The guarded children (the emulator, the hub) never read or write MF4 through python-can, so the
+guard imports ``can`` without python-can's MF4 reader and writer (see :func:`import_can_without_mf4`):
+that import pulls asammdf and pandas, 0.4 s of every child's start on these machines.
+
 The guarded module handles SIGTERM as its normal stop (the cabinet does). When it returns, the
 guard ends the process at once (``os._exit`` with its exit code, after flushing the standard
 streams and the log): the module has closed what it opened, and the interpreter's own teardown
@@ -80,6 +84,21 @@ def _watch(fd: int, grace_s: float, remove: str | None) -> None:
     os._exit(143)
 
 
+def import_can_without_mf4() -> bool:
+    """Import python-can with its MF4 support off in this process (``can.io.mf4`` then finds no
+    asammdf, as when it is not installed; ``can.Logger`` refuses ``.mf4`` files, other formats
+    work); asammdf itself stays importable. False (and nothing changed) if ``can`` or asammdf was
+    already imported."""
+    if "can" in sys.modules or "asammdf" in sys.modules:
+        return False
+    sys.modules["asammdf"] = None  # type: ignore[assignment]  # `import asammdf` raises ImportError
+    try:
+        import can  # noqa: F401
+    finally:
+        del sys.modules["asammdf"]
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.emulator.child_guard")
     ap.add_argument("--parent", type=int, required=True)
@@ -101,6 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         threading.Thread(target=_watch, args=(args.watch_fd, args.grace_s, remove), daemon=True,
                          name="parent-watchdog").start()
         sys.argv = list(module)
+        import_can_without_mf4()
         try:
             runpy.run_module(module[0], run_name="__main__", alter_sys=True)
         except SystemExit as exc:
