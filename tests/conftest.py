@@ -66,14 +66,13 @@ SERIAL_TESTS = frozenset({
     "test_in_real_time_the_cabinet_steps_its_plant_on_the_wall_clock",
     "test_the_drives_bus_load_uses_the_bus_files_sync_period_and_runs_in_real_time",
     "test_real_time_bench_on_vcan0_runs_the_demo_to_the_end",
-    # CAN runs with wall-clock deadlines, seen failing under load from the other worker
-    "test_short_can_delay_is_waited_for_in_lockstep",
+    # CAN runs with wall-clock deadlines, seen failing under load from the other worker (the
+    # lockstep runs over the hub with their 0.5-2 s waits — the hub soak, the demo over the hub,
+    # the short CAN delay — run beside the other tests since 25 Dec)
     "test_can_frames_in_the_file_equal_a_plain_listener_on_the_same_bus",
-    "test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub",
     "test_base_node_402_takes_every_drive_through_every_state",
     "test_base_node_402_moves_the_axis_in_csv_and_csp",
     "test_lost_master_heartbeat_faults_the_drive",
-    "test_demo_over_hub_on_the_master",
     "test_sigkill_keeps_all_but_the_last_second",   # a paced child with a 1 s margin
 })
 
@@ -162,3 +161,32 @@ def process_gone() -> Callable[..., bool]:
     """``process_gone(pid, limit_s=20)``: wait until a process has ended; True if it did
     (``limit_s=0``: has it ended now)."""
     return _process_gone
+
+
+def _demo_report(out: Path, name: str, bench_text: str | None) -> dict:
+    import json
+
+    from hil.cli import main
+
+    args = ["demo", "--settle", "0.4", "--no-progress", "--out", str(out / name)]
+    if bench_text is not None:
+        bench = out / f"{name}.toml"
+        bench.write_text(bench_text)
+        args += ["--bench", str(bench)]
+    assert main(args) == 0
+    return json.loads((out / name / "report.json").read_text())
+
+
+@pytest.fixture
+def demo_report() -> Callable[[Path, str, str | None], dict]:
+    """``demo_report(out, name, bench_text)``: ``robot-hil demo --settle 0.4`` into ``out/name``
+    (on the bench file ``bench_text``, written beside it; None: the default bench), its
+    ``report.json`` as a dict."""
+    return _demo_report
+
+
+@pytest.fixture(scope="session")
+def fmu_demo(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The demo's report on the default bench (in-process FMU), made once per session; tests only
+    read it."""
+    return _demo_report(tmp_path_factory.mktemp("fmu-demo"), "fmu", None)

@@ -523,20 +523,6 @@ def test_cabinet_process_over_hub_on_the_master(hub_config, bus):
         assert b.backend.missed_cycles == 0
 
 
-def _demo_report(tmp_path, name: str, bench_text: str | None) -> dict:
-    import json
-
-    from hil.cli import main
-
-    args = ["demo", "--settle", "0.4", "--no-progress", "--out", str(tmp_path / name)]
-    if bench_text is not None:
-        bench = tmp_path / f"{name}.toml"
-        bench.write_text(bench_text)
-        args += ["--bench", str(bench)]
-    assert main(args) == 0
-    return json.loads((tmp_path / name / "report.json").read_text())
-
-
 DEMO_METRIC_REL = 5e-3
 """CSV against the FMU backend: each amplitude metric of the demo within 0.5 %. The joint angles
 agree to one motor encoder count (test above); a count at the motor is 2π/10 000/ratio rad at
@@ -565,10 +551,10 @@ def check_demo_on_the_master(fmu: dict, rep: dict, mode: str) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["csv", "csp"])
-def test_demo_over_hub_on_the_master(tmp_path, hub, mode):
-    fmu = _demo_report(tmp_path, "fmu", None)
+def test_demo_over_hub_on_the_master(tmp_path, hub, mode, fmu_demo, demo_report):
+    fmu = fmu_demo
     bus = BUS_CSV if mode == "csv" else BUS_CSP
-    rep = _demo_report(tmp_path, mode, f"""period_s = 0.001
+    rep = demo_report(tmp_path, mode, f"""period_s = 0.001
 [backend]
 name = "cabinet"
 cabinet = "process"

@@ -17,6 +17,7 @@ from hil.recording.mf4 import ChannelGroup, Mf4Stream
 from hil.recording.ring import RowRing
 from hil.recording.stream import StreamRecorder
 from hil.signals import Signal, bench_registry
+from memory_probe import live_blocks, rss_bytes
 
 PERIOD = 0.001
 
@@ -195,29 +196,38 @@ def test_columns_select_from_the_full_row():
 
 
 def test_memory_stays_flat_over_a_million_rows(tmp_path):
+    """A million rows of ~60 signals (~490 MB if held): after a warm-up of 200k rows, the next
+    800k add no live allocator block per row and no resident megabytes, and the last 200k (traced:
+    tracemalloc doubles the cost, so only there) peak at a chunk's worth; the file holds them all."""
     reg = bench_registry(MONITOR_SIGNALS, extras=True)   # ~60 signals
     sel = reg.select("*")
     rec = StreamRecorder(tmp_path / "m.mf4", sel, period_s=PERIOD, ring_s=2.0)
     row = np.arange(len(reg), dtype=float)
-    tracemalloc.start()
-    try:
-        base = tracemalloc.get_traced_memory()[0]
-        peaks = []
-        for k in range(1_000_000):
+
+    def rows(start: int, stop: int) -> None:
+        for k in range(start, stop):
             row[0] = k
             rec.record(k, row)
             if k % 1000 == 999:
                 rec.drain()
-            if k % 200_000 == 199_999:
-                peaks.append(tracemalloc.get_traced_memory()[1] - base)
-                tracemalloc.reset_peak()
-        rep = rec.close()
+
+    rows(0, 200_000)
+    blocks0, rss0 = live_blocks(), rss_bytes()
+    rows(200_000, 800_000)
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        rows(800_000, 1_000_000)
+        peak = tracemalloc.get_traced_memory()[1] - base
     finally:
         tracemalloc.stop()
+    blocks1, rss1 = live_blocks(), rss_bytes()
+    rep = rec.close()
     data_mb = 1_000_000 * len(reg) * 8 / 1e6      # ~490 MB if it were all held
     assert rep.rows == 1_000_000 and rep.dropped == 0
-    assert max(peaks) < 5e6, peaks                 # a chunk's worth, not the run
-    assert max(peaks) < 2 * min(peaks) + 1e5, peaks  # the same in the 1st and 5th 200k rows
+    assert peak < 5e6, peak                        # a chunk's worth, not the run
+    assert blocks1 - blocks0 < 10_000, (blocks0, blocks1)   # a block a row would be 800 000
+    assert rss1 - rss0 < 16e6, (rss0, rss1)        # 8 bytes a row kept would be 6.4 MB, a row 390 MB
     assert os.path.getsize(tmp_path / "m.mf4") > data_mb * 0.2 * 1e6
     with MDF(str(tmp_path / "m.mf4")) as mdf:
         t = mdf.get("loop.t_s").samples

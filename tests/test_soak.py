@@ -12,7 +12,6 @@ import gc
 import math
 import os
 import random
-import sys
 
 import numpy as np
 import pytest
@@ -21,6 +20,7 @@ from hil.backends.rs232_client import read_absolute
 from hil.bench import Bench
 from hil.bench_config import BenchConfig
 from hil.scenario import Scenario, ScenarioRunner
+from memory_probe import live_blocks, rss_bytes
 
 pytestmark = pytest.mark.slow
 
@@ -53,22 +53,6 @@ BLOCKS_PER_STEP = 30
 #: bounded too (measured +12 MB on the FMU backend over 177 steps, +2 MB over the hub); a leak
 #: of 1 kB a tick (~0.5 MB a step) exceeds it within 100 steps
 RSS_GROWTH_BYTES = 48 << 20
-
-
-def _rss_bytes() -> int:
-    """This process's resident memory (VmRSS of /proc/self/status, bytes)."""
-    for line in open("/proc/self/status", encoding="ascii"):
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) * 1024
-    raise RuntimeError("no VmRSS in /proc/self/status")
-
-
-def _live_blocks() -> int:
-    """Memory blocks Python's allocator holds after a full collection: every object and small
-    buffer counts one (a large buffer, e.g. a numpy array's data, through its owner). Costs
-    nothing while the soak runs, unlike tracemalloc, which made these soaks 3-6x slower."""
-    gc.collect()
-    return sys.getallocatedblocks()
 
 
 def _random_steps(r: random.Random, robot, faults: dict = FAULTS) -> list[dict]:
@@ -123,8 +107,8 @@ def test_soak_random_steps_and_faults_on_the_fmu_backend():
             runner.results.clear()  # the runner's result list is the test's, not the bench's
             runner._by_label.clear()
             if k == 4:  # after warm-up (caches, first plans)
-                fds0, mem0, rss0, steps0 = _open_fds(), _live_blocks(), _rss_bytes(), len(done)
-        fds1, mem1, rss1 = _open_fds(), _live_blocks(), _rss_bytes()
+                fds0, mem0, rss0, steps0 = _open_fds(), live_blocks(), rss_bytes(), len(done)
+        fds1, mem1, rss1 = _open_fds(), live_blocks(), rss_bytes()
     assert fds0 is not None, f"SOAK_ROUNDS={ROUNDS}: the soak needs more than 5 rounds (5 are its warm-up)"
     injected = sum(1 for s in done if s["do"] == "inject")
     print(f"soak: seed {SEED}, {ROUNDS} rounds, {len(done)} steps, {injected} faults, "
@@ -190,8 +174,8 @@ def test_soak_random_steps_and_faults_on_the_cabinet_over_the_hub(hub_config):
         del bench
         gc.collect()
         if b == 0:  # after warm-up (imports, caches, the first cabinet process)
-            fds0, mem0, rss0, steps0 = _open_fds(), _live_blocks(), _rss_bytes(), len(done)
-    fds1, mem1, rss1 = _open_fds(), _live_blocks(), _rss_bytes()
+            fds0, mem0, rss0, steps0 = _open_fds(), live_blocks(), rss_bytes(), len(done)
+    fds1, mem1, rss1 = _open_fds(), live_blocks(), rss_bytes()
     injected = sum(1 for s in done if s["do"] == "inject")
     print(f"soak over the hub: seed {SEED + 1}, {HUB_BENCHES} benches x {HUB_ROUNDS + 1} rounds, {len(done)} steps, "
           f"{injected} faults, live blocks {mem0} -> {mem1}, RSS {rss0 / 1e6:.1f} -> {rss1 / 1e6:.1f} MB, "

@@ -58,12 +58,6 @@ def _vm_paced(text: str) -> str:
     return text.replace("\n[backend]\n", f"\n[backend]\nlockstep_timeout_s = {LOCKSTEP_S}\n", 1)
 
 
-@pytest.fixture(scope="module")
-def fmu_demo(tmp_path_factory) -> dict:
-    """The demo's report on the in-process FMU backend (made once: the VM is slow)."""
-    from test_cabinet import _demo_report
-
-    return _demo_report(tmp_path_factory.mktemp("fmu"), "fmu", None)
 
 
 def test_lockstep_over_vcan0_analog_bus_file_bit_identical_to_in_process_backend():
@@ -126,15 +120,15 @@ def test_listener_on_vcan0_sees_nmt_sync_and_pdos():
 
 
 @pytest.mark.parametrize("mode", ["csv", "csp"])
-def test_demo_over_vcan0_on_the_canopen_master(tmp_path, mode, fmu_demo):
+def test_demo_over_vcan0_on_the_canopen_master(tmp_path, mode, fmu_demo, demo_report):
     """The cabinet booted by the CiA 402 master from the shipped bus file, on vcan0: CSV gives the
     FMU backend's numbers to the DA / 0x60FF quantisation, CSP still shows the S-curve's gain."""
-    from test_cabinet import BUS_CSP, BUS_CSV, _demo_report, check_demo_on_the_master
+    from test_cabinet import BUS_CSP, BUS_CSV, check_demo_on_the_master
 
     fmu = fmu_demo
     assert BUS_LINE in BENCH.read_text()  # the shipped bench: CSV through the bus file
     text = _vm_paced(BENCH.read_text().replace(BUS_LINE, f'bus = "{BUS_CSV if mode == "csv" else BUS_CSP}"', 1))
-    check_demo_on_the_master(fmu, _demo_report(tmp_path, mode, text), mode)
+    check_demo_on_the_master(fmu, demo_report(tmp_path, mode, text), mode)
 
 
 @pytest.mark.parametrize("mode", ["csv", "csp"])
