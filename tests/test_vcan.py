@@ -58,8 +58,6 @@ def _vm_paced(text: str) -> str:
     return text.replace("\n[backend]\n", f"\n[backend]\nlockstep_timeout_s = {LOCKSTEP_S}\n", 1)
 
 
-
-
 def test_lockstep_over_vcan0_analog_bus_file_bit_identical_to_in_process_backend():
     """The analog velocity bus file (the DA code on the wire) in lockstep over a real SocketCAN
     bus: every recorded signal of a short line move equal, bit for bit, to the FMU backend's."""
