@@ -36,7 +36,7 @@ from typing import Sequence
 from xml.sax.saxutils import escape, quoteattr
 from controller.errors import RunError
 
-__all__ = ["BuildError", "Variable", "build_fmu", "default_cache_dir", "fmi_include_dir",
+__all__ = ["BuildError", "Variable", "build_fmu", "cache_root", "default_cache_dir", "fmi_include_dir",
            "find_compiler", "main", "parse_variables", "robot_model_description", "SOURCE_DIR"]
 
 #: Sources of the robot plant FMU.
@@ -251,8 +251,9 @@ def find_compiler() -> str:
         "(Debian/Ubuntu: apt-get install gcc; macOS: xcode-select --install) or set CC.")
 
 
-def default_cache_dir() -> Path:
-    """User cache directory for built FMUs (see the module docstring)."""
+def cache_root() -> Path:
+    """robot-hil's cache directory: ``$ROBOT_HIL_CACHE_DIR`` if set, else ``robot-hil`` in the
+    user cache (see the module docstring); built FMUs and other caches (``eds``) live in it."""
     env = os.environ.get("ROBOT_HIL_CACHE_DIR")
     if env:
         return Path(env).expanduser()
@@ -262,7 +263,14 @@ def default_cache_dir() -> Path:
         base = Path(os.environ.get("LOCALAPPDATA", Path.home() / "AppData" / "Local"))
     else:
         base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "robot-hil" / "fmu"
+    return base / "robot-hil"
+
+
+def default_cache_dir() -> Path:
+    """User cache directory for built FMUs (see the module docstring): ``$ROBOT_HIL_CACHE_DIR``
+    itself, else ``fmu`` in :func:`cache_root`."""
+    root = cache_root()
+    return root if os.environ.get("ROBOT_HIL_CACHE_DIR") else root / "fmu"
 
 
 def _platform(fmi_version: str) -> tuple[str, str]:

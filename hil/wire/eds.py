@@ -34,11 +34,10 @@ CACHED_FILES = 256
 
 def cache_dir() -> Path:
     """The EDS parse cache: ``eds`` in robot-hil's cache directory (``$ROBOT_HIL_CACHE_DIR``,
-    else the user cache, as for the plant FMU)."""
-    from plant_fmu.build import default_cache_dir
+    else the user cache: :func:`plant_fmu.build.cache_root`)."""
+    from plant_fmu.build import cache_root
 
-    env = os.environ.get("ROBOT_HIL_CACHE_DIR")
-    return (Path(env).expanduser() if env else default_cache_dir().parent) / "eds"
+    return cache_root() / "eds"
 
 
 def _file_name(node_id: int | None, digest: str) -> str:
