@@ -151,6 +151,31 @@ def test_killed_cabinet_on_the_canopen_master_is_detected(mode):
         assert b.recorder.column("joint1.enable")[-1] == 0
 
 
+def test_the_real_time_vcan0_bench_runs_in_virtual_time_on_vcan0():
+    """The shipped real-time bench on SocketCAN itself, in virtual time (what CI's emulated VM
+    can run; in real time: the test below, wherever vcan0 is real): the master sends a SYNC
+    every 3 ticks, the cabinet process answers each one, a short line move ends on its goal."""
+    import numpy as np
+
+    from controller.kinematics import fk
+    from hil.bench import Bench
+    from hil.bench_config import load_bench
+    from test_cabinet import _short_move
+
+    cfg = load_bench(BENCH.with_name("cabinet_vcan0_rt.toml"))
+    assert cfg.realtime and cfg.backend_options["can"]["interface"] == "socketcan"
+    cfg = replace(cfg, realtime=False, backend_options={**cfg.backend_options, "lockstep_timeout_s": LOCKSTEP_S})
+    with Bench(cfg) as b:
+        b.power_on()
+        steps = _short_move(b)
+        res = b.run(steps)
+        assert res.ok, res.message
+        m = b.backend.client.master
+        assert m.file.master.sync_period_ticks == 3
+        assert m.syncs == (b.tick + 2) // 3 and b.backend.missed_cycles == 0
+        assert np.abs(fk(b.robot, b.controller.q)[:3, 3] - steps[1].goal_pose[:3, 3]).max() < 1e-3
+
+
 def test_real_time_bench_on_vcan0_runs_the_demo_to_the_end(tmp_path):
     """The shipped real-time CAN bench (cabinet_vcan0_rt.toml: the cabinet in its own process,
     CiA 402, 1 kHz, a SYNC every 3 ms, the cabinet's plant on the wall clock): the demo runs to

@@ -40,6 +40,7 @@ from hil.canopen_master.cia402 import DriveState
 from hil.canopen_master.emcy import EmcyEvent
 from hil.canopen_master.master import CanopenMaster, MasterError
 from hil.io import BackendError
+from hil.transport.local_bus import open_bus
 from hil.wire.cia402 import ErrorCode
 
 log = logging.getLogger("robot_hil.backend.cia402")
@@ -156,7 +157,7 @@ class Cia402Client:
     # ------------------------------------------------------------------ bring-up
     def boot(self) -> None:
         try:
-            self.bus = can.Bus(**self.can_kwargs)
+            self.bus = open_bus(self.can_kwargs)
         except Exception as exc:  # python-can raises several types for a bad config
             raise BackendError(f"cannot open the CAN bus {dict(self.can_kwargs)}: {exc}") from None
         if self.trace:
@@ -175,8 +176,10 @@ class Cia402Client:
         if not self.lockstep:  # real time: the answers are taken in as they come
             from hil.transport.rt_priority import notifier_threads, raise_to_fifo
 
-            print(f"CiA 402 master: {raise_to_fifo(notifier_threads(m.network.notifier), 'bus thread')}",
-                  file=sys.stderr)
+            threads = notifier_threads(m.network.notifier)
+            note = (raise_to_fifo(threads, "bus thread") if threads else
+                    "bus thread: none (the CAN hub of this process routes the frames)")
+            print(f"CiA 402 master: {note}", file=sys.stderr)
         for line in m.boot_log:  # what the boot did, node by node (README "Real drives")
             print(f"CiA 402 master: {line}", file=sys.stderr)
 
@@ -186,7 +189,7 @@ class Cia402Client:
         from hil.transport.trace import TraceLog
 
         try:
-            self._trace_bus = can.Bus(**self._can_all)
+            self._trace_bus = open_bus(self._can_all)
         except Exception as exc:  # python-can raises several types for a bad config
             raise BackendError(f"cannot open the CAN bus {dict(self._can_all)} for the trace: {exc}") from None
         self._trace_log = TraceLog(self.trace)

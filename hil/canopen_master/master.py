@@ -69,14 +69,23 @@ class _CyclicListener(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame:
             return
-        cid = msg.arbitration_id
+        if msg.is_extended_id:
+            try:
+                self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+            except Exception as exc:  # a callback's error must not stop the bus thread (as canopen)
+                log.error("%s", exc)
+            return
+        self.on_frame(msg.arbitration_id, msg.data, msg.timestamp)
+
+    def on_frame(self, cid: int, data: bytearray, timestamp: float) -> None:
+        """An 11-bit data frame (also straight from :mod:`hil.transport.socketcand_reader`)."""
         try:
-            cb = None if msg.is_extended_id else self.cyclic.get(cid)
+            cb = self.cyclic.get(cid)
             if cb is not None:
-                cb(cid, msg.data, msg.timestamp)
+                cb(cid, data, timestamp)
                 if cid not in self.network.subscribers:
                     return
-            self.network.notify(cid, msg.data, msg.timestamp)
+            self.network.notify(cid, data, timestamp)
         except Exception as exc:  # a callback's error must not stop the bus thread (as canopen)
             log.error("%s", exc)
 
@@ -157,6 +166,7 @@ class CanopenMaster:
         self._n_fresh = 0
         self._lock = threading.Lock()
         self._cycle_done = threading.Event()
+        self._wait_done: Callable[[float], bool] = self._cycle_done.wait
         self._heartbeat_task = None
         self._target_keys = [nd.target for nd in self.nodes]
         # per node: (the target's value list, drive units per rad or rad/s, its kind), bound once
@@ -171,9 +181,11 @@ class CanopenMaster:
         the node and step that failed, and leaves the bus closed."""
         import canopen
 
+        from hil.transport.local_bus import open_bus
+
         if self._bus is None:
             try:
-                self._bus = can.Bus(**dict(self.file.can))
+                self._bus = open_bus(self.file.can)
             except Exception as exc:  # python-can raises several types for a bad config
                 raise MasterError(f"{self.file.path}: cannot open the CAN bus {dict(self.file.can)}: {exc}") from None
         self.network = canopen.Network(self._bus)
@@ -182,6 +194,10 @@ class CanopenMaster:
         from hil.transport.bus_thread import connect
 
         self._send_frames = batch_sender(self._bus, self.network.send_lock)
+        hub = getattr(self._bus, "hub", None)  # a hub of this process (hil.transport.local_bus)
+        if hub is not None:
+            done = self._cycle_done
+            self._wait_done = lambda timeout_s: hub.serve_until(done, timeout_s)
         for i, nd in enumerate(self.nodes):
             node = canopen.RemoteNode(nd.node_id, self.file.od[nd.node_id])
             node.sdo.RESPONSE_TIMEOUT = self.file.master.sdo_timeout_s
@@ -406,8 +422,9 @@ class CanopenMaster:
 
     def wait_cycle(self, timeout_s: float) -> bool:
         """Wait for every every-SYNC TPDO answering the last SYNC; False on timeout (a TPDO
-        answering an earlier SYNC, late, does not count)."""
-        return self._expected == 0 or self._cycle_done.wait(timeout_s)
+        answering an earlier SYNC, late, does not count). On a hub of this process the waiting
+        thread serves the hub meanwhile (:meth:`hil.transport.canhub.CanHub.serve_until`)."""
+        return self._expected == 0 or self._wait_done(timeout_s)
 
     def stale_nodes(self, cycles: int) -> list[int]:
         """Node IDs with an every-SYNC TPDO whose latest frame answers a SYNC at least

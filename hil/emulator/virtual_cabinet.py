@@ -39,6 +39,7 @@ the TPDOs by N µs, 3 corrupt the next N RS232 answers, 4 force a drive fault (e
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 import threading
@@ -83,8 +84,12 @@ class _Listener(can.Listener):
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             self.ignored += 1
             return
+        self.on_frame(msg.arbitration_id, msg.data, msg.timestamp)
+
+    def on_frame(self, cid: int, data: bytearray, timestamp: float) -> None:
+        """An 11-bit data frame (also straight from :mod:`hil.transport.socketcand_reader`)."""
         try:
-            self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+            self.network.notify(cid, data, timestamp)
         except Exception as exc:  # a callback's error must not stop the bus
             log.error("cabinet: %s", exc)
 
@@ -446,6 +451,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CabinetError, CabinetConfigError, RobotFileError, OSError) as exc:
         print(f"robot-hil cabinet: error: {exc}", file=sys.stderr, flush=True)
         return 2
+    # what start-up made (object dictionaries, the FMU, canopen) lives as long as the process:
+    # out of every later collection, which then scans only what the cycles allocate
+    gc.collect()
+    gc.freeze()
     with StopRequest() as stop:  # SIGINT/SIGTERM from here on end the loop below
         try:
             print(f"robot-hil cabinet: RS232 on {cab.serial.port}; CAN {dict(cab.config.can)}; "

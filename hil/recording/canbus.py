@@ -7,7 +7,9 @@ listener (the notifier's thread) keeps each frame and its run time in a prealloc
 reference and a float store, about 0.4 us: the loop shares the GIL with it), never blocking.
 On a ``socketcand`` server (the bench's hub) it is a second client that keeps each read's raw
 bytes instead (:class:`hil.transport.socketcand_tap.SocketcandTap`: one ring entry per TCP read,
-no frame parsed on the listener's side). A full ring drops the entry and counts its frames
+no frame parsed on the listener's side); on a hub of this process (a lockstep bench's) it is
+the hub's in-process client (:meth:`hil.transport.canhub.CanHub.attach`), handed the same bytes
+without TCP or a thread. A full ring drops the entry and counts its frames
 (:attr:`CanMonitor.dropped`: the frames of a dropped read). The recording's writer drains the
 ring (:meth:`CanMonitor.drain`), parsing and packing the frames into
 :func:`hil.recording.mf4.can_frame_dtype` records (about 1 us a frame) for the file's CAN group;
@@ -142,11 +144,16 @@ class CanMonitor:
     def start(self) -> "CanMonitor":
         """Open the monitor's own connection to the bus and start listening."""
         if self.raw:
+            from hil.transport.canhub import in_process_hub
             from hil.transport.socketcand_tap import SocketcandTap
 
             c = self.config
-            self._bus = SocketcandTap(c.get("host", "127.0.0.1"), c.get("port", 29536), c["channel"],
-                                      self.on_raw_read).start()
+            host, port = c.get("host", "127.0.0.1"), int(c.get("port", 29536))
+            hub = in_process_hub(host, port)
+            if hub is not None:  # the hub of this process: its reads handed over directly
+                self._bus = hub.attach(c["channel"], self.on_raw_read)
+            else:
+                self._bus = SocketcandTap(host, port, c["channel"], self.on_raw_read).start()
             return self
         import can
 

@@ -1,5 +1,6 @@
 """One call for a cycle's CAN frames: on python-can's ``socketcand`` bus all frames in one socket
-write (several ``< send >`` commands in one TCP segment, as socketcand takes them), on any other
+write (several ``< send >`` commands in one TCP segment, as socketcand takes them), on a hub of
+this process (:class:`hil.transport.local_bus.LocalHubBus`) in one call of its router, on any other
 bus one ``bus.send`` per frame with a reused message object (python-can buses copy or pack the
 message when sent).
 
@@ -31,6 +32,9 @@ def socketcand_commands(frames: Frames) -> bytes:
 def batch_sender(bus: can.BusABC, lock: threading.Lock | None = None) -> Callable[[Frames], None]:
     """``send(frames)`` for this bus (see the module docstring)."""
     lock = lock or threading.Lock()
+    send_frames = getattr(bus, "send_frames", None)
+    if callable(send_frames):  # a bus that takes them in one call (the hub of this process)
+        return send_frames
     tcp_send = getattr(bus, "_tcp_send", None) if type(bus).__name__ == "SocketCanDaemonBus" else None
     sock_send = None
     if tcp_send is not None:

@@ -51,6 +51,15 @@ frames for a client that just entered raw mode are held (not dropped) until it s
 or ``join_grace_s`` (default 0.5 s: a loaded 2-core machine delayed that ``recv`` past 0.1 s) has
 passed, then delivered in order.
 
+In-process clients: a client in the hub's own process joins without TCP (:meth:`CanHub.attach`,
+a :class:`LocalPort`; python-can's bus interface on it: :mod:`hil.transport.local_bus`). It is
+routed to and from exactly as a TCP client in raw mode, under the hub's lock, on the thread that
+routes: it is handed whole ``< frame >`` elements, or parsed :data:`Frame` tuples. A thread that
+waits for what the hub routes can serve the hub meanwhile (:meth:`CanHub.serve_until`: a
+lockstep bench's loop waiting for a cycle's answers); the hub's own thread steps aside for it.
+A read of whole ``send`` commands of 11-bit IDs seen before is forwarded in one pass; anything
+else is checked element by element as described above.
+
 CLI: ``robot-hil canhub [--host 127.0.0.1] [--port 29536] [--allow-remote]`` (``main(argv)``);
 ``python tools/bench_canhub.py`` measures the cross-process 13-frame cycle.
 """
@@ -69,7 +78,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Collection, Sequence
+from typing import Any, Callable, Collection, Sequence
 from controller.errors import RunError
 from hil.transport.stop_request import StopRequest
 
@@ -77,10 +86,13 @@ __all__ = [
     "DEFAULT_CHANNEL",
     "DEFAULT_HOST",
     "DEFAULT_PORT",
+    "Frame",
     "CanHub",
     "CanHubError",
     "HubStats",
+    "LocalPort",
     "bus_config",
+    "in_process_hub",
     "line_reader",
     "main",
     "quiet_socketcand_logger",
@@ -93,18 +105,35 @@ DEFAULT_PORT = 29536  # socketcand's default port
 DEFAULT_CHANNEL = "vcan0"
 
 _RECV_SIZE = 65536
+#: how long after the last :meth:`CanHub.serve_until` the hub's own thread serves again (s)
+PUMP_PARK_S = 0.005
 _MAX_ELEMENT = 256  # bytes of one "< ... >" before the stream counts as lost
 _LOGGED_MALFORMED_PER_CLIENT = 5
 _QUICKACK = getattr(socket, "TCP_QUICKACK", None)
 
-_SEND_RE = re.compile(rb"\s*send\s+([0-9A-Fa-f]{1,8})\s+([0-9A-Fa-f]{1,2})"
-                      rb"((?:\s+[0-9A-Fa-f]{1,2})*)\s*")
+#: a complete element: a ``send`` command (groups: ID, DLC, data bytes) or any other (no group)
+_ELEMENT_RE = re.compile(rb"<\s*send\s+([0-9A-Fa-f]{1,8})\s+([0-9A-Fa-f]{1,2})((?:\s+[0-9A-Fa-f]{1,2})*)\s*>"
+                         rb"|<[^<>]*>")
+#: a read that holds whole ``send`` commands of 11-bit frames only, and one of them (the fast path)
+_SEND_RUN = re.compile(rb"(?:<\s*send\s+[0-9A-Fa-f]{1,3}\s+[0-8](?:\s+[0-9A-Fa-f]{1,2})*\s*>)+")
+_SEND_ONE = re.compile(rb"<\s*send\s+([0-9A-Fa-f]{1,3})\s+([0-8])((?:\s+[0-9A-Fa-f]{1,2})*)\s*>")
+#: a data byte as a client writes it (1-2 hex digits, either case) -> as the hub sends it
+_HEX_DIGITS = "0123456789abcdefABCDEF"
+_HEX_BYTE = {t.encode("ascii"): b"%02X" % int(t, 16)
+             for t in [*_HEX_DIGITS, *(a + b for a in _HEX_DIGITS for b in _HEX_DIGITS)]}
+#: a standard ID as a client writes it -> (its value, as the hub sends it) (filled as IDs are seen)
+_STANDARD_IDS: dict[bytes, tuple[int, bytes]] = {}
+_MAX_CACHED_IDS = 1 << 14
 _CHANNEL_RE = re.compile(r"[\x21-\x3b\x3d\x3f-\x7e]+")  # printable ASCII, no '<' '>' or space
 _UNSUPPORTED = frozenset({b"fdsend", b"sendrtr", b"add", b"update", b"delete", b"filter",
                           b"muxfilter", b"subscribe", b"unsubscribe", b"controlmode",
                           b"statistics", b"isotpmode", b"isotpconf", b"sendpdu"})
 
 _NO_BUS, _BCM, _RAW = "no-bus", "bcm", "raw"
+
+
+#: a frame as an in-process client takes it: (ID, extended, data, time.time() of its routing)
+Frame = tuple[int, bool, bytes, float]
 
 
 class CanHubError(OSError, RunError):
@@ -146,10 +175,16 @@ class _Client:
     """State of one TCP connection (one CAN socket on one channel)."""
 
     __slots__ = ("sock", "name", "state", "channel", "inbuf", "outbuf", "held", "held_bytes",
-                 "hold_until", "malformed", "overrun", "closed")
+                 "hold_until", "malformed", "overrun", "closed", "local", "frames")
 
-    def __init__(self, sock: socket.socket, name: str) -> None:
+    def __init__(self, sock: socket.socket | None, name: str,
+                 local: Callable[[float, bytes], None] | None = None,
+                 frames: Callable[[list[Frame]], None] | None = None) -> None:
         self.sock = sock
+        # a client in the hub's process (LocalPort): called with what it is sent, as bytes
+        # (``local``) or as frames (``frames``)
+        self.local = local
+        self.frames = frames
         self.name = name
         self.state = _NO_BUS
         self.channel: str | None = None
@@ -215,6 +250,16 @@ class CanHub:
         self._done = threading.Event()  # set by the server thread when it ends
         self._stopping = False
         self._clients: set[_Client] = set()
+        self._lock = threading.RLock()  # the hub's state: its thread and LocalPort senders
+        self._where: tuple[str, int] | None = None  # (address, port) while registered in _IN_PROCESS
+        self._frame_rx: dict[str, int] = {}  # per channel: in-process clients that take frames
+        # serve_until: one thread at a time selects; the hub's thread steps aside for a pump
+        self._turn = threading.Condition()
+        self._selecting = False  # the hub's thread is in select() (under _turn)
+        self._pumping = 0  # pumps active or waiting for their turn (under _turn)
+        self._pump_end = -PUMP_PARK_S  # time.monotonic() at the end of the last pump
+        self._pump_lock = threading.Lock()
+        self._now = 0.0  # time.time() of the routing in progress (to the µs of the frames' stamp)
         self._listeners: dict[str, list[_Client]] = {}  # raw-mode clients per channel
         self._holding: set[_Client] = set()
         self._started_at = 0.0
@@ -266,6 +311,8 @@ class CanHub:
         self._thread = threading.Thread(target=self._serve, name=f"canhub:{self.port}",
                                         daemon=True)
         self._thread.start()
+        self._where = (addr, self.port)
+        _IN_PROCESS[self._where] = self
         log.info("canhub listening on %s:%d", addr, self.port)
         return self
 
@@ -274,12 +321,17 @@ class CanHub:
         thread = self._thread
         if thread is None:
             return
+        if self._where is not None and _IN_PROCESS.get(self._where) is self:
+            del _IN_PROCESS[self._where]
+        self._where = None
         self._stopping = True
         try:
             assert self._wake_w is not None
             self._wake_w.send(b"x")
         except OSError:
             pass
+        with self._turn:
+            self._turn.notify_all()
         # Wait on an Event, not on join() alone: on CPython 3.11 a KeyboardInterrupt inside
         # Thread.join() of a live thread marks it stopped while it still runs (bpo-45274).
         if not self._done.wait(timeout):
@@ -287,8 +339,9 @@ class CanHub:
             return
         thread.join(timeout)
         self._thread = None
-        for c in list(self._clients):
-            self._close(c, "hub stopped", count=False)
+        with self._pump_lock, self._lock:  # no pump selects on what is closed now
+            for c in list(self._clients):
+                self._close(c, "hub stopped", count=False)
         for s in (self._lsock, self._wake_r, self._wake_w):
             if s is not None:
                 s.close()
@@ -338,39 +391,138 @@ class CanHub:
             while not self._stopping:
                 timeout = None
                 if self._holding:
-                    now = time.monotonic()
-                    for c in list(self._holding):
-                        if c.hold_until <= now:
-                            self._release(c)
-                    if self._holding:
-                        timeout = max(0.0, min(c.hold_until for c in self._holding) - now)
-                for key, mask in sel.select(timeout):
-                    data = key.data
-                    if data == "listen":
-                        self._accept()
-                    elif data == "wake":
-                        try:
-                            self._wake_r.recv(4096)  # type: ignore[union-attr]
-                        except OSError:
-                            pass
-                    else:
-                        c: _Client = data
-                        if c.closed:
-                            continue
-                        try:
-                            if mask & selectors.EVENT_WRITE:
-                                self._flush(c)
-                            if mask & selectors.EVENT_READ and not c.closed:
-                                self._on_readable(c)
-                        except Exception:  # a bug must not take the whole bus down
-                            log.exception("canhub: internal error serving %s; dropping it",
-                                          c.name)
-                            self._close(c, "internal error")
+                    with self._lock:
+                        now = time.monotonic()
+                        for c in list(self._holding):
+                            if c.hold_until <= now:
+                                self._release(c)
+                        if self._holding:
+                            timeout = max(0.0, min(c.hold_until for c in self._holding) - now)
+                with self._turn:
+                    while not self._stopping:  # a pump serves meanwhile, or did just now
+                        idle = 0.0 if self._pumping else time.monotonic() - self._pump_end
+                        if idle >= PUMP_PARK_S:
+                            break
+                        self._turn.wait(PUMP_PARK_S - idle)
+                    if self._stopping:
+                        break
+                    self._selecting = True
+                try:
+                    events = sel.select(timeout)
+                finally:
+                    with self._turn:
+                        self._selecting = False
+                        self._turn.notify_all()
+                with self._lock:
+                    for key, mask in events:
+                        self._serve_one(key.data, mask)
         except Exception as exc:  # pragma: no cover - defensive
             self.error = exc
             log.exception("canhub server thread died")
         finally:
             self._done.set()
+
+    def serve_until(self, done: threading.Event, timeout_s: float) -> bool:
+        """Serve the hub on the calling thread until ``done`` is set (by what the serving
+        routes: an in-process client's callback) or ``timeout_s`` has passed; True when set.
+
+        For a thread that would otherwise wait for ``done`` while the hub's thread routes the
+        frames that set it (a lockstep cycle's answers): it is woken by the frames themselves,
+        with no hand-over from the hub's thread. The hub's thread steps out of ``select`` for
+        the time (woken if it is in it) and takes over again :data:`PUMP_PARK_S` after the
+        last pump: a lockstep loop that serves every tick keeps it asleep. A second thread at
+        the same time, or a hub that is not running, simply waits for ``done``."""
+        if done.is_set():
+            return True
+        if not self.running or not self._pump_lock.acquire(blocking=False):
+            return done.wait(timeout_s)
+        try:
+            with self._turn:
+                self._pumping += 1
+                if self._selecting:
+                    try:
+                        self._wake_w.send(b"x")  # type: ignore[union-attr]
+                    except OSError:
+                        pass
+                while self._selecting:
+                    self._turn.wait()
+            sel, end = self._sel, time.monotonic() + timeout_s
+            while not done.is_set():
+                left = end - time.monotonic()
+                if left <= 0 or self._stopping or sel is None:
+                    break
+                events = sel.select(left)
+                with self._lock:
+                    for key, mask in events:
+                        self._serve_one(key.data, mask)
+            return done.is_set()
+        finally:
+            with self._turn:  # the hub's thread goes on PUMP_PARK_S after the last pump
+                self._pumping -= 1
+                self._pump_end = time.monotonic()
+            self._pump_lock.release()
+
+    def _serve_one(self, data: Any, mask: int) -> None:
+        """One ready socket (under the hub's lock)."""
+        if data == "listen":
+            self._accept()
+        elif data == "wake":
+            try:
+                self._wake_r.recv(4096)  # type: ignore[union-attr]
+            except OSError:
+                pass
+        elif not data.closed:
+            c: _Client = data
+            try:
+                if mask & selectors.EVENT_WRITE:
+                    self._flush(c)
+                if mask & selectors.EVENT_READ and not c.closed:
+                    self._on_readable(c)
+            except Exception:  # a bug must not take the whole bus down
+                log.exception("canhub: internal error serving %s; dropping it", c.name)
+                self._close(c, "internal error")
+
+    # -------------------------------------------------------------------- in-process clients
+    def attach(self, channel: str, on_chunk: Callable[[float, bytes], None] | None = None, *,
+               on_frames: Callable[[list[Frame]], None] | None = None) -> "LocalPort":
+        """A client of this hub in its own process, without TCP: on ``channel`` in raw mode at
+        once. Exactly one of: ``on_chunk(wall_s, raw)`` gets what a TCP client would be sent
+        (whole ``< frame ... >`` and reply elements, ``wall_s`` the ``time.time()`` of the
+        delivery); ``on_frames(frames)`` gets the data frames as :data:`Frame` tuples (nothing
+        to parse). Either is called on the thread that routes the frames (the hub's, or a
+        sender's) under the hub's lock: it must be quick and must not wait for another thread
+        that sends. :class:`CanHubError` when the hub is not running or full."""
+        if not _CHANNEL_RE.fullmatch(channel):
+            raise ValueError(f"bad channel name {channel!r}")
+        if (on_chunk is None) == (on_frames is None):
+            raise ValueError("attach: one of on_chunk and on_frames")
+        with self._lock:
+            if not self.running:
+                raise CanHubError("attach: the hub is not running")
+            if self.channels is not None and channel not in self.channels:
+                raise CanHubError(f"attach: unknown channel {channel!r}")
+            if len(self._clients) >= self.max_clients:
+                self._n_rejected += 1
+                raise CanHubError(f"attach: too many clients ({self.max_clients})")
+            self._n_total += 1
+            c = _Client(None, f"local#{self._n_total}", local=on_chunk, frames=on_frames)
+            c.channel, c.state = channel, _RAW
+            self._clients.add(c)
+            self._listeners.setdefault(channel, []).append(c)
+            if on_frames is not None:
+                self._frame_rx[channel] = self._frame_rx.get(channel, 0) + 1
+        log.info("canhub: %s (in-process) opened %s", c.name, channel)
+        return LocalPort(self, c)
+
+    def _ingest_local(self, c: _Client, raw: bytes) -> None:
+        with self._lock:
+            if c.closed:
+                raise CanHubError(f"canhub {c.name}: closed")
+            self._ingest(c, raw)
+
+    def _detach(self, c: _Client) -> None:
+        with self._lock:
+            self._close(c, "detached", count=False)
 
     def _accept(self) -> None:
         assert self._lsock is not None and self._sel is not None
@@ -423,56 +575,110 @@ class CanHub:
                 c.sock.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
             except OSError:
                 pass
-        data = c.inbuf + chunk if c.inbuf else chunk
-        now = time.time()
-        usec = int(now * 1e6)
-        stamp = b"%d.%06d" % (usec // 1_000_000, usec % 1_000_000)
-        batch: dict[_Client, list[bytes]] = {}
-        n = len(data)
-        pos = 0
-        while pos < n:
-            lt = data.find(b"<", pos)
-            if lt < 0:
-                if data[pos:].strip():
-                    self._malformed(c, "bytes outside an element", data[pos:])
-                pos = n
-                break
-            if lt > pos and data[pos:lt].strip():
-                self._malformed(c, "bytes outside an element", data[pos:lt])
-            gt = data.find(b">", lt + 1)
-            nxt = data.find(b"<", lt + 1, n if gt < 0 else gt)
-            if nxt >= 0:
-                self._malformed(c, "element not closed before the next '<'", data[lt:nxt])
-                pos = nxt
-                continue
-            if gt < 0:
-                if n - lt > _MAX_ELEMENT:
-                    self._malformed(c, f"element longer than {_MAX_ELEMENT} bytes", data[lt:])
-                    self._n_dropped += 1
-                    self._close(c, "stream lost (no '>' within "
-                                   f"{_MAX_ELEMENT} bytes, nothing to resynchronise on)")
-                    self._deliver(batch)
-                    return
-                break
-            self._element(c, data[lt + 1:gt], stamp, batch)
-            if c.closed:
-                self._deliver(batch)
-                return
-            pos = gt + 1
-        c.inbuf = data[pos:] if pos < n else b""
-        self._deliver(batch)
+        self._ingest(c, chunk)
 
-    def _element(self, c: _Client, body: bytes, stamp: bytes,
-                 batch: dict[_Client, list[bytes]]) -> None:
-        """Handle the text between ``<`` and ``>`` of one element from client ``c``."""
-        if c.held is not None:
-            self._release(c)  # it sent something: its handshake is over
+    def _ingest(self, c: _Client, chunk: bytes) -> None:
+        """What client ``c`` wrote (read from its socket, or a local port's ``send``)."""
+        if not c.inbuf and c.held is None and c.state is not _NO_BUS and _SEND_RUN.fullmatch(chunk) \
+                and self._ingest_sends(c, _SEND_ONE.findall(chunk)):
+            return
+        self._ingest_elements(c, c.inbuf + chunk if c.inbuf else chunk)
+
+    def _ingest_sends(self, c: _Client, sends: list[tuple[bytes, bytes, bytes]]) -> bool:
+        """The common case in one pass: a read of whole ``send`` commands of 11-bit IDs seen
+        before, each with as many bytes as its DLC. False (nothing done) for anything else,
+        which :meth:`_ingest_elements` then checks element by element."""
+        ids, add = _STANDARD_IDS, self._add_frame
+        checked = []
+        for ident, dlc_txt, data_txt in sends:
+            known = ids.get(ident)
+            items = data_txt.split()
+            if known is None or len(items) != dlc_txt[0] - 48:
+                return False
+            checked.append((known, items))
+        stamp = self._clock()
+        outs: list[bytes] = []
+        frames: list[Frame] | None = [] if self._wants_frames(c) else None
+        for (cid, id_out), items in checked:
+            add(outs, frames, cid, id_out, stamp, items)
+        self._route(c, outs, frames)
+        return True
+
+    def _clock(self) -> bytes:
+        """The time stamp of the frames routed now (socketcand's ``SECS.USECS``); the same as a
+        float in :attr:`_now`, for in-process clients."""
+        usec = int(time.time() * 1e6)
+        self._now = usec / 1e6
+        return b"%d.%06d" % (usec // 1_000_000, usec % 1_000_000)
+
+    def _wants_frames(self, c: _Client) -> bool:
+        """An in-process client other than ``c`` takes its channel's frames as Frame tuples."""
+        return self._frame_rx.get(c.channel, 0) > (c.frames is not None)  # type: ignore[arg-type]
+
+    def _add_frame(self, outs: list[bytes], frames: list[Frame] | None, cid: int, id_out: bytes,
+                   stamp: bytes, items: list[bytes]) -> None:
+        """A checked frame (its data bytes as a client wrote them) as ``< frame >`` element,
+        and as a Frame tuple where ``frames`` is kept."""
+        payload = b"".join([_HEX_BYTE[x] for x in items])
+        outs.append(b"< frame %s %s %s >" % (id_out, stamp, payload))
+        if frames is not None:
+            frames.append((cid, len(id_out) == 8, bytes.fromhex(payload.decode("ascii")), self._now))
+
+    def _ingest_elements(self, c: _Client, data: bytes) -> None:
+        """Element by element, every check (see the module doc)."""
+        stamp = self._clock()
+        outs: list[bytes] = []  # the frames to route, as `< frame >` elements
+        frames: list[Frame] | None = [] if self._wants_frames(c) else None  # and as Frame tuples
+        pos = 0
+        for m in _ELEMENT_RE.finditer(data):  # the complete elements, a send command parsed
+            start = m.start()
+            if start != pos:
+                self._junk(c, data[pos:start])
+            pos = m.end()
+            if c.held is not None:
+                self._release(c)  # it sent something: its handshake is over
+            ident = m.group(1)
+            if ident is not None and c.state is not _NO_BUS:
+                self._forward(c, ident, m.group(2), m.group(3), stamp, outs, frames, m)
+            else:
+                self._element(c, data[start + 1:pos - 1])
+                if c.closed:
+                    break
+        else:
+            c.inbuf = self._tail(c, data[pos:]) if pos < len(data) else b""
+        if outs:  # what came before a close still goes out
+            self._route(c, outs, frames)
+
+    def _junk(self, c: _Client, seg: bytes) -> None:
+        """Bytes between complete elements: text outside any element, and each ``<`` whose
+        element the next ``<`` cut off (one count each)."""
+        parts = seg.split(b"<")
+        if parts[0].strip():
+            self._malformed(c, "bytes outside an element", parts[0])
+        for p in parts[1:]:
+            self._malformed(c, "element not closed before the next '<'", b"<" + p)
+
+    def _tail(self, c: _Client, rest: bytes) -> bytes:
+        """What follows the last complete element: kept while it may still become one (from
+        its last ``<`` on), the rest counted as junk; a client whose unfinished element grew
+        past :data:`_MAX_ELEMENT` bytes is dropped. Returns the bytes to keep."""
+        lt = rest.rfind(b"<")
+        if lt < 0:
+            self._junk(c, rest)
+            return b""
+        if lt:
+            self._junk(c, rest[:lt])
+        if len(rest) - lt > _MAX_ELEMENT:
+            self._malformed(c, f"element longer than {_MAX_ELEMENT} bytes", rest[lt:])
+            self._n_dropped += 1
+            self._close(c, f"stream lost (no '>' within {_MAX_ELEMENT} bytes, nothing to resynchronise on)")
+            return b""
+        return rest[lt:]
+
+    def _element(self, c: _Client, body: bytes) -> None:
+        """Handle the text between ``<`` and ``>`` of one element from client ``c`` that is not
+        a well-formed ``send`` on an open channel (those go to :meth:`_forward`)."""
         state = c.state
-        if state is not _NO_BUS:
-            m = _SEND_RE.fullmatch(body)
-            if m is not None:
-                self._forward(c, m, stamp, batch, body)
-                return
         tokens = body.split()
         if not tokens:
             self._malformed(c, "empty element", body)
@@ -504,48 +710,87 @@ class CanHub:
             if state is _BCM:
                 self._write(c, b"< error unknown command >")
 
-    def _forward(self, c: _Client, m: re.Match[bytes], stamp: bytes,
-                 batch: dict[_Client, list[bytes]], body: bytes) -> None:
-        ident, dlc_txt, data_txt = m.groups()
-        cid = int(ident, 16)
-        if len(ident) == 8:
-            if cid > 0x1FFFFFFF:
-                self._malformed(c, "extended ID above 0x1FFFFFFF", body)
-                return
-            id_out = b"%08X" % cid
-        elif len(ident) <= 3:
-            if cid > 0x7FF:
-                self._malformed(c, "standard ID above 0x7FF", body)
-                return
-            id_out = b"%03X" % cid
+    def _forward(self, c: _Client, ident: bytes, dlc_txt: bytes, data_txt: bytes, stamp: bytes,
+                 outs: list[bytes], frames: list[Frame] | None, m: re.Match[bytes]) -> None:
+        """A ``send`` command checked, and its frame appended to ``outs`` (and ``frames``)."""
+        known = _STANDARD_IDS.get(ident)
+        if known is not None:
+            cid, id_out = known
         else:
-            self._malformed(c, "ID must have 1-3 (standard) or 8 (extended) hex digits", body)
-            return
-        dlc = int(dlc_txt, 16)
+            cid = int(ident, 16)
+            if len(ident) == 8:
+                if cid > 0x1FFFFFFF:
+                    self._malformed(c, "extended ID above 0x1FFFFFFF", m.group(0)[1:-1])
+                    return
+                id_out = b"%08X" % cid
+            elif len(ident) <= 3:
+                if cid > 0x7FF:
+                    self._malformed(c, "standard ID above 0x7FF", m.group(0)[1:-1])
+                    return
+                id_out = b"%03X" % cid
+                if len(_STANDARD_IDS) < _MAX_CACHED_IDS:
+                    _STANDARD_IDS[ident] = (cid, id_out)
+            else:
+                self._malformed(c, "ID must have 1-3 (standard) or 8 (extended) hex digits", m.group(0)[1:-1])
+                return
         items = data_txt.split()
+        dlc = int(dlc_txt, 16)
         if dlc > 8 or len(items) != dlc:
-            self._malformed(c, f"DLC {dlc} with {len(items)} data bytes", body)
+            self._malformed(c, f"DLC {dlc} with {len(items)} data bytes", m.group(0)[1:-1])
             return
-        payload = bytes([int(x, 16) for x in items]).hex().upper().encode()
-        out = b"< frame " + id_out + b" " + stamp + b" " + payload + b" >"
-        self._n_rx += 1
+        self._add_frame(outs, frames, cid, id_out, stamp, items)
+
+    def _route(self, c: _Client, outs: list[bytes], frames: list[Frame] | None) -> None:
+        """Frames from ``c`` (``< frame >`` elements, and the same as :data:`Frame` tuples
+        where an in-process client takes those) to every other raw-mode client of its channel,
+        in one write (or call) each, or held for a joining one."""
+        batch: dict[_Client, list[Any]] = {}
+        n = len(outs)
+        self._n_rx += n
         for d in self._listeners.get(c.channel, ()):  # type: ignore[arg-type]
             if d is c:
                 continue
+            if d.frames is not None:
+                got = batch.get(d)
+                if got is None:
+                    batch[d] = frames[:]  # type: ignore[index]
+                else:
+                    got.extend(frames)  # type: ignore[arg-type]
+                self._n_fwd += n
+                continue
             if d.held is not None:
-                if d.held_bytes + len(out) > self.max_backlog_bytes:
-                    self._overrun(d, 1)
-                    continue
-                d.held.append(out)
-                d.held_bytes += len(out)
-                self._n_fwd += 1
+                for out in outs:
+                    if d.held_bytes + len(out) > self.max_backlog_bytes:
+                        self._overrun(d, 1)
+                        continue
+                    d.held.append(out)
+                    d.held_bytes += len(out)
+                    self._n_fwd += 1
                 continue
             parts = batch.get(d)
             if parts is None:
-                batch[d] = [out]
+                batch[d] = outs[:]  # its own list: more may be appended to it
             else:
-                parts.append(out)
-            self._n_fwd += 1
+                parts.extend(outs)
+            self._n_fwd += n
+        self._deliver(batch)
+
+    def _send_frames_local(self, c: _Client, frames: Sequence[tuple[int, bytes]]) -> None:
+        """11-bit data frames ``(ID, data)`` from a local port, routed as :meth:`_ingest` routes
+        the ``send`` commands of a TCP client (no text to parse)."""
+        with self._lock:
+            if c.closed:
+                raise CanHubError(f"canhub {c.name}: closed")
+            for cid, data in frames:
+                if not 0 <= cid <= 0x7FF or len(data) > 8:
+                    raise ValueError(f"not an 11-bit CAN data frame: ID 0x{cid:X}, {len(data)} bytes")
+            if frames:
+                stamp = self._clock()
+                now = self._now
+                outs = [b"< frame %03X %s %s >" % (cid, stamp, data.hex().upper().encode("ascii"))
+                        for cid, data in frames]
+                self._route(c, outs, [(cid, False, bytes(data), now) for cid, data in frames]
+                            if self._wants_frames(c) else None)
 
     def _open(self, c: _Client, raw_name: bytes) -> None:
         try:
@@ -596,13 +841,30 @@ class CanHub:
         if held:
             self._write(c, b"".join(held), len(held))
 
-    def _deliver(self, batch: dict[_Client, list[bytes]]) -> None:
+    def _deliver(self, batch: dict[_Client, list[Any]]) -> None:
         for d, parts in batch.items():
-            self._write(d, parts[0] if len(parts) == 1 else b"".join(parts), len(parts))
+            if d.frames is not None:
+                if not d.closed:
+                    try:
+                        d.frames(parts)
+                    except Exception:  # a bug on the other side must not take the whole bus down
+                        log.exception("canhub: in-process client %s failed; dropping it", d.name)
+                        self._close(d, "its callback failed")
+            else:
+                self._write(d, parts[0] if len(parts) == 1 else b"".join(parts), len(parts))
 
     # -------------------------------------------------------------------- I/O
     def _write(self, c: _Client, payload: bytes, frames: int = 0) -> None:
         if c.closed:
+            return
+        if c.sock is None:  # in-process: bytes to a bytes client (a frames client takes no replies)
+            if c.local is None:
+                return
+            try:
+                c.local(time.time(), payload)
+            except Exception:  # a bug on the other side must not take the whole bus down
+                log.exception("canhub: in-process client %s failed; dropping it", c.name)
+                self._close(c, "its callback failed")
             return
         if c.outbuf:
             if len(c.outbuf) + len(payload) > self.max_backlog_bytes:
@@ -643,6 +905,11 @@ class CanHub:
         self._leave_raw(c)
         self._clients.discard(c)
         self._holding.discard(c)
+        if c.frames is not None:
+            self._frame_rx[c.channel] -= 1  # type: ignore[index]
+        if c.sock is None:
+            log.debug("canhub: client %s closed: %s", c.name, reason)
+            return
         if self._sel is not None:
             try:
                 self._sel.unregister(c.sock)
@@ -673,6 +940,52 @@ class CanHub:
         elif c.malformed == _LOGGED_MALFORMED_PER_CLIENT + 1:
             log.warning("canhub: more malformed input from %s; counting it without logging",
                         c.name)
+
+
+class LocalPort:
+    """A hub's client in the hub's own process (:meth:`CanHub.attach`): no socket, no thread."""
+
+    def __init__(self, hub: CanHub, client: _Client) -> None:
+        self.hub = hub
+        self._c = client
+        self.channel = client.channel
+
+    @property
+    def closed(self) -> bool:
+        return self._c.closed
+
+    def send(self, raw: bytes) -> None:
+        """Socketcand commands (``< send ID DLC B0 .. >`` ...) as if written to a TCP client's
+        socket; the frames reach the other clients before this returns (those over TCP: in
+        their sockets). :class:`CanHubError` once the port or the hub is closed."""
+        self.hub._ingest_local(self._c, raw)
+
+    def send_frames(self, frames: Sequence[tuple[int, bytes]]) -> None:
+        """11-bit data frames ``(ID, data)`` (at most 8 bytes), as :meth:`send` would send their
+        ``< send >`` commands, without the text (ValueError for another frame, before any is
+        sent)."""
+        self.hub._send_frames_local(self._c, frames)
+
+    def shutdown(self) -> None:
+        """Leave the hub (idempotent; the name is python-can's)."""
+        self.hub._detach(self._c)
+
+
+#: the hubs running in this process, by (IPv4 address, port)
+_IN_PROCESS: dict[tuple[str, int], CanHub] = {}
+
+
+def in_process_hub(host: str, port: int) -> CanHub | None:
+    """The hub this process runs on ``host:port`` (a thread of it), None when there is none
+    (a hub of another process, socketcand itself, or a name that does not resolve)."""
+    if not _IN_PROCESS:
+        return None
+    try:
+        addr = _resolve_ipv4(str(host))
+    except CanHubError:
+        return None
+    hub = _IN_PROCESS.get((addr, int(port)))
+    return hub if hub is not None and hub.running else None
 
 
 # ------------------------------------------------------------------------ client helpers

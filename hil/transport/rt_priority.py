@@ -35,6 +35,7 @@ def raise_to_fifo(ids: Iterable[int], what: str, priority: int = CAN_FIFO_PRIORI
 
 
 def notifier_threads(notifier: object) -> list[int]:
-    """The native thread IDs of a python-can ``Notifier``'s reader threads (none when unknown)."""
-    readers = getattr(notifier, "_readers", []) or []
+    """The native thread IDs of a python-can ``Notifier``'s reader threads, or of a
+    :class:`hil.transport.socketcand_reader.SocketcandReader` (none when unknown)."""
+    readers = getattr(notifier, "threads", None) or getattr(notifier, "_readers", []) or []
     return [t.native_id for t in readers if isinstance(t, threading.Thread) and t.native_id]

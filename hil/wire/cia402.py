@@ -53,6 +53,10 @@ class State(enum.Enum):
     FAULT_REACTION_ACTIVE = 0x000F
     FAULT = 0x0008
 
+    # members are singletons compared by identity: hashed by identity too, in C (Enum's own
+    # __hash__ is Python code, and the drives look their state up in tables on every cycle)
+    __hash__ = object.__hash__
+
 
 class Status(enum.IntFlag):
     """Statusword bits."""
