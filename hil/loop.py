@@ -102,6 +102,10 @@ class LoopConfig:
         spin_s: real time: sleep until this long (s) before the deadline, then busy-wait.
         sched_fifo_priority: real time: SCHED_FIFO priority (1..99) of the loop thread;
             ``None``: do not try.
+        helper_fifo_priority: real time, the loop in SCHED_FIFO: SCHED_FIFO for every other
+            thread of the loop's process (they share its interpreter lock) at this priority,
+            below the loop's; ``"auto"``: 10 below the loop's (at least 1; 70 for the default
+            80); ``"off"``: leave them.
         lock_memory: real time: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` for the run.
         freeze_gc: real time: ``gc.collect(); gc.freeze()`` and GC disabled during the run.
         cpu: real time: pin the loop thread to this CPU (affinity); ``"auto"``: the highest
@@ -116,6 +120,7 @@ class LoopConfig:
     realtime: bool = False
     spin_s: float = 200e-6
     sched_fifo_priority: int | None = 80
+    helper_fifo_priority: int | str = "auto"
     lock_memory: bool = True
     freeze_gc: bool = True
     cpu: int | str | None = "auto"
@@ -127,6 +132,16 @@ class LoopConfig:
         number(self.spin_s, "spin_s", 0.0, SPIN_MAX_S, "s", error=LoopConfigError)
         if self.sched_fifo_priority is not None:
             integer(self.sched_fifo_priority, "sched_fifo_priority", 1, 99, error=LoopConfigError)
+        if isinstance(self.helper_fifo_priority, str):
+            if self.helper_fifo_priority not in ("auto", "off"):
+                raise LoopConfigError("helper_fifo_priority must be a priority below sched_fifo_priority, "
+                                      f"\"auto\" or \"off\", got {self.helper_fifo_priority!r}")
+        else:
+            top = 98 if self.sched_fifo_priority is None else self.sched_fifo_priority - 1
+            if top < 1:
+                raise LoopConfigError("helper_fifo_priority must be below sched_fifo_priority (1): "
+                                      "\"auto\" or \"off\"")
+            integer(self.helper_fifo_priority, "helper_fifo_priority", 1, top, error=LoopConfigError)
         if isinstance(self.cpu, str):
             if self.cpu not in ("auto", "off"):
                 raise LoopConfigError(f"cpu must be a CPU number, \"auto\" or \"off\", got {self.cpu!r}")

@@ -17,7 +17,13 @@ unavailable call) or ``skipped`` (not asked, or nothing to do) in :attr:`Realtim
 * ``timer_slack``: 1 ns (``prctl(PR_SET_TIMERSLACK)``: ``time.sleep`` wakes when asked);
 * ``switch_interval``: ``sys.setswitchinterval`` (a thread holding the interpreter lock gives
   it up to the loop after at most this long; the default 5 ms would cost five 1 ms slots);
-* ``sched_fifo``: SCHED_FIFO at the configured priority for the loop thread.
+* ``sched_fifo``: SCHED_FIFO at the configured priority for the loop thread;
+* ``helper_fifo``: the loop's SCHED_FIFO applied, every other thread of the loop's process at
+  SCHED_FIFO ``helper_fifo_priority`` (``"auto"``: 10 below the loop's, 70 for its 80). They share the loop's interpreter
+  lock: one left in SCHED_OTHER that holds it is preempted on the helper CPUs by the real-time
+  CAN helpers (the cabinet and hub processes at 70), and the loop waits for the lock until that
+  thread runs again (the real-time hub bench, 25 Dec, three interleaved runs each: 18–42 slots
+  skipped of ≈ 10 250 without, 0–7 with).
 
 :meth:`RealtimeSettings.restore` undoes every applied item, last first, also after an exception.
 """
@@ -37,7 +43,7 @@ __all__ = ["APPLIED", "REFUSED", "SKIPPED", "ITEMS", "RealtimeSettings", "allowe
 
 APPLIED, REFUSED, SKIPPED = "applied", "refused", "skipped"
 #: the items of :attr:`RealtimeSettings.items`, in the order they are applied
-ITEMS = ("gc", "memory_lock", "cpu", "helpers", "timer_slack", "switch_interval", "sched_fifo")
+ITEMS = ("gc", "memory_lock", "cpu", "helpers", "timer_slack", "switch_interval", "sched_fifo", "helper_fifo")
 
 _PR_SET_TIMERSLACK = 29
 _PR_GET_TIMERSLACK = 30
@@ -160,6 +166,7 @@ class RealtimeSettings:
         self._timer_slack()
         self._switch_interval()
         self._sched_fifo()
+        self._helper_fifo()
         if threading.active_count() > 1 and sys.getswitchinterval() > 1e-3:
             self.notes.append(f"{threading.active_count() - 1} other Python thread(s) alive and "
                               f"switch interval {sys.getswitchinterval() * 1e3:g} ms: a CPU-bound one "
@@ -310,6 +317,47 @@ class RealtimeSettings:
             return
         self._undo.append(("scheduler", lambda: os.sched_setscheduler(0, old_pol, old_par)))
         self._set("sched_fifo", APPLIED, f"priority {prio}")
+
+    def _helper_fifo(self) -> None:
+        prio = self.cfg.helper_fifo_priority
+        if prio == "off":
+            self._set("helper_fifo", SKIPPED, "helper threads' SCHED_FIFO not asked (helper_fifo_priority = \"off\")")
+            return
+        if self.items.get("sched_fifo", (SKIPPED,))[0] != APPLIED:
+            self._set("helper_fifo", SKIPPED, "the loop is not in SCHED_FIFO: its helper threads left as they are")
+            return
+        if prio == "auto":
+            prio = max(1, self.cfg.sched_fifo_priority - 10)
+        loop_tid = threading.get_native_id()
+        raised: list[tuple[int, int, Any]] = []
+        refused: list[str] = []
+        for tid in _threads_of(os.getpid()):
+            if tid == loop_tid:
+                continue
+            try:
+                old = (os.sched_getscheduler(tid), os.sched_getparam(tid))
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+                raised.append((tid, *old))
+            except ProcessLookupError:  # ended meanwhile
+                continue
+            except OSError as e:
+                refused.append(f"{tid} ({_errname(e.errno or 0)})")
+
+        def undo() -> None:
+            for tid, pol, par in raised:
+                try:
+                    os.sched_setscheduler(tid, pol, par)
+                except OSError:  # the thread has ended
+                    pass
+
+        self._undo.append(("helper threads' scheduler", undo))
+        if refused and not raised:
+            self._set("helper_fifo", REFUSED, f"helper threads not raised to SCHED_FIFO {prio}: {', '.join(refused)}")
+            return
+        detail = f"{len(raised)} helper thread(s) of this process at SCHED_FIFO {prio}"
+        if refused:
+            detail += f" ({len(refused)} refused: {', '.join(refused)})"
+        self._set("helper_fifo", APPLIED, detail)
 
     def restore(self) -> None:
         """Undo every applied setting, last first; a failing step is noted, not raised."""

@@ -369,6 +369,39 @@ def test_loop_on_one_cpu_helpers_and_children_on_the_others() -> None:
     assert after_child == allowed and _thread_state() == before   # all restored after the run
 
 
+def test_helper_threads_share_the_loops_fifo_below_it_and_get_their_scheduler_back() -> None:
+    """A thread of the loop's process alive during a real-time run runs SCHED_FIFO at
+    helper_fifo_priority meanwhile (the loop above it), and as before after the run; with the
+    loop's own SCHED_FIFO refused or not asked, helpers are left alone."""
+    stop = threading.Event()
+    seen: list[tuple[int, int]] = []
+
+    def helper() -> None:  # reads its own policy and priority
+        while not stop.wait(0.002):
+            seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority))
+
+    th = threading.Thread(target=helper, daemon=True)
+    th.start()
+    try:
+        before = (os.sched_getscheduler(th.native_id), os.sched_getparam(th.native_id).sched_priority)
+        rep = _rt_loop(helper_fifo_priority=60).run(lambda k, t: True, 200)
+        after = (os.sched_getscheduler(th.native_id), os.sched_getparam(th.native_id).sched_priority)
+        if rep.settings["sched_fifo"][0] == APPLIED:
+            assert rep.settings["helper_fifo"][0] == APPLIED, rep.settings["helper_fifo"]
+            assert (os.SCHED_FIFO, 60) in seen
+        else:  # no privilege here: nothing raised
+            assert rep.settings["helper_fifo"][0] == SKIPPED and (os.SCHED_FIFO, 60) not in seen
+        assert after == before
+        rep = _rt_loop().run(lambda k, t: True, 200)  # "auto": 10 below the loop's 80
+        assert ((os.SCHED_FIFO, 70) in seen) == (rep.settings["sched_fifo"][0] == APPLIED)
+        for kw in ({"sched_fifo_priority": None}, {"helper_fifo_priority": "off"}):
+            rep = _rt_loop(**kw).run(lambda k, t: True, 5)
+            assert rep.settings["helper_fifo"][0] == SKIPPED
+    finally:
+        stop.set()
+        th.join()
+
+
 def test_cpu_off_leaves_affinity_alone() -> None:
     seen: list[frozenset[int]] = []
     before = frozenset(os.sched_getaffinity(0))
@@ -384,7 +417,9 @@ def test_helper_cpus_are_the_others() -> None:
 
 
 @pytest.mark.parametrize("kw", [{"cpu": "first"}, {"cpu": -1}, {"switch_interval_s": 0.0},
-                                {"switch_interval_s": 1.0}, {"pin_helpers": 1}])
+                                {"switch_interval_s": 1.0}, {"pin_helpers": 1},
+                                {"helper_fifo_priority": 80}, {"helper_fifo_priority": 0},
+                                {"helper_fifo_priority": "on"}, {"sched_fifo_priority": 1, "helper_fifo_priority": 1}])
 def test_bad_realtime_settings_refused(kw: dict) -> None:
     with pytest.raises(UserError):
         LoopConfig(**kw)
