@@ -19,8 +19,8 @@ unavailable call) or ``skipped`` (not asked, or nothing to do) in :attr:`Realtim
   it up to the loop after at most this long; the default 5 ms would cost five 1 ms slots);
 * ``sched_fifo``: SCHED_FIFO at the configured priority for the loop thread;
 * ``helper_fifo``: the loop's SCHED_FIFO applied, every other thread of the loop's process at
-  SCHED_FIFO ``helper_fifo_priority`` (``"auto"``: 10 below the loop's, 70 for its 80). They share the loop's interpreter
-  lock: one left in SCHED_OTHER that holds it is preempted on the helper CPUs by the real-time
+  SCHED_FIFO ``helper_fifo_priority`` (``"auto"``: 10 below the loop's, 70 for its 80). They
+  share the loop's interpreter lock: one left in SCHED_OTHER that holds it is preempted on the helper CPUs by the real-time
   CAN helpers (the cabinet and hub processes at 70), and the loop waits for the lock until that
   thread runs again (the real-time hub bench, 25 Dec, three interleaved runs each: 18–42 slots
   skipped of ≈ 10 250 without, 0–7 with).
@@ -248,34 +248,43 @@ class RealtimeSettings:
         if cpus == {self.cpu}:
             self._set("helpers", SKIPPED, f"no CPU but the loop's ({self.cpu}) for helpers")
             return
-        moved: list[tuple[int, set[int]]] = []
+        where = ",".join(str(c) for c in sorted(cpus))
+        self._per_thread("helpers", helper_threads(threading.get_native_id()), os.sched_getaffinity,
+                         lambda tid, old: os.sched_setaffinity(tid, old), lambda tid: os.sched_setaffinity(tid, cpus),
+                         f"helper threads not pinned to CPU {where}", f"helper thread(s) on CPU {where}")
+
+    def _per_thread(self, name: str, tids: list[int], get: Callable[[int], Any],
+                    put: Callable[[int, Any], None], change: Callable[[int], None],
+                    refused_text: str, applied_text: str) -> None:
+        """Item ``name``: ``change`` each thread (its old state by ``get``, put back by ``put``
+        at restore); a thread that has ended is passed over, one that refuses is listed."""
+        done: list[tuple[int, Any]] = []
         refused: list[str] = []
-        for tid in helper_threads(threading.get_native_id()):
+        for tid in tids:
             try:
-                old = os.sched_getaffinity(tid)
-                os.sched_setaffinity(tid, cpus)
-                moved.append((tid, old))
+                old = get(tid)
+                change(tid)
+                done.append((tid, old))
             except ProcessLookupError:  # ended meanwhile
                 continue
             except OSError as e:
                 refused.append(f"{tid} ({_errname(e.errno or 0)})")
 
-        def undo_helpers() -> None:
-            for tid, old in moved:
+        def undo() -> None:
+            for tid, old in done:
                 try:
-                    os.sched_setaffinity(tid, old)
-                except OSError:  # the thread has ended (or was re-pinned by its owner)
+                    put(tid, old)
+                except OSError:  # the thread has ended (or was changed by its owner)
                     pass
 
-        self._undo.append(("helper affinity", undo_helpers))
-        where = ",".join(str(c) for c in sorted(cpus))
-        if refused and not moved:
-            self._set("helpers", REFUSED, f"helper threads not pinned to CPU {where}: {', '.join(refused)}")
+        self._undo.append((name, undo))
+        if refused and not done:
+            self._set(name, REFUSED, f"{refused_text}: {', '.join(refused)}")
             return
-        detail = f"{len(moved)} helper thread(s) on CPU {where}"
+        detail = f"{len(done)} {applied_text}"
         if refused:
             detail += f" ({len(refused)} refused: {', '.join(refused)})"
-        self._set("helpers", APPLIED, detail)
+        self._set(name, APPLIED, detail)
 
     def _timer_slack(self) -> None:
         lib = _Libc.get()
@@ -329,35 +338,13 @@ class RealtimeSettings:
         if prio == "auto":
             prio = max(1, self.cfg.sched_fifo_priority - 10)
         loop_tid = threading.get_native_id()
-        raised: list[tuple[int, int, Any]] = []
-        refused: list[str] = []
-        for tid in _threads_of(os.getpid()):
-            if tid == loop_tid:
-                continue
-            try:
-                old = (os.sched_getscheduler(tid), os.sched_getparam(tid))
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
-                raised.append((tid, *old))
-            except ProcessLookupError:  # ended meanwhile
-                continue
-            except OSError as e:
-                refused.append(f"{tid} ({_errname(e.errno or 0)})")
-
-        def undo() -> None:
-            for tid, pol, par in raised:
-                try:
-                    os.sched_setscheduler(tid, pol, par)
-                except OSError:  # the thread has ended
-                    pass
-
-        self._undo.append(("helper threads' scheduler", undo))
-        if refused and not raised:
-            self._set("helper_fifo", REFUSED, f"helper threads not raised to SCHED_FIFO {prio}: {', '.join(refused)}")
-            return
-        detail = f"{len(raised)} helper thread(s) of this process at SCHED_FIFO {prio}"
-        if refused:
-            detail += f" ({len(refused)} refused: {', '.join(refused)})"
-        self._set("helper_fifo", APPLIED, detail)
+        param = os.sched_param(prio)
+        self._per_thread("helper_fifo", [t for t in _threads_of(os.getpid()) if t != loop_tid],
+                         lambda tid: (os.sched_getscheduler(tid), os.sched_getparam(tid)),
+                         lambda tid, old: os.sched_setscheduler(tid, *old),
+                         lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, param),
+                         f"helper threads not raised to SCHED_FIFO {prio}",
+                         f"helper thread(s) of this process at SCHED_FIFO {prio}")
 
     def restore(self) -> None:
         """Undo every applied setting, last first; a failing step is noted, not raised."""
