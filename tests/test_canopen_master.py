@@ -192,6 +192,25 @@ def test_boot_remaps_enables_and_runs_six_drives(bench):
 CSP_APPEND = ""
 
 
+def test_close_stops_the_masters_heartbeat_before_the_bus_goes(bench):
+    """The master's heartbeat (python-can's cyclic task, not joined by its stop) is stopped at
+    close: a beat in flight is waited for, none follows, and one that raced the bus's close would
+    end the task's thread instead of raising in it."""
+    master, drives, watch = bench
+    drives(range(1, 7))
+    m = master()
+    m.boot()
+    inner = m._heartbeat_task._task  # python-can's thread task under canopen's
+    beat = 0x700 + m.file.master.node_id
+    assert wait_for(lambda: any(f.arbitration_id == beat for f in watch.frames), 2.0)
+    m.close()
+    assert inner.stopped and inner.on_error(can.CanOperationError("bus closed")) is False
+    mark = watch.mark()
+    inner.thread.join(3 * m.file.master.heartbeat_ms / 1000)
+    assert not inner.thread.is_alive()
+    assert not any(f.arbitration_id == beat for f in watch.since(mark))
+
+
 def test_csp_follows_the_setpoint_and_a_jump_is_a_following_error(bench, tmp_path):
     master, drives, _ = bench
     path = variant(tmp_path, ('mode = "csv"', 'mode = "csp"'),

@@ -529,8 +529,7 @@ class CanopenMaster:
             except Exception as exc:  # the bus may be gone already
                 log.warning("CANopen master close: %s", exc)
             if self._heartbeat_task is not None:
-                self._heartbeat_task.stop()
-                self._heartbeat_task = None
+                self._stop_heartbeat()
             self.started = False
             self.network.disconnect() if self._own_bus else self._stop_notifier()
             self.network = None
@@ -538,6 +537,20 @@ class CanopenMaster:
             self._bus.shutdown()
         if self._own_bus:
             self._bus = None
+
+    def _stop_heartbeat(self) -> None:
+        """Stop the master's heartbeat before the bus closes. python-can's task thread is not
+        joined by ``stop`` (it may sleep a whole period): a beat already being sent is waited
+        for (its send lock), and one that races the bus's close ends the thread instead of
+        raising in it."""
+        task, self._heartbeat_task = self._heartbeat_task, None
+        inner = getattr(task, "_task", None)  # canopen's PeriodicMessageTask -> python-can's task
+        if inner is not None and hasattr(inner, "on_error"):
+            inner.on_error = lambda exc: False
+        task.stop()
+        lock = getattr(inner, "send_lock", None)
+        if lock is not None and lock.acquire(timeout=1.0):
+            lock.release()
 
     def _stop_notifier(self) -> None:
         """Stop listening on a bus that belongs to the caller (it stays open)."""
