@@ -181,7 +181,7 @@ class CanopenMaster:
         the node and step that failed, and leaves the bus closed."""
         import canopen
 
-        from hil.transport.local_bus import open_bus
+        from hil.transport.local_bus import LocalHubBus, open_bus
 
         if self._bus is None:
             try:
@@ -194,9 +194,8 @@ class CanopenMaster:
         from hil.transport.bus_thread import connect
 
         self._send_frames = batch_sender(self._bus, self.network.send_lock)
-        hub = getattr(self._bus, "hub", None)  # a hub of this process (hil.transport.local_bus)
-        if hub is not None:
-            done = self._cycle_done
+        if isinstance(self._bus, LocalHubBus):  # a hub of this process: the waiting thread serves it
+            hub, done = self._bus.hub, self._cycle_done
             self._wait_done = lambda timeout_s: hub.serve_until(done, timeout_s)
         for i, nd in enumerate(self.nodes):
             node = canopen.RemoteNode(nd.node_id, self.file.od[nd.node_id])
