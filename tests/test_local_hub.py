@@ -297,7 +297,7 @@ def test_a_frames_client_gets_parsed_frames_and_a_failing_one_is_dropped(hub):
         tcp.send(can.Message(arbitration_id=0x1ABCDEF, is_extended_id=True, data=b"\x01\x02"))
         tcp.send(can.Message(arbitration_id=0x12, is_extended_id=False, data=b""))
         assert wait_for(lambda: len(got) == 2)
-        assert [(cid, ext, data) for cid, ext, data, _ in got] == [(0x1ABCDEF, True, b"\x01\x02"), (0x12, False, b"")]
+        assert [(cid, ext, data) for cid, ext, _, data in got] == [(0x1ABCDEF, True, b"\x01\x02"), (0x12, False, b"")]
         assert wait_for(lambda: bad.closed)
         assert not port.closed
     finally:
@@ -413,8 +413,8 @@ def test_the_hub_delivers_every_spelling_as_socketcand_writes_frames(hub, seed):
         assert [(m.arbitration_id, bytes(m.data)) for m in msgs] == want, f"seed {seed}"
         assert all(not m.is_extended_id for m in msgs)
         assert wait_for(lambda: len(got) == len(want))
-        assert [(cid, ext, data) for cid, ext, data, _ in got] == [(c, False, d) for c, d in want]
-        assert [stamp for *_, stamp in got] == [m.timestamp for m in msgs]  # the same stamp, to the µs
+        assert [(cid, ext, data) for cid, ext, _, data in got] == [(c, False, d) for c, d in want]
+        assert [stamp for _, _, stamp, _ in got] == [m.timestamp for m in msgs]  # the same stamp, to the µs
         assert hub.stats().malformed == 0
         wire = b""
         while wire.count(b">") < len(want):

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from hil.recording.canbus import READ_BYTES, CanMonitor, frames_of_reads, read_records
 from hil.transport.canhub import CanHub, bus_config, quiet_socketcand_logger
-from hil.transport.socketcand_tap import SocketcandTap, TapError, parse_frames
+from hil.transport.socketcand_tap import SocketcandTap, TapError, parse_elements, parse_frames
 from waiting import wait_for
 
 quiet_socketcand_logger()
@@ -134,3 +134,15 @@ def test_the_monitor_on_socketcand_logs_what_a_python_can_client_sees(wire_stamp
         assert list(rec["t"]) == pytest.approx([m.timestamp + 1000.0 for m in seen], abs=1e-6)
     else:             # each frame at its read's time
         assert set(rec["t"]) <= set(range(1, len(reads) + 1)) and list(rec["t"]) == sorted(rec["t"])
+
+
+def test_parse_elements_sorts_frames_errors_replies_and_junk():
+    """Frames in order, an error frame with its place among them, replies dropped, anything
+    else (an odd number of data digits among it) kept as not understood."""
+    raw = (b"< ok >< frame 123 1.5 0102 >< error 1 2.0 >< echo >< frame 1ABCDEF0 2.5  >"
+           b"< frame 7FF 3.0 012 >< bogus >")
+    frames, errors, bad = parse_elements(raw)
+    assert frames == [(0x123, False, 1.5, b"\x01\x02"), (0x1ABCDEF0, True, 2.5, b"")]
+    assert errors == [(1, 1, 2.0)]
+    assert bad == [b"frame 7FF 3.0 012", b" bogus "]
+    assert parse_frames(raw) == frames

@@ -132,8 +132,9 @@ _UNSUPPORTED = frozenset({b"fdsend", b"sendrtr", b"add", b"update", b"delete", b
 _NO_BUS, _BCM, _RAW = "no-bus", "bcm", "raw"
 
 
-#: a frame as an in-process client takes it: (ID, extended, data, time.time() of its routing)
-Frame = tuple[int, bool, bytes, float]
+#: a frame as an in-process client takes it: (ID, extended, time.time() of its routing, data), as
+#: :func:`hil.transport.socketcand_tap.parse_frames` reads it from the wire
+Frame = tuple[int, bool, float, bytes]
 
 
 class CanHubError(OSError, RunError):
@@ -622,7 +623,7 @@ class CanHub:
         payload = b"".join([_HEX_BYTE[x] for x in items])
         outs.append(b"< frame %s %s %s >" % (id_out, stamp, payload))
         if frames is not None:
-            frames.append((cid, len(id_out) == 8, bytes.fromhex(payload.decode("ascii")), self._now))
+            frames.append((cid, len(id_out) == 8, self._now, bytes.fromhex(payload.decode("ascii"))))
 
     def _ingest_elements(self, c: _Client, data: bytes) -> None:
         """Element by element, every check (see the module doc)."""
@@ -789,7 +790,7 @@ class CanHub:
                 now = self._now
                 outs = [b"< frame %03X %s %s >" % (cid, stamp, data.hex().upper().encode("ascii"))
                         for cid, data in frames]
-                self._route(c, outs, [(cid, False, bytes(data), now) for cid, data in frames]
+                self._route(c, outs, [(cid, False, now, bytes(data)) for cid, data in frames]
                             if self._wants_frames(c) else None)
 
     def _open(self, c: _Client, raw_name: bytes) -> None:

@@ -64,7 +64,7 @@ class LocalHubBus(can.BusABC):
         self.dispatcher = FrameDispatcher(self, listeners)
         return self.dispatcher
 
-    def _on_frames(self, frames: list[tuple[int, bool, bytes, float]]) -> None:
+    def _on_frames(self, frames: list[tuple[int, bool, float, bytes]]) -> None:
         (self.dispatcher or self._parser).feed_frames(frames)
 
     def _queue_message(self, msg: can.Message) -> None:

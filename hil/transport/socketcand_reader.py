@@ -27,7 +27,6 @@ supervision (stale TPDOs, heartbeats) reports it, as with a python-can bus.
 from __future__ import annotations
 
 import logging
-import re
 import select
 import socket
 import threading
@@ -35,12 +34,12 @@ from typing import Any, Callable, Iterable, Sequence
 
 import can
 
+from hil.transport.socketcand_tap import parse_elements
+
 log = logging.getLogger("robot_hil.transport")
 
 __all__ = ["STOP_WAIT_S", "FrameDispatcher", "SocketcandReader", "socketcand_socket"]
 
-#: one complete element; its body without the brackets
-_ELEMENT = re.compile(rb"<([^<>]*)>")
 #: the longest run of bytes without a complete element kept for the next segment
 _MAX_PENDING = 4096
 _QUICKACK = getattr(socket, "TCP_QUICKACK", None)
@@ -128,23 +127,23 @@ class FrameDispatcher:
             with self._lock:
                 self._elements(raw)
 
-    def feed_frames(self, frames: Iterable[tuple[int, bool, bytes, float]]) -> None:
-        """Data frames ``(ID, extended, data, time stamp s)`` to the listeners (a hub of this
+    def feed_frames(self, frames: Iterable[tuple[int, bool, float, Any]]) -> None:
+        """Data frames ``(ID, extended, time stamp s, data)`` to the listeners (a hub of this
         process, :meth:`hil.transport.canhub.CanHub.attach`)."""
         if self._stopped:
             return
         with self._lock:
             self._frames_in(frames)
 
-    def _frames_in(self, frames: Iterable[tuple[int, bool, Any, float]]) -> None:
+    def _frames_in(self, frames: Iterable[tuple[int, bool, float, Any]]) -> None:
         """:meth:`feed_frames` under the lock."""
         frame, fast = self._frame, self._fast
         if self._slow or len(fast) != 1 or not self._all_standard:
-            for cid, ext, data, stamp in frames:
+            for cid, ext, stamp, data in frames:
                 frame(cid, ext, data, stamp)
             return
         on_frame = fast[0]  # the common case, in one loop: one listener, every 11-bit frame passes
-        for cid, ext, data, stamp in frames:
+        for cid, ext, stamp, data in frames:
             if ext or len(data) > 8:
                 frame(cid, ext, data, stamp)
                 continue
@@ -155,35 +154,19 @@ class FrameDispatcher:
                 log.error("socketcand reader: a listener failed: %s", exc)
 
     def _elements(self, raw: bytes) -> None:
-        frames: list[tuple[int, bool, Any, float]] = []  # handed over in one pass (_frames_in)
-        for body in _ELEMENT.findall(raw):
-            parts = body.split()
-            if len(parts) in (3, 4) and parts[0] == b"frame":
-                try:
-                    ident = parts[1]
-                    cid, ext = int(ident, 16), len(ident) != 3
-                    stamp = float(parts[2])
-                    data = bytearray.fromhex(parts[3].decode("ascii")) if len(parts) == 4 else bytearray()
-                except ValueError:
-                    self._bad(body)
-                    continue
-                frames.append((cid, ext, data, stamp))
-            elif parts[:1] == [b"error"] and len(parts) >= 3:
-                try:
-                    msg = can.Message(timestamp=float(parts[2]), arbitration_id=int(parts[1], 16) & 0x1FFFFFFF,
-                                      is_error_frame=True, data=bytearray(1), is_rx=True, channel=self.bus.channel)
-                except ValueError:
-                    self._bad(body)
-                    continue
-                if self._passes is None or self._passes(msg.arbitration_id, False):
-                    if frames:  # in order: the frames before it first
-                        self._frames_in(frames)
-                        frames = []
-                    self._dispatch_message(msg, every=True)
-            elif parts not in ([b"ok"], [b"echo"]):
-                self._bad(body)
-        if frames:
-            self._frames_in(frames)
+        """Whole elements (:func:`hil.transport.socketcand_tap.parse_elements`) to the
+        listeners, in order: the data frames in one pass, an error frame where it came."""
+        frames, errors, bad = parse_elements(raw)
+        for body in bad:
+            self._bad(body)
+        done = 0
+        for before, cid, stamp in errors:
+            if self._passes is None or self._passes(cid & 0x1FFFFFFF, False):
+                self._frames_in(frames[done:before])
+                done = before
+                self._dispatch_message(can.Message(timestamp=stamp, arbitration_id=cid & 0x1FFFFFFF, is_error_frame=True,
+                                                   data=bytearray(1), is_rx=True, channel=self.bus.channel), every=True)
+        self._frames_in(frames[done:] if done else frames)
 
     def _frame(self, cid: int, ext: bool, data: Any, stamp: float) -> None:
         """One data frame: through the bus's filters to the listeners (``on_frame`` where a

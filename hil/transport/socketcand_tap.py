@@ -27,10 +27,14 @@ from controller.errors import RunError
 
 log = logging.getLogger("robot_hil.transport")
 
-__all__ = ["SocketcandTap", "TapError", "parse_frames"]
+__all__ = ["SocketcandTap", "TapError", "parse_elements", "parse_frames"]
 
-#: ``< frame ID SECS.USECS DATA >``: 3 hex digits = 11-bit, else 29-bit (python-can's rule)
-_FRAME = re.compile(rb"< frame ([0-9A-Fa-f]{1,8}) ([0-9]+(?:\.[0-9]*)?) ([0-9A-Fa-f]*) ?>")
+#: at each ``<``: ``< frame ID SECS.USECS DATA >`` (3 hex digits = 11-bit, else 29-bit: python-can's
+#: rule), ``< error ID SECS.USECS ... >``, or any other element (its body)
+_ELEMENT = re.compile(rb"< frame ([0-9A-Fa-f]{1,8}) ([0-9]+(?:\.[0-9]*)?) ([0-9A-Fa-f]*) ?>"
+                      rb"|< error ([0-9A-Fa-f]{1,8}) ([0-9]+(?:\.[0-9]*)?)[^<>]*>"
+                      rb"|<([^<>]*)>")
+_REPLIES = frozenset({b"ok", b"echo"})
 _HANDSHAKE_S = 5.0
 _POLL_S = 0.05
 
@@ -39,13 +43,31 @@ class TapError(ConnectionError, RunError):
     """The tap could not connect or the server refused the handshake (one line)."""
 
 
+def parse_elements(raw: bytes) -> tuple[list[tuple[int, bool, float, bytes]], list[tuple[int, int, float]],
+                                         list[bytes]]:
+    """A run of socketcand elements: its data frames ``(id, extended, stamp_s, data)`` in order
+    (``stamp_s``: the server's wall-clock time stamp); its ``< error >`` frames ``(data frames
+    before it, id, stamp_s)``; and the bodies of the elements that are neither nor a reply
+    (``< ok >``, ``< echo >``), a frame with an odd number of hex digits among them."""
+    frames: list[tuple[int, bool, float, bytes]] = []
+    errors: list[tuple[int, int, float]] = []
+    bad: list[bytes] = []
+    for cid, stamp, data, ecid, estamp, other in _ELEMENT.findall(raw):
+        if cid:
+            try:
+                frames.append((int(cid, 16), len(cid) != 3, float(stamp), bytes.fromhex(data.decode("ascii"))))
+            except ValueError:
+                bad.append(b"frame " + cid + b" " + stamp + b" " + data)
+        elif ecid:
+            errors.append((len(frames), int(ecid, 16), float(estamp)))
+        elif other.strip() not in _REPLIES:
+            bad.append(other)
+    return frames, errors, bad
+
+
 def parse_frames(raw: bytes) -> list[tuple[int, bool, float, bytes]]:
-    """The data frames in a run of socketcand elements: ``(id, extended, stamp_s, data)`` each,
-    in order (``stamp_s``: the server's wall-clock time stamp)."""
-    out = []
-    for cid, stamp, data in _FRAME.findall(raw):
-        out.append((int(cid, 16), len(cid) != 3, float(stamp), bytes.fromhex(data.decode("ascii"))))
-    return out
+    """The data frames of :func:`parse_elements`."""
+    return parse_elements(raw)[0]
 
 
 class SocketcandTap:
